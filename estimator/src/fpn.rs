@@ -1,0 +1,77 @@
+//! Fixed-pattern noise from a background (mirror) image (thesis 3.4.1): per ROI, sigma_f is
+//! the standard deviation of brightness inside the ROI. Weights are 1/sigma_f^2 for the
+//! weighted least squares (eq. 4.17) and d^2/sigma_f^2 (sum over the pair) for the pairs
+//! (eq. 3.19). Also flat-field correction: frames divided by the normalised background.
+
+use crate::image::Image;
+use crate::roi::RoiLayout;
+
+/// sigma_f^2 of every ROI of `layout` in `background`, relative to the background's mean
+/// brightness (so the value does not depend on exposure). Never below `floor`.
+pub fn roi_variances(background: &Image, layout: &RoiLayout, floor: f64) -> Vec<f64> {
+    let mean = background.mean().max(1e-12);
+    layout
+        .rois
+        .iter()
+        .map(|r| {
+            let (mut s, mut s2) = (0.0f64, 0.0f64);
+            for y in r.y..r.y + r.h {
+                for x in r.x..r.x + r.w {
+                    let v = background.at(x, y) as f64 / mean;
+                    s += v;
+                    s2 += v * v;
+                }
+            }
+            let n = (r.w * r.h) as f64;
+            let var = (s2 - s * s / n) / (n - 1.0);
+            var.max(floor)
+        })
+        .collect()
+}
+
+/// The flat-field gain map: `mean(background) / background`, so that `frame * gain` removes
+/// multiplicative fixed-pattern noise (vignetting, pixel gain, dust on the optics). Pixels
+/// of the background below 5% of its mean (dead) get gain 1.
+pub fn flat_field_gain(background: &Image) -> Vec<f32> {
+    let mean = background.mean() as f32;
+    background
+        .data
+        .iter()
+        .map(|&b| if b > 0.05 * mean { mean / b } else { 1.0 })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::roi::Roi;
+
+    #[test]
+    fn variance_per_roi_and_flat_field() {
+        let (w, h) = (64, 32);
+        let mut bg = Image::zeros(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                // left half flat, right half with a checker pattern of +-10%
+                let v = if x < 32 { 1000.0 } else if (x + y) % 2 == 0 { 1100.0 } else { 900.0 };
+                bg.data[y * w + x] = v;
+            }
+        }
+        let layout = RoiLayout::new(
+            w,
+            h,
+            vec![
+                Roi { x: 4, y: 4, w: 20, h: 20 },
+                Roi { x: 36, y: 4, w: 20, h: 20 },
+            ],
+        )
+        .unwrap();
+        let v = roi_variances(&bg, &layout, 1e-12);
+        assert!(v[0] < 1e-10);
+        // +-100 around a mean of 1000 => sigma 0.1 (times n/(n-1))
+        assert!((v[1] - 0.01 * 400.0 / 399.0).abs() < 1e-6, "{}", v[1]);
+        let g = flat_field_gain(&bg);
+        let corrected: Vec<f32> = bg.data.iter().zip(&g).map(|(b, g)| b * g).collect();
+        assert!(corrected.iter().all(|&c| (c - 1000.0).abs() < 1e-2));
+    }
+}

@@ -1,0 +1,27 @@
+//! The rotation estimation core of microvision, a pure library (no IPC, no files in the
+//! math), and the `mv-estimator` process built on it.
+//!
+//! Layout, in the order of the method:
+//! - [`image`]: gray `f32` images and loading of masks and backgrounds;
+//! - [`roi`]: ROI layouts (tiles over a mask, explicit lists, rectangles);
+//! - [`fpn`]: fixed-pattern noise per ROI from a background image, flat-field gain;
+//! - [`gradient`]: derivative filters and the per-ROI gradient sums ([`gradient::GradSums`]);
+//! - [`interp`]: cubic B-spline resampling;
+//! - [`rigid`]: thesis LSQ/WLSQ closed forms and the exact weighted rigid fit;
+//! - [`pairs`]: the ROI-pairs estimator;
+//! - [`harmonics`]: per-cycle DFT with propagated errors;
+//! - [`plan`]: the per-frame estimator that ties them together;
+//! - [`window`]: running per-phase sums over the last W cycles;
+//! - [`synth`]: analytic synthetic recordings with known truth;
+//! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
+
+pub mod fpn;
+pub mod gradient;
+pub mod harmonics;
+pub mod image;
+pub mod interp;
+pub mod pairs;
+pub mod plan;
+pub mod rigid;
+pub mod roi;
+pub mod synth;

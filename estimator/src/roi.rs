@@ -1,0 +1,286 @@
+//! Regions of interest: square tiles over the moving part (from a mask), an explicit list
+//! (CSV or TOML), or a rectangle. A layout knows each ROI's centre, which the rotation fits
+//! use.
+
+use crate::image::Image;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Pixels kept clear of the frame border (derivative filter support and spline margin).
+pub const BORDER: usize = 3;
+
+/// A rectangle of pixels: columns `x..x+w`, rows `y..y+h`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub struct Roi {
+    pub x: usize,
+    pub y: usize,
+    pub w: usize,
+    pub h: usize,
+}
+
+impl Roi {
+    /// Centre in image coordinates (x = column, y = row).
+    pub fn centre(&self) -> [f64; 2] {
+        [
+            self.x as f64 + (self.w as f64 - 1.0) / 2.0,
+            self.y as f64 + (self.h as f64 - 1.0) / 2.0,
+        ]
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RoiError {
+    #[error("{path}: {reason}")]
+    File { path: PathBuf, reason: String },
+    #[error("ROI {index} ({x},{y},{w},{h}) is not inside the {width}x{height} frame with a {border}-pixel border")]
+    Outside {
+        index: usize,
+        x: usize,
+        y: usize,
+        w: usize,
+        h: usize,
+        width: usize,
+        height: usize,
+        border: usize,
+    },
+    #[error("no {size}x{size} ROI fits inside the mask{origin} (need at least 3 ROIs for a rotation)")]
+    NoRoom { size: usize, origin: String },
+    #[error("ROI size {0} is outside 16..=256")]
+    Size(usize),
+    #[error("mask {path} is {got_w}x{got_h}, frames are {want_w}x{want_h}")]
+    MaskSize {
+        path: PathBuf,
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
+}
+
+/// The ROIs of a run and the frame size they were laid out for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoiLayout {
+    pub width: usize,
+    pub height: usize,
+    pub rois: Vec<Roi>,
+}
+
+impl RoiLayout {
+    /// Validates explicit ROIs against the frame size.
+    pub fn new(width: usize, height: usize, rois: Vec<Roi>) -> Result<Self, RoiError> {
+        for (index, r) in rois.iter().enumerate() {
+            let ok = r.w >= 4
+                && r.h >= 4
+                && r.x >= BORDER
+                && r.y >= BORDER
+                && r.x + r.w + BORDER <= width
+                && r.y + r.h + BORDER <= height;
+            if !ok {
+                return Err(RoiError::Outside {
+                    index,
+                    x: r.x,
+                    y: r.y,
+                    w: r.w,
+                    h: r.h,
+                    width,
+                    height,
+                    border: BORDER,
+                });
+            }
+        }
+        Ok(Self {
+            width,
+            height,
+            rois,
+        })
+    }
+
+    /// Tiles squares of side `size` over the pixels where `inside(x, y)` holds, keeping only
+    /// tiles fully inside; the grid is centred on the region's bounding box.
+    pub fn tile(
+        width: usize,
+        height: usize,
+        size: usize,
+        inside: impl Fn(usize, usize) -> bool,
+    ) -> Result<Self, RoiError> {
+        if !(16..=256).contains(&size) {
+            return Err(RoiError::Size(size));
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for y in BORDER..height.saturating_sub(BORDER) {
+            for x in BORDER..width.saturating_sub(BORDER) {
+                if inside(x, y) {
+                    x0 = x0.min(x);
+                    y0 = y0.min(y);
+                    x1 = x1.max(x + 1);
+                    y1 = y1.max(y + 1);
+                }
+            }
+        }
+        let mut rois = Vec::new();
+        if x1 > x0 && y1 > y0 {
+            let (nx, ny) = ((x1 - x0) / size, (y1 - y0) / size);
+            let ox = x0 + ((x1 - x0) - nx * size) / 2;
+            let oy = y0 + ((y1 - y0) - ny * size) / 2;
+            for j in 0..ny {
+                for i in 0..nx {
+                    let r = Roi {
+                        x: ox + i * size,
+                        y: oy + j * size,
+                        w: size,
+                        h: size,
+                    };
+                    let full = (r.y..r.y + size).all(|y| (r.x..r.x + size).all(|x| inside(x, y)));
+                    if full {
+                        rois.push(r);
+                    }
+                }
+            }
+        }
+        Self::new(width, height, rois)
+    }
+
+    /// Tiles the nonzero pixels of a mask image (8- or 16-bit PNG).
+    pub fn from_mask(mask: &Image, size: usize, origin: &Path) -> Result<Self, RoiError> {
+        let layout = Self::tile(mask.width, mask.height, size, |x, y| mask.at(x, y) > 0.0)?;
+        if layout.rois.len() < 3 {
+            return Err(RoiError::NoRoom {
+                size,
+                origin: format!(" {}", origin.display()),
+            });
+        }
+        Ok(layout)
+    }
+
+    /// Tiles a rectangle (x, y, w, h).
+    pub fn rectangle(width: usize, height: usize, rect: Roi, size: usize) -> Result<Self, RoiError> {
+        let layout = Self::tile(width, height, size, |x, y| {
+            x >= rect.x && x < rect.x + rect.w && y >= rect.y && y < rect.y + rect.h
+        })?;
+        if layout.rois.len() < 3 {
+            return Err(RoiError::NoRoom {
+                size,
+                origin: format!(" rectangle {:?}", rect),
+            });
+        }
+        Ok(layout)
+    }
+
+    /// Reads an explicit ROI list: CSV with header `x,y,w,h`, or TOML with `[[roi]]` tables.
+    pub fn from_file(path: &Path, width: usize, height: usize) -> Result<Self, RoiError> {
+        let err = |reason: String| RoiError::File {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let rois: Vec<Roi> = if path.extension().is_some_and(|e| e == "toml") {
+            #[derive(Deserialize)]
+            #[serde(deny_unknown_fields)]
+            struct File {
+                roi: Vec<Roi>,
+            }
+            toml::from_str::<File>(&text)
+                .map_err(|e| err(e.message().to_string()))?
+                .roi
+        } else {
+            let mut rd = csv::ReaderBuilder::new()
+                .trim(csv::Trim::All)
+                .from_reader(text.as_bytes());
+            rd.deserialize()
+                .enumerate()
+                .map(|(i, r)| r.map_err(|e| err(format!("row {}: {e}", i + 1))))
+                .collect::<Result<_, _>>()?
+        };
+        if rois.len() < 3 {
+            return Err(err(format!("{} ROIs given, need at least 3", rois.len())));
+        }
+        Self::new(width, height, rois)
+    }
+
+    pub fn centres(&self) -> Vec<[f64; 2]> {
+        self.rois.iter().map(Roi::centre).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiles_only_fully_inside_squares() {
+        // a disc of radius 60 in a 200x160 frame
+        let (w, h) = (200, 160);
+        let inside = |x: usize, y: usize| {
+            let dx = x as f64 - 100.0;
+            let dy = y as f64 - 80.0;
+            dx * dx + dy * dy <= 60.0 * 60.0
+        };
+        let l = RoiLayout::tile(w, h, 32, inside).unwrap();
+        assert!(!l.rois.is_empty());
+        for r in &l.rois {
+            for (x, y) in [(r.x, r.y), (r.x + 31, r.y), (r.x, r.y + 31), (r.x + 31, r.y + 31)] {
+                assert!(inside(x, y));
+            }
+        }
+        // 2x2 squares of 32 fit around the centre at least
+        assert!(l.rois.len() >= 4, "{}", l.rois.len());
+    }
+
+    #[test]
+    fn centre_convention() {
+        let r = Roi {
+            x: 10,
+            y: 20,
+            w: 64,
+            h: 64,
+        };
+        assert_eq!(r.centre(), [41.5, 51.5]);
+    }
+
+    #[test]
+    fn outside_roi_is_rejected_with_its_index() {
+        let e = RoiLayout::new(
+            100,
+            100,
+            vec![Roi {
+                x: 90,
+                y: 10,
+                w: 20,
+                h: 20,
+            }],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("ROI 0"), "{e}");
+    }
+
+    #[test]
+    fn small_mask_has_no_room() {
+        let mut m = Image::zeros(100, 100);
+        for y in 10..30 {
+            for x in 10..30 {
+                m.data[y * 100 + x] = 1.0;
+            }
+        }
+        let e = RoiLayout::from_mask(&m, 64, Path::new("mask.png")).unwrap_err();
+        assert!(e.to_string().contains("mask.png"), "{e}");
+    }
+
+    #[test]
+    fn reads_csv_and_toml_lists() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("rois.csv");
+        std::fs::write(&csv, "x,y,w,h\n10,10,20,20\n40,10,20,20\n10,40,20,20\n").unwrap();
+        let l = RoiLayout::from_file(&csv, 100, 100).unwrap();
+        assert_eq!(l.rois.len(), 3);
+        let t = dir.path().join("rois.toml");
+        std::fs::write(
+            &t,
+            "[[roi]]\nx=10\ny=10\nw=20\nh=20\n[[roi]]\nx=40\ny=10\nw=20\nh=20\n[[roi]]\nx=10\ny=40\nw=20\nh=20\n",
+        )
+        .unwrap();
+        assert_eq!(RoiLayout::from_file(&t, 100, 100).unwrap(), l);
+        std::fs::write(&csv, "x,y,w,h\n10,ten,20,20\n").unwrap();
+        let e = RoiLayout::from_file(&csv, 100, 100).unwrap_err();
+        assert!(e.to_string().contains("rois.csv"), "{e}");
+    }
+}

@@ -22,6 +22,8 @@ pub mod image;
 pub mod interp;
 pub mod pairs;
 pub mod plan;
+pub mod process;
 pub mod rigid;
 pub mod roi;
 pub mod synth;
+pub mod window;

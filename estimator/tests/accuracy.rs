@@ -147,3 +147,140 @@ fn thesis_mode_is_measured_too() {
     // one linear step is the thesis's method: it must at least reach the thesis's 10 mdeg
     assert!(m <= 10.0, "thesis mode max error {m} mdeg");
 }
+
+#[test]
+fn sinusoid_pp_and_phase_match_the_truth() {
+    use estimator::harmonics::{Harmonic, HarmonicsPlan};
+    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    let n = rec.truth(0).phase as usize; // 0
+    let _ = n;
+    let phases = rec.config().scenario.phases() as usize;
+    let res = run(&rec, Settings::default(), 64);
+    let truth = rec.truth_harmonics();
+    let mut plan = HarmonicsPlan::new(phases);
+    let mut out = vec![Harmonic::default(); 3];
+    let (mut worst_pp, mut worst_ph) = (0.0f64, 0.0f64);
+    for (cycle, chunk) in res.chunks(phases).enumerate() {
+        let x: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_deg).collect();
+        let se: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_se_deg).collect();
+        plan.analyze(&x, &se, &mut out);
+        for h in &out[..2] {
+            let t = truth
+                .iter()
+                .find(|t| t.cycle as usize == cycle && t.harmonic as usize == h.k)
+                .unwrap();
+            let pp_err = (h.pp - t.pp_deg).abs() * 1000.0;
+            let mut ph_err = (h.phase.to_degrees() - t.phase_deg).abs();
+            if ph_err > 180.0 {
+                ph_err = 360.0 - ph_err;
+            }
+            println!(
+                "cycle {cycle} k={}: pp {:.6} (truth {:.6}, se {:.4} mdeg) err {pp_err:.4} mdeg, phase err {ph_err:.4} deg",
+                h.k,
+                h.pp,
+                t.pp_deg,
+                h.pp_se * 1000.0
+            );
+            if h.k == 1 {
+                worst_pp = worst_pp.max(pp_err);
+                worst_ph = worst_ph.max(ph_err);
+            }
+        }
+    }
+    println!("sinusoid: worst p-p error {worst_pp:.4} mdeg, worst phase error {worst_ph:.4} deg");
+    assert!(worst_pp <= 0.5, "p-p error {worst_pp} mdeg");
+    assert!(worst_ph <= 0.05, "phase error {worst_ph} deg");
+}
+
+#[test]
+fn standard_errors_are_honest_over_twenty_seeds() {
+    let (mut inside, mut total) = (0usize, 0usize);
+    let mut ratio_sum = 0.0;
+    for seed in 100..120u64 {
+        let mut c = cfg(Scenario::calibration(), seed, true);
+        c.width = 480;
+        c.height = 360;
+        let rec = Recording::new(c).unwrap();
+        let res = run(&rec, Settings::default(), 48);
+        for (t, e) in res.iter().skip(1) {
+            assert_eq!(e.status, Status::Ok);
+            let err = (e.angle_deg - t).abs();
+            total += 1;
+            inside += (err <= 2.0 * e.angle_se_deg) as usize;
+            ratio_sum += err / e.angle_se_deg;
+        }
+    }
+    let frac = inside as f64 / total as f64;
+    println!(
+        "honesty: {inside}/{total} = {:.1}% within 2 SE; mean |err|/SE = {:.3}",
+        100.0 * frac,
+        ratio_sum / total as f64
+    );
+    assert!(frac >= 0.90, "only {:.1}% within 2 SE", 100.0 * frac);
+}
+
+#[test]
+fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
+    // Gaussian white noise of sigma in both images; CRB = 2 sigma^2 A^-1 with A from the
+    // noise-free reference's gradients (the derivative filter's A).
+    use estimator::gradient::{DERIVATIVE, PREFILTER, filter_separable};
+    let c = SynthConfig {
+        noise: false,
+        fpn: false,
+        ..SynthConfig::default()
+    };
+    let rec = Recording::new(c).unwrap();
+    let (w, h) = (rec.width(), rec.height());
+    let clean0: Vec<f32> = rec.render_scene_at(&Pose::translation(0.0, 0.0)).iter().map(|&v| v as f32).collect();
+    let clean1: Vec<f32> = rec.render_scene_at(&Pose::translation(0.6, -0.4)).iter().map(|&v| v as f32).collect();
+    let mask = mask_image(&rec);
+    let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).unwrap();
+    let roi = layout.rois[layout.rois.len() / 2];
+    let gx = filter_separable(&clean0, w, h, &DERIVATIVE, &PREFILTER);
+    let gy = filter_separable(&clean0, w, h, &PREFILTER, &DERIVATIVE);
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for y in roi.y..roi.y + roi.h {
+        for x in roi.x..roi.x + roi.w {
+            let (a, b) = (gx[y * w + x] as f64, gy[y * w + x] as f64);
+            sxx += a * a;
+            sxy += a * b;
+            syy += b * b;
+        }
+    }
+    let sigma = 4.0f64; // DN
+    let det = sxx * syy - sxy * sxy;
+    let crb_x = (2.0 * sigma * sigma * syy / det).sqrt();
+    let crb_y = (2.0 * sigma * sigma * sxx / det).sqrt();
+    let mut state = 42u64;
+    let mut gauss = move || {
+        let mut u = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos()
+    };
+    let (mut ex, mut ey) = (Vec::new(), Vec::new());
+    for _ in 0..60 {
+        let r = Image { width: w, height: h, data: clean0.iter().map(|&v| v + (sigma * gauss()) as f32).collect() };
+        let f = Image { width: w, height: h, data: clean1.iter().map(|&v| v + (sigma * gauss()) as f32).collect() };
+        let (t, _) = track_translation(&r, &f, roi, [0.0, 0.0], Mode::Iterative, 1e-5, 100).unwrap();
+        ex.push(t[0] - 0.6);
+        ey.push(t[1] + 0.4);
+    }
+    let sd = |v: &[f64]| (v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64).sqrt();
+    let (sx, sy) = (sd(&ex), sd(&ey));
+    println!("noisy translation: spread x {sx:.5} px (CRB {crb_x:.5}), y {sy:.5} px (CRB {crb_y:.5}), ratios {:.2} {:.2}", sx / crb_x, sy / crb_y);
+    assert!(sx <= 1.5 * crb_x && sy <= 1.5 * crb_y);
+    // and it is not implausibly below the bound (a check that could fail)
+    assert!(sx >= 0.6 * crb_x && sy >= 0.6 * crb_y);
+}
+
+#[test]
+fn flat_field_and_weights_measured() {
+    // Measurement behind the defaults: flat-field on vs off on the same noisy recording.
+    let rec = Recording::new(cfg(Scenario::calibration(), 3, true)).unwrap();
+    let on = max_err_mdeg(&run(&rec, Settings::default(), 64));
+    let off = max_err_mdeg(&run(&rec, Settings { flat_field: false, ..Settings::default() }, 64));
+    println!("flat field on: max |error| {on:.4} mdeg; off: {off:.4} mdeg");
+    assert!(on <= 1.0 && off.is_finite());
+}

@@ -140,7 +140,10 @@ impl Config {
             )));
         }
         if !(self.fps >= 0.0 && self.fps.is_finite()) {
-            return Err(ConfigError::Invalid(format!("fps = {} (must be >= 0)", self.fps)));
+            return Err(ConfigError::Invalid(format!(
+                "fps = {} (must be >= 0)",
+                self.fps
+            )));
         }
         if self.window_cycles == 0 {
             return Err(ConfigError::Invalid("window-cycles must be >= 1".into()));

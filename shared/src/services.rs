@@ -400,7 +400,10 @@ mod tests {
         let mut bad = publisher.loan_slice_uninit(0).unwrap();
         bad.user_header_mut().flags = flags::BAD_FRAME;
         bad.user_header_mut().sequence = 1;
-        wire::set_text(&mut bad.user_header_mut().text, "frame 1 (x.png): truncated");
+        wire::set_text(
+            &mut bad.user_header_mut().text,
+            "frame 1 (x.png): truncated",
+        );
         bad.write_from_slice(&[]).send().unwrap();
 
         let got = subscriber.receive().unwrap().expect("a frame");

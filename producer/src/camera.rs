@@ -1,0 +1,352 @@
+//! Live frames from a V4L2 camera (`v4l` crate, mmap streaming).
+//!
+//! Opening always queries the capabilities: `Device::with_path("/dev/null")` succeeds and
+//! only `VIDIOC_QUERYCAP` tells that it is no camera. The device must offer video capture
+//! and streaming; the current pixel format is kept if it is GREY, Y10, Y12 or Y16, otherwise
+//! those are requested in that order (same size). Buffers are converted by
+//! [`convert_buffer`], a pure function that honours `bytesused` and the line stride.
+//!
+//! Phase tagging of camera frames happens in the publisher:
+//! `phase = (index + phase_offset) mod phases`, `cycle = (index + phase_offset) / phases`,
+//! where `index` counts exposures from the first frame, including frames the driver lost
+//! (its buffer sequence numbers have gaps; see [`crate::source::Frame::skipped`]).
+
+use crate::source::{Frame, FrameError, FrameSource, MAX_PIXELS, Read, now_ns};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use v4l::buffer::Type;
+use v4l::capability::Flags as CapFlags;
+use v4l::io::mmap::Stream;
+use v4l::io::traits::CaptureStream;
+use v4l::video::Capture;
+use v4l::{Device, FourCC};
+
+/// Accepted pixel formats, in order of preference when the current one is not accepted.
+pub const FORMATS: [[u8; 4]; 4] = [*b"GREY", *b"Y16 ", *b"Y12 ", *b"Y10 "];
+
+/// mmap buffers queued in the driver.
+const BUFFERS: u32 = 4;
+/// Poll timeout of one dequeue; the caller gets [`Read::Pending`] and can check for shutdown.
+const POLL_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Why a camera buffer cannot be turned into a frame.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConvertError {
+    #[error("unsupported pixel format {0:?} (need GREY, Y10, Y12 or Y16)")]
+    Format(String),
+    #[error("empty or too large frame size {width}x{height}")]
+    Size { width: u32, height: u32 },
+    #[error("bytesperline {bytesperline} is below the {min} bytes of a {width}-pixel row")]
+    Stride {
+        bytesperline: u32,
+        min: u64,
+        width: u32,
+    },
+    #[error("buffer holds {len} bytes, a {width}x{height} frame needs {need}")]
+    Short {
+        len: usize,
+        need: u64,
+        width: u32,
+        height: u32,
+    },
+}
+
+/// Camera failures; each names the device.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraError {
+    #[error("cannot open camera {device}: {source}")]
+    Open {
+        device: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{device} is not a V4L2 video device (VIDIOC_QUERYCAP failed: {source})")]
+    NotV4l2 {
+        device: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("camera {device} ({card}) lacks {missing} (has {caps})")]
+    MissingCapability {
+        device: PathBuf,
+        card: String,
+        missing: String,
+        caps: String,
+    },
+    #[error("camera {device}: no accepted pixel format (GREY, Y10, Y12, Y16); {detail}")]
+    Format { device: PathBuf, detail: String },
+    #[error("camera {device}: streaming failed: {source}")]
+    Stream {
+        device: PathBuf,
+        source: std::io::Error,
+    },
+    /// One buffer could not be converted (a bad frame, not fatal).
+    #[error("camera {device}, buffer #{sequence}: {source}")]
+    Convert {
+        device: PathBuf,
+        sequence: u32,
+        source: ConvertError,
+    },
+}
+
+impl CameraError {
+    /// Only a bad buffer lets the stream go on.
+    pub fn is_fatal(&self) -> bool {
+        !matches!(self, CameraError::Convert { .. })
+    }
+}
+
+fn fourcc_name(f: &[u8; 4]) -> String {
+    String::from_utf8_lossy(f).trim_end().to_string()
+}
+
+/// Converts one V4L2 buffer to `width * height` pixels in `out` (row padding removed) and
+/// returns the bit depth.
+///
+/// - `GREY`: 8-bit, one byte per pixel -> depth 8;
+/// - `Y10 `, `Y12 `, `Y16 `: little-endian 16-bit containers -> depth 10, 12, 16; values
+///   are masked to the depth (the padding bits are zero by the V4L2 spec).
+///
+/// `bytesperline` 0 means tightly packed. `data` is the used part of the buffer
+/// (`bytesused`); it must hold `bytesperline * (height - 1)` plus one unpadded row.
+pub fn convert_buffer(
+    fourcc: [u8; 4],
+    width: u32,
+    height: u32,
+    bytesperline: u32,
+    data: &[u8],
+    out: &mut Vec<u16>,
+) -> Result<u32, ConvertError> {
+    let (bpp, depth): (u64, u32) = match &fourcc {
+        b"GREY" => (1, 8),
+        b"Y10 " => (2, 10),
+        b"Y12 " => (2, 12),
+        b"Y16 " => (2, 16),
+        other => return Err(ConvertError::Format(fourcc_name(other))),
+    };
+    let n = u64::from(width) * u64::from(height);
+    if n == 0 || n > MAX_PIXELS {
+        return Err(ConvertError::Size { width, height });
+    }
+    let row = u64::from(width) * bpp;
+    let stride = if bytesperline == 0 {
+        row
+    } else {
+        u64::from(bytesperline)
+    };
+    if stride < row {
+        return Err(ConvertError::Stride {
+            bytesperline,
+            min: row,
+            width,
+        });
+    }
+    let need = stride * u64::from(height - 1) + row;
+    if (data.len() as u64) < need {
+        return Err(ConvertError::Short {
+            len: data.len(),
+            need,
+            width,
+            height,
+        });
+    }
+    let (row, stride) = (row as usize, stride as usize);
+    out.clear();
+    out.reserve(n as usize);
+    let mask: u16 = if depth == 16 {
+        u16::MAX
+    } else {
+        (1u16 << depth) - 1
+    };
+    for y in 0..height as usize {
+        let line = &data[y * stride..y * stride + row];
+        if bpp == 1 {
+            out.extend(line.iter().map(|&b| u16::from(b)));
+        } else {
+            out.extend(
+                line.chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]) & mask),
+            );
+        }
+    }
+    Ok(depth)
+}
+
+/// A streaming V4L2 capture device.
+pub struct CameraSource {
+    device: PathBuf,
+    // `stream` borrows nothing from `dev` (it holds the device handle), but is declared
+    // first so it is dropped (STREAMOFF, unmap) before the device is closed.
+    stream: Stream<'static>,
+    _dev: Device,
+    fourcc: [u8; 4],
+    width: u32,
+    height: u32,
+    bytesperline: u32,
+    last_sequence: Option<u32>,
+    card: String,
+}
+
+impl std::fmt::Debug for CameraSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CameraSource")
+            .field("device", &self.device)
+            .field("card", &self.card)
+            .field("format", &fourcc_name(&self.fourcc))
+            .field("size", &(self.width, self.height))
+            .finish()
+    }
+}
+
+impl CameraSource {
+    /// Opens `device`, checks it is a streaming capture device, negotiates a grey format and
+    /// maps the buffers. Never panics on non-camera paths.
+    pub fn open(device: &Path) -> Result<Self, CameraError> {
+        let path = device.to_path_buf();
+        let dev = Device::with_path(device).map_err(|source| CameraError::Open {
+            device: path.clone(),
+            source,
+        })?;
+        let caps = dev.query_caps().map_err(|source| CameraError::NotV4l2 {
+            device: path.clone(),
+            source,
+        })?;
+        let mut missing = Vec::new();
+        if !caps.capabilities.contains(CapFlags::VIDEO_CAPTURE) {
+            missing.push("VIDEO_CAPTURE");
+        }
+        if !caps.capabilities.contains(CapFlags::STREAMING) {
+            missing.push("STREAMING");
+        }
+        if !missing.is_empty() {
+            return Err(CameraError::MissingCapability {
+                device: path,
+                card: caps.card,
+                missing: missing.join(" + "),
+                caps: caps.capabilities.to_string(),
+            });
+        }
+        let fmt_err = |detail: String| CameraError::Format {
+            device: path.clone(),
+            detail,
+        };
+        let mut fmt = dev
+            .format()
+            .map_err(|e| fmt_err(format!("VIDIOC_G_FMT failed: {e}")))?;
+        if !FORMATS.contains(&fmt.fourcc.repr) {
+            let mut tried = Vec::new();
+            let mut chosen = None;
+            for f in FORMATS {
+                let want = v4l::Format::new(fmt.width, fmt.height, FourCC::new(&f));
+                match dev.set_format(&want) {
+                    Ok(got) if FORMATS.contains(&got.fourcc.repr) => {
+                        chosen = Some(got);
+                        break;
+                    }
+                    Ok(got) => tried.push(format!(
+                        "{} -> {}",
+                        fourcc_name(&f),
+                        fourcc_name(&got.fourcc.repr)
+                    )),
+                    Err(e) => tried.push(format!("{}: {e}", fourcc_name(&f))),
+                }
+            }
+            fmt = chosen.ok_or_else(|| {
+                fmt_err(format!(
+                    "current {}, tried {}",
+                    fourcc_name(&fmt.fourcc.repr),
+                    tried.join(", ")
+                ))
+            })?;
+        }
+        if u64::from(fmt.width) * u64::from(fmt.height) == 0
+            || u64::from(fmt.width) * u64::from(fmt.height) > MAX_PIXELS
+        {
+            return Err(fmt_err(format!("frame size {}x{}", fmt.width, fmt.height)));
+        }
+        let mut stream =
+            Stream::with_buffers(&dev, Type::VideoCapture, BUFFERS).map_err(|source| {
+                CameraError::Stream {
+                    device: path.clone(),
+                    source,
+                }
+            })?;
+        stream.set_timeout(POLL_TIMEOUT);
+        Ok(Self {
+            device: path,
+            stream,
+            _dev: dev,
+            fourcc: fmt.fourcc.repr,
+            width: fmt.width,
+            height: fmt.height,
+            bytesperline: fmt.stride,
+            last_sequence: None,
+            card: caps.card,
+        })
+    }
+}
+
+impl FrameSource for CameraSource {
+    fn read_into(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
+        let (data, meta) = match CaptureStream::next(&mut self.stream) {
+            Ok(v) => v,
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return Ok(Read::Pending),
+            Err(source) => {
+                return Err(CameraError::Stream {
+                    device: self.device.clone(),
+                    source,
+                }
+                .into());
+            }
+        };
+        let used = (meta.bytesused as usize).min(data.len());
+        let sequence = meta.sequence;
+        frame.timestamp_ns = now_ns();
+        frame.skipped = match self.last_sequence {
+            Some(last) => u64::from(sequence.wrapping_sub(last).saturating_sub(1)),
+            None => 0,
+        };
+        self.last_sequence = Some(sequence);
+        frame.name = format!("{} #{sequence}", self.device.display());
+        let depth = convert_buffer(
+            self.fourcc,
+            self.width,
+            self.height,
+            self.bytesperline,
+            &data[..used],
+            &mut frame.pixels,
+        )
+        .map_err(|source| CameraError::Convert {
+            device: self.device.clone(),
+            sequence,
+            source,
+        })?;
+        frame.width = self.width;
+        frame.height = self.height;
+        frame.bit_depth = depth;
+        Ok(Read::Frame)
+    }
+
+    fn rewind(&mut self) -> Result<(), FrameError> {
+        Err(FrameError::NotRewindable {
+            what: format!("camera {}", self.device.display()),
+        })
+    }
+
+    fn is_live(&self) -> bool {
+        true
+    }
+
+    fn size_hint(&self) -> Option<(u32, u32)> {
+        Some((self.width, self.height))
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "camera {} ({}, {} {}x{})",
+            self.device.display(),
+            self.card,
+            fourcc_name(&self.fourcc),
+            self.width,
+            self.height
+        )
+    }
+}

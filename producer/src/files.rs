@@ -1,0 +1,486 @@
+//! Replay of recordings from files:
+//!
+//! - a directory of PNG or TIFF frames, one frame per file, in natural file-name order
+//!   (`f2.png` before `f10.png`; zero-padded names sort the same either way). Files with
+//!   other extensions (`.csv`, `.json`, `.txt`, ...) and subdirectories are ignored; a file
+//!   with an image extension that does not decode is a bad frame. A TIFF file in a directory
+//!   contributes its first page.
+//! - a multi-page TIFF stack (ImageJ/Fiji style): every page is a frame, read with the
+//!   `tiff` crate (the `image` crate only reads the first page). ImageJ's ">4 GiB" stacks
+//!   that hold one IFD followed by raw data are not supported.
+//! - a single PNG file (one frame) or a single TIFF file (a stack of its pages).
+//!
+//! Pixels: 8- or 16-bit grayscale only. `bit_depth` is what the file says: 8 for 8-bit
+//! files, 16 for 16-bit files. 10/12-bit camera data stored in 16-bit containers are
+//! reported as 16 (as ImageJ does); the estimator only needs an upper bound.
+//!
+//! Before decoding, the claimed size is checked against [`MAX_PIXELS`] and against what the
+//! file could possibly hold (no codec used here expands more than [`MAX_EXPANSION`]:1), so a
+//! corrupt header never makes us allocate unboundedly. 16-bit pixels are decoded straight
+//! into the frame's `u16` buffer (viewed as bytes with `bytemuck`); 8-bit pixels go through
+//! a reused byte buffer and are widened.
+
+use crate::source::{Frame, FrameError, FrameSource, Location, MAX_PIXELS, Read, now_ns};
+use image::ImageDecoder;
+use image::codecs::png::PngDecoder;
+use std::cmp::Ordering;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Cursor, Seek};
+use std::path::{Path, PathBuf};
+use tiff::decoder::{Decoder as TiffDecoder, Limits as TiffLimits};
+
+/// Upper bound of the decompression ratio of the codecs we read (deflate: 1032:1; TIFF LZW
+/// with 12-bit codes about 2600:1; PackBits 64:1). A header claiming more pixel bytes than
+/// `file length x MAX_EXPANSION` is corrupt.
+pub const MAX_EXPANSION: u64 = 4096;
+
+/// Why one image failed, before it is tied to a frame index and location.
+#[derive(Debug)]
+enum Fault {
+    Io(std::io::Error),
+    Decode(String),
+    Unsupported(String),
+    TooLarge { w: u32, h: u32, reason: String },
+}
+
+impl Fault {
+    fn at(self, index: u64, at: Location) -> FrameError {
+        match self {
+            Fault::Io(source) => FrameError::Read { index, at, source },
+            Fault::Decode(reason) => FrameError::Decode { index, at, reason },
+            Fault::Unsupported(reason) => FrameError::Unsupported { index, at, reason },
+            Fault::TooLarge { w, h, reason } => FrameError::TooLarge {
+                index,
+                at,
+                width: w,
+                height: h,
+                reason,
+            },
+        }
+    }
+}
+
+fn io_fault(e: std::io::Error) -> Fault {
+    if e.kind() == std::io::ErrorKind::UnexpectedEof {
+        Fault::Decode("file is truncated (unexpected end of file)".into())
+    } else {
+        Fault::Io(e)
+    }
+}
+
+fn image_fault(e: image::ImageError) -> Fault {
+    match e {
+        image::ImageError::IoError(e) => io_fault(e),
+        image::ImageError::Unsupported(u) => Fault::Unsupported(u.to_string()),
+        other => Fault::Decode(other.to_string()),
+    }
+}
+
+fn tiff_fault(e: tiff::TiffError) -> Fault {
+    match e {
+        tiff::TiffError::IoError(e) => io_fault(e),
+        tiff::TiffError::UnsupportedError(u) => Fault::Unsupported(u.to_string()),
+        other => Fault::Decode(other.to_string()),
+    }
+}
+
+/// Rejects sizes that are empty, above [`MAX_PIXELS`], or more than the file can hold.
+fn check_size(w: u32, h: u32, bytes_per_pixel: u64, file_len: u64) -> Result<usize, Fault> {
+    let n = u64::from(w) * u64::from(h);
+    if n == 0 {
+        return Err(Fault::Decode(format!("empty image ({w}x{h})")));
+    }
+    if n > MAX_PIXELS {
+        return Err(Fault::TooLarge {
+            w,
+            h,
+            reason: format!("more than {MAX_PIXELS} pixels"),
+        });
+    }
+    if n * bytes_per_pixel > file_len.saturating_mul(MAX_EXPANSION) {
+        return Err(Fault::TooLarge {
+            w,
+            h,
+            reason: format!("a {file_len}-byte file cannot hold that many pixels (corrupt header)"),
+        });
+    }
+    Ok(n as usize)
+}
+
+fn set_size(frame: &mut Frame, w: u32, h: u32, depth: u32) {
+    frame.width = w;
+    frame.height = h;
+    frame.bit_depth = depth;
+    frame.skipped = 0;
+}
+
+fn widen(bytes: &[u8], out: &mut Vec<u16>) {
+    out.clear();
+    out.extend(bytes.iter().map(|&b| u16::from(b)));
+}
+
+/// Decodes a PNG into `frame`.
+fn decode_png<R: BufRead + Seek>(
+    r: R,
+    file_len: u64,
+    frame: &mut Frame,
+    scratch: &mut Vec<u8>,
+) -> Result<(), Fault> {
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(MAX_PIXELS * 2 + (1 << 20));
+    let dec = PngDecoder::with_limits(r, limits).map_err(image_fault)?;
+    let (w, h) = dec.dimensions();
+    let (bpp, depth) = match dec.color_type() {
+        image::ColorType::L8 => (1, 8),
+        image::ColorType::L16 => (2, 16),
+        other => {
+            return Err(Fault::Unsupported(format!(
+                "PNG color type {other:?}, need 8- or 16-bit grayscale"
+            )));
+        }
+    };
+    let n = check_size(w, h, bpp, file_len)?;
+    if depth == 16 {
+        frame.pixels.resize(n, 0);
+        dec.read_image(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
+            .map_err(image_fault)?;
+    } else {
+        scratch.resize(n, 0);
+        dec.read_image(&mut scratch[..]).map_err(image_fault)?;
+        widen(scratch, &mut frame.pixels);
+    }
+    set_size(frame, w, h, depth);
+    Ok(())
+}
+
+fn tiff_limits() -> TiffLimits {
+    let mut l = TiffLimits::default();
+    l.decoding_buffer_size = (MAX_PIXELS * 2) as usize;
+    l
+}
+
+/// Decodes the current page of a TIFF decoder into `frame`.
+fn decode_tiff_page<R: std::io::Read + Seek>(
+    dec: &mut TiffDecoder<R>,
+    file_len: u64,
+    frame: &mut Frame,
+    scratch: &mut Vec<u8>,
+) -> Result<(), Fault> {
+    let (w, h) = dec.dimensions().map_err(tiff_fault)?;
+    let (bpp, depth) = match dec.colortype().map_err(tiff_fault)? {
+        tiff::ColorType::Gray(8) => (1, 8),
+        tiff::ColorType::Gray(16) => (2, 16),
+        other => {
+            return Err(Fault::Unsupported(format!(
+                "TIFF color type {other:?}, need 8- or 16-bit grayscale"
+            )));
+        }
+    };
+    if let Ok(Some(format)) = dec.find_tag_unsigned::<u16>(tiff::tags::Tag::SampleFormat)
+        && format != 1
+    {
+        return Err(Fault::Unsupported(format!(
+            "TIFF sample format {format} (need unsigned integers)"
+        )));
+    }
+    let n = check_size(w, h, bpp, file_len)?;
+    if depth == 16 {
+        frame.pixels.resize(n, 0);
+        dec.read_image_bytes(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
+            .map_err(tiff_fault)?;
+    } else {
+        scratch.resize(n, 0);
+        dec.read_image_bytes(&mut scratch[..]).map_err(tiff_fault)?;
+        widen(scratch, &mut frame.pixels);
+    }
+    set_size(frame, w, h, depth);
+    Ok(())
+}
+
+/// Kind of image file, by extension (case-insensitive).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Png,
+    Tiff,
+}
+
+fn kind_of(path: &Path) -> Option<Kind> {
+    let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+    match ext.as_str() {
+        "png" => Some(Kind::Png),
+        "tif" | "tiff" => Some(Kind::Tiff),
+        _ => None,
+    }
+}
+
+/// Decodes the first image of an in-memory PNG or TIFF (by magic bytes). Used by tests and
+/// tools; the replay sources read files the same way.
+pub fn decode_bytes(bytes: &[u8], frame: &mut Frame) -> Result<(), FrameError> {
+    let at = Location {
+        file: PathBuf::from("<memory>"),
+        page: None,
+    };
+    let len = bytes.len() as u64;
+    let mut scratch = Vec::new();
+    let r = if bytes.starts_with(b"\x89PNG") {
+        decode_png(Cursor::new(bytes), len, frame, &mut scratch)
+    } else {
+        TiffDecoder::new(Cursor::new(bytes))
+            .map_err(tiff_fault)
+            .and_then(|d| {
+                let mut d = d.with_limits(tiff_limits());
+                decode_tiff_page(&mut d, len, frame, &mut scratch)
+            })
+    };
+    r.map_err(|f| f.at(0, at))
+}
+
+/// Compares file names in natural order: runs of digits compare by value, everything else
+/// byte-wise; ties (`f01` vs `f1`) fall back to plain byte order so the order is total.
+pub fn natural_cmp(a: &str, b: &str) -> Ordering {
+    let (ab, bb) = (a.as_bytes(), b.as_bytes());
+    let (mut i, mut j) = (0, 0);
+    while i < ab.len() && j < bb.len() {
+        if ab[i].is_ascii_digit() && bb[j].is_ascii_digit() {
+            let si = i;
+            while i < ab.len() && ab[i].is_ascii_digit() {
+                i += 1;
+            }
+            let sj = j;
+            while j < bb.len() && bb[j].is_ascii_digit() {
+                j += 1;
+            }
+            let da = trim_zeros(&ab[si..i]);
+            let db = trim_zeros(&bb[sj..j]);
+            let ord = da.len().cmp(&db.len()).then_with(|| da.cmp(db));
+            if ord != Ordering::Equal {
+                return ord;
+            }
+        } else {
+            if ab[i] != bb[j] {
+                return ab[i].cmp(&bb[j]);
+            }
+            i += 1;
+            j += 1;
+        }
+    }
+    (ab.len() - i).cmp(&(bb.len() - j)).then_with(|| ab.cmp(bb))
+}
+
+fn trim_zeros(d: &[u8]) -> &[u8] {
+    let k = d.iter().position(|&c| c != b'0').unwrap_or(d.len());
+    &d[k..]
+}
+
+/// Frame files of a directory in replay order (see the module docs).
+pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
+    let open_err = |source| FrameError::OpenRecording {
+        path: dir.to_path_buf(),
+        source,
+    };
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(open_err)? {
+        let path = entry.map_err(open_err)?.path();
+        if kind_of(&path).is_some() && path.is_file() {
+            files.push(path);
+        }
+    }
+    files.sort_by(|a, b| {
+        let na = a.file_name().unwrap_or_default().to_string_lossy();
+        let nb = b.file_name().unwrap_or_default().to_string_lossy();
+        natural_cmp(&na, &nb)
+    });
+    Ok(files)
+}
+
+/// Opens `path` as a recording: a directory of frames, a TIFF stack, or a single PNG.
+pub fn open_replay(path: &Path) -> Result<Box<dyn FrameSource + Send>, FrameError> {
+    let meta = std::fs::metadata(path).map_err(|source| FrameError::OpenRecording {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if meta.is_dir() {
+        return Ok(Box::new(DirSource::open(path)?));
+    }
+    match kind_of(path) {
+        Some(Kind::Tiff) => Ok(Box::new(TiffStack::open(path)?)),
+        Some(Kind::Png) => Ok(Box::new(DirSource::from_files(
+            path.to_path_buf(),
+            vec![path.to_path_buf()],
+        ))),
+        None => Err(FrameError::OpenRecording {
+            path: path.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "not a directory, .png, .tif or .tiff file",
+            ),
+        }),
+    }
+}
+
+/// One frame per file (a directory, or a single PNG).
+#[derive(Debug)]
+pub struct DirSource {
+    root: PathBuf,
+    files: Vec<PathBuf>,
+    next: usize,
+    scratch: Vec<u8>,
+}
+
+impl DirSource {
+    /// Lists the frame files of `dir`; errors if there are none.
+    pub fn open(dir: &Path) -> Result<Self, FrameError> {
+        let files = list_frame_files(dir)?;
+        if files.is_empty() {
+            return Err(FrameError::NoFrames {
+                path: dir.to_path_buf(),
+            });
+        }
+        Ok(Self::from_files(dir.to_path_buf(), files))
+    }
+
+    /// Replays exactly `files`, in this order.
+    pub fn from_files(root: PathBuf, files: Vec<PathBuf>) -> Self {
+        Self {
+            root,
+            files,
+            next: 0,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// The files replayed, in order.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+}
+
+fn decode_file(path: &Path, frame: &mut Frame, scratch: &mut Vec<u8>) -> Result<(), Fault> {
+    let file = File::open(path).map_err(Fault::Io)?;
+    let len = file.metadata().map_err(Fault::Io)?.len();
+    let r = BufReader::new(file);
+    match kind_of(path) {
+        Some(Kind::Png) => decode_png(r, len, frame, scratch),
+        _ => {
+            let mut dec = TiffDecoder::new(r)
+                .map_err(tiff_fault)?
+                .with_limits(tiff_limits());
+            decode_tiff_page(&mut dec, len, frame, scratch)
+        }
+    }
+}
+
+impl FrameSource for DirSource {
+    fn read_into(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
+        let Some(path) = self.files.get(self.next) else {
+            return Ok(Read::End);
+        };
+        let index = self.next as u64;
+        self.next += 1;
+        frame.timestamp_ns = now_ns();
+        frame.name = path.display().to_string();
+        decode_file(path, frame, &mut self.scratch).map_err(|f| {
+            f.at(
+                index,
+                Location {
+                    file: path.clone(),
+                    page: None,
+                },
+            )
+        })?;
+        Ok(Read::Frame)
+    }
+
+    fn rewind(&mut self) -> Result<(), FrameError> {
+        self.next = 0;
+        Ok(())
+    }
+
+    fn describe(&self) -> String {
+        format!("{} ({} frame files)", self.root.display(), self.files.len())
+    }
+}
+
+/// Every page of a multi-page TIFF, in page order.
+#[derive(Debug)]
+pub struct TiffStack {
+    path: PathBuf,
+    file_len: u64,
+    decoder: Option<TiffDecoder<BufReader<File>>>,
+    /// 0-based index of the page the next call reads.
+    page: u32,
+    done: bool,
+    scratch: Vec<u8>,
+}
+
+impl TiffStack {
+    /// Checks that the file can be opened; pages are read lazily.
+    pub fn open(path: &Path) -> Result<Self, FrameError> {
+        let meta = std::fs::metadata(path).map_err(|source| FrameError::OpenRecording {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            file_len: meta.len(),
+            decoder: None,
+            page: 0,
+            done: false,
+            scratch: Vec::new(),
+        })
+    }
+
+    fn at(&self, page: u32) -> Location {
+        Location {
+            file: self.path.clone(),
+            page: Some(page),
+        }
+    }
+}
+
+impl FrameSource for TiffStack {
+    fn read_into(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
+        if self.done {
+            return Ok(Read::End);
+        }
+        let page = self.page;
+        frame.timestamp_ns = now_ns();
+        frame.name = format!("{}, page {page}", self.path.display());
+        // Move to this page. A page whose directory cannot be read ends the stack: the chain
+        // of pages is broken there (typically a file cut in its last page).
+        let positioned: Result<(), Fault> = match self.decoder.as_mut() {
+            None => File::open(&self.path)
+                .map_err(Fault::Io)
+                .and_then(|f| {
+                    self.file_len = f.metadata().map_err(Fault::Io)?.len();
+                    TiffDecoder::new(BufReader::new(f)).map_err(tiff_fault)
+                })
+                .map(|d| self.decoder = Some(d.with_limits(tiff_limits()))),
+            Some(dec) if !dec.more_images() => {
+                self.done = true;
+                return Ok(Read::End);
+            }
+            Some(dec) => dec.next_image().map_err(tiff_fault),
+        };
+        if let Err(f) = positioned {
+            self.done = true;
+            return Err(f.at(u64::from(page), self.at(page)));
+        }
+        self.page += 1;
+        let dec = self.decoder.as_mut().expect("positioned above");
+        decode_tiff_page(dec, self.file_len, frame, &mut self.scratch)
+            .map_err(|f| f.at(u64::from(page), self.at(page)))?;
+        Ok(Read::Frame)
+    }
+
+    fn rewind(&mut self) -> Result<(), FrameError> {
+        self.decoder = None;
+        self.page = 0;
+        self.done = false;
+        Ok(())
+    }
+
+    fn describe(&self) -> String {
+        format!("TIFF stack {}", self.path.display())
+    }
+}

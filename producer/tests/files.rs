@@ -1,0 +1,342 @@
+//! File replay: PNG and TIFF decoding, ordering, bad frames, truncated stacks, size limits.
+
+use image::{ImageBuffer, Luma};
+use producer::files::{self, natural_cmp};
+use producer::{Frame, FrameError, FrameSource};
+use proptest::prelude::*;
+use std::path::{Path, PathBuf};
+
+fn ramp16(w: u32, h: u32, seed: u16) -> Vec<u16> {
+    (0..w * h)
+        .map(|i| (i as u16).wrapping_mul(257).wrapping_add(seed))
+        .collect()
+}
+
+fn write_png16(path: &Path, w: u32, h: u32, px: &[u16]) {
+    ImageBuffer::<Luma<u16>, _>::from_raw(w, h, px.to_vec())
+        .unwrap()
+        .save(path)
+        .unwrap();
+}
+
+fn write_png8(path: &Path, w: u32, h: u32, px: &[u8]) {
+    ImageBuffer::<Luma<u8>, _>::from_raw(w, h, px.to_vec())
+        .unwrap()
+        .save(path)
+        .unwrap();
+}
+
+fn write_tiff16_stack(path: &Path, w: u32, h: u32, pages: &[Vec<u16>]) {
+    let f = std::fs::File::create(path).unwrap();
+    let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+    for p in pages {
+        enc.write_image::<tiff::encoder::colortype::Gray16>(w, h, p)
+            .unwrap();
+    }
+}
+
+/// Reads a source to its end: Ok frames and Err messages, in order.
+fn drain(src: &mut dyn FrameSource) -> Vec<Result<Frame, FrameError>> {
+    let mut out = Vec::new();
+    for _ in 0..1000 {
+        match src.next_frame() {
+            Ok(Some(f)) => out.push(Ok(f)),
+            Ok(None) => return out,
+            Err(e) => {
+                assert!(!e.is_fatal(), "{e}");
+                out.push(Err(e));
+            }
+        }
+    }
+    panic!("source did not end");
+}
+
+#[test]
+fn decodes_8_and_16_bit_pngs_in_a_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (5, 3);
+    let px16 = ramp16(w, h, 1000);
+    let px8: Vec<u8> = (0..(w * h) as u8).map(|v| v * 13).collect();
+    write_png16(&dir.path().join("a_000.png"), w, h, &px16);
+    write_png8(&dir.path().join("a_001.png"), w, h, &px8);
+
+    let mut src = files::open_replay(dir.path()).unwrap();
+    let frames = drain(&mut *src);
+    assert_eq!(frames.len(), 2);
+    let f0 = frames[0].as_ref().unwrap();
+    assert_eq!((f0.width, f0.height, f0.bit_depth), (w, h, 16));
+    assert_eq!(f0.pixels, px16);
+    assert!(f0.name.ends_with("a_000.png"), "{}", f0.name);
+    let f1 = frames[1].as_ref().unwrap();
+    assert_eq!((f1.width, f1.height, f1.bit_depth), (w, h, 8));
+    assert_eq!(
+        f1.pixels,
+        px8.iter().map(|&v| u16::from(v)).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn single_png_file_is_one_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("one.png");
+    let px = ramp16(4, 4, 7);
+    write_png16(&p, 4, 4, &px);
+    let mut src = files::open_replay(&p).unwrap();
+    let frames = drain(&mut *src);
+    assert_eq!(frames.len(), 1);
+    assert_eq!(frames[0].as_ref().unwrap().pixels, px);
+}
+
+#[test]
+fn reads_every_page_of_a_16_bit_tiff_stack() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("stack.tif");
+    let (w, h) = (7, 4);
+    let pages: Vec<Vec<u16>> = (0..3).map(|k| ramp16(w, h, 100 * k)).collect();
+    write_tiff16_stack(&p, w, h, &pages);
+
+    let mut src = files::open_replay(&p).unwrap();
+    let frames = drain(&mut *src);
+    assert_eq!(frames.len(), 3);
+    for (k, f) in frames.iter().enumerate() {
+        let f = f.as_ref().unwrap();
+        assert_eq!((f.width, f.height, f.bit_depth), (w, h, 16));
+        assert_eq!(f.pixels, pages[k], "page {k}");
+        assert!(f.name.ends_with(&format!("page {k}")), "{}", f.name);
+    }
+    // rewind replays the same pages
+    src.rewind().unwrap();
+    assert_eq!(drain(&mut *src).len(), 3);
+}
+
+#[test]
+fn tiff_files_in_a_directory_and_8_bit_tiff() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = std::fs::File::create(dir.path().join("x1.tiff")).unwrap();
+    let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+    enc.write_image::<tiff::encoder::colortype::Gray8>(3, 2, &[1, 2, 3, 4, 5, 255])
+        .unwrap();
+    let mut src = files::open_replay(dir.path()).unwrap();
+    let frames = drain(&mut *src);
+    let f = frames[0].as_ref().unwrap();
+    assert_eq!(f.bit_depth, 8);
+    assert_eq!(f.pixels, vec![1, 2, 3, 4, 5, 255]);
+}
+
+#[test]
+fn natural_file_name_order_and_ignored_extensions() {
+    let dir = tempfile::tempdir().unwrap();
+    let px = ramp16(2, 2, 0);
+    for name in [
+        "f10.png", "f2.png", "f1.png", "f02b.png", "F3.PNG", "f9.tif",
+    ] {
+        if name.ends_with(".tif") {
+            write_tiff16_stack(&dir.path().join(name), 2, 2, std::slice::from_ref(&px));
+        } else {
+            write_png16(&dir.path().join(name), 2, 2, &px);
+        }
+    }
+    for name in ["notes.txt", "meta.json", "truth.csv", "f0.png.bak"] {
+        std::fs::write(dir.path().join(name), b"not an image").unwrap();
+    }
+    std::fs::create_dir(dir.path().join("sub.png")).unwrap();
+    let names: Vec<String> = files::list_frame_files(dir.path())
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "F3.PNG", "f1.png", "f2.png", "f02b.png", "f9.tif", "f10.png"
+        ]
+    );
+    // every listed file decodes: the ignored ones are really ignored
+    let mut src = files::open_replay(dir.path()).unwrap();
+    assert!(drain(&mut *src).iter().all(|r| r.is_ok()));
+}
+
+#[test]
+fn natural_cmp_basics() {
+    use std::cmp::Ordering::*;
+    assert_eq!(natural_cmp("a2", "a10"), Less);
+    assert_eq!(natural_cmp("a010", "a9"), Greater);
+    assert_eq!(natural_cmp("a01", "a1"), Less); // tie on value, byte order decides
+    assert_eq!(natural_cmp("frame_0001", "frame_0002"), Less);
+    assert_eq!(natural_cmp("x", "x"), Equal);
+    assert_eq!(natural_cmp("x", "x1"), Less);
+}
+
+#[test]
+fn corrupt_and_truncated_files_are_bad_frames_and_replay_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let px = ramp16(16, 16, 3);
+    write_png16(&dir.path().join("f0.png"), 16, 16, &px);
+    // f1: truncated PNG
+    let good = dir.path().join("f2.png");
+    write_png16(&good, 16, 16, &px);
+    let bytes = std::fs::read(&good).unwrap();
+    std::fs::write(dir.path().join("f1.png"), &bytes[..bytes.len() / 2]).unwrap();
+    // f3: garbage with a TIFF extension
+    std::fs::write(dir.path().join("f3.tif"), b"this is no tiff").unwrap();
+    // f4: RGB PNG (unsupported)
+    ImageBuffer::<image::Rgb<u8>, _>::from_raw(2, 2, vec![0u8; 12])
+        .unwrap()
+        .save(dir.path().join("f4.png"))
+        .unwrap();
+    write_png16(&dir.path().join("f5.png"), 16, 16, &px);
+
+    let mut src = files::open_replay(dir.path()).unwrap();
+    let items = drain(&mut *src);
+    assert_eq!(items.len(), 6);
+    assert!(items[0].is_ok());
+    let e1 = items[1].as_ref().unwrap_err().to_string();
+    assert!(e1.contains("frame 1") && e1.contains("f1.png"), "{e1}");
+    assert!(items[2].is_ok(), "the frame after a bad one still arrives");
+    let e3 = items[3].as_ref().unwrap_err().to_string();
+    assert!(e3.contains("frame 3") && e3.contains("f3.tif"), "{e3}");
+    let e4 = items[4].as_ref().unwrap_err();
+    assert!(matches!(e4, FrameError::Unsupported { .. }), "{e4}");
+    assert_eq!(items[5].as_ref().unwrap().pixels, px);
+}
+
+#[test]
+fn tiff_stack_with_a_cut_last_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("cut.tif");
+    let (w, h) = (32, 32);
+    let pages: Vec<Vec<u16>> = (0..3).map(|k| ramp16(w, h, k)).collect();
+    write_tiff16_stack(&p, w, h, &pages);
+    let bytes = std::fs::read(&p).unwrap();
+    // cut in the middle of the last page's pixels (each page is 2 KiB of pixels)
+    std::fs::write(&p, &bytes[..bytes.len() - 1500]).unwrap();
+
+    let mut src = files::open_replay(&p).unwrap();
+    let items = drain(&mut *src);
+    assert_eq!(items.len(), 3, "two good pages and one error");
+    assert_eq!(items[0].as_ref().unwrap().pixels, pages[0]);
+    assert_eq!(items[1].as_ref().unwrap().pixels, pages[1]);
+    let e = items[2].as_ref().unwrap_err().to_string();
+    assert!(e.contains("cut.tif") && e.contains("page 2"), "{e}");
+}
+
+/// A little-endian TIFF with one IFD whose header claims `w x h` 16-bit pixels.
+fn tiff_header_claiming(w: u32, h: u32) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(b"II*\0");
+    b.extend_from_slice(&8u32.to_le_bytes());
+    let entries: [(u16, u16, u32, u32); 8] = [
+        (256, 4, 1, w),         // ImageWidth
+        (257, 4, 1, h),         // ImageLength
+        (258, 3, 1, 16),        // BitsPerSample
+        (259, 3, 1, 1),         // Compression none
+        (262, 3, 1, 1),         // BlackIsZero
+        (273, 4, 1, 200),       // StripOffsets
+        (278, 4, 1, h),         // RowsPerStrip
+        (279, 4, 1, w * h * 2), // StripByteCounts
+    ];
+    b.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+    for (tag, ty, count, value) in entries {
+        b.extend_from_slice(&tag.to_le_bytes());
+        b.extend_from_slice(&ty.to_le_bytes());
+        b.extend_from_slice(&count.to_le_bytes());
+        if ty == 3 {
+            b.extend_from_slice(&(value as u16).to_le_bytes());
+            b.extend_from_slice(&[0, 0]);
+        } else {
+            b.extend_from_slice(&value.to_le_bytes());
+        }
+    }
+    b.extend_from_slice(&0u32.to_le_bytes());
+    b.resize(256, 0);
+    b
+}
+
+#[test]
+fn a_header_claiming_a_huge_image_is_rejected_before_allocating() {
+    // 8000 x 8000 x 2 bytes = 128 MB claimed by a 256-byte file
+    let mut frame = Frame::default();
+    let e = files::decode_bytes(&tiff_header_claiming(8000, 8000), &mut frame).unwrap_err();
+    assert!(matches!(e, FrameError::TooLarge { .. }), "{e}");
+    assert!(frame.pixels.capacity() < 1 << 20);
+    // above MAX_PIXELS
+    let e = files::decode_bytes(&tiff_header_claiming(60000, 60000), &mut frame).unwrap_err();
+    assert!(matches!(e, FrameError::TooLarge { .. }), "{e}");
+    // and on disk, the message names the file
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("huge.tif");
+    std::fs::write(&p, tiff_header_claiming(8000, 8000)).unwrap();
+    let mut src = files::open_replay(&p).unwrap();
+    let e = src.next_frame().unwrap_err().to_string();
+    assert!(e.contains("huge.tif") && e.contains("8000x8000"), "{e}");
+}
+
+#[test]
+fn missing_and_empty_recordings_are_fatal_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = files::open_replay(&dir.path().join("nope")).unwrap_err();
+    assert!(e.is_fatal() && e.to_string().contains("nope"), "{e}");
+    std::fs::write(dir.path().join("readme.txt"), "x").unwrap();
+    let e = files::open_replay(dir.path()).unwrap_err();
+    assert!(matches!(e, FrameError::NoFrames { .. }), "{e}");
+}
+
+fn valid_png() -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let p: PathBuf = dir.path().join("v.png");
+    write_png16(&p, 9, 5, &ramp16(9, 5, 11));
+    std::fs::read(p).unwrap()
+}
+
+fn valid_tiff() -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("v.tif");
+    write_tiff16_stack(&p, 9, 5, &[ramp16(9, 5, 1), ramp16(9, 5, 2)]);
+    std::fs::read(p).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn decoder_never_panics_on_arbitrary_bytes(
+        prefix in prop_oneof![Just(b"\x89PNG\r\n\x1a\n".to_vec()), Just(b"II*\0".to_vec()), Just(b"MM\0*".to_vec()), Just(vec![])],
+        tail in proptest::collection::vec(any::<u8>(), 0..512),
+    ) {
+        let mut bytes = prefix;
+        bytes.extend_from_slice(&tail);
+        let mut frame = Frame::default();
+        let _ = files::decode_bytes(&bytes, &mut frame);
+    }
+
+    #[test]
+    fn decoder_never_panics_on_damaged_images(
+        tiff in any::<bool>(),
+        cut in any::<prop::sample::Index>(),
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..8),
+    ) {
+        let mut bytes = if tiff { valid_tiff() } else { valid_png() };
+        for (i, v) in flips {
+            let i = i.index(bytes.len());
+            bytes[i] = v;
+        }
+        bytes.truncate(cut.index(bytes.len() + 1));
+        let mut frame = Frame::default();
+        if let Ok(()) = files::decode_bytes(&bytes, &mut frame) {
+            prop_assert_eq!(frame.pixels.len(), (frame.width * frame.height) as usize);
+        }
+        // the stack reader too, through a file
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(if tiff { "d.tif" } else { "d.png" });
+        std::fs::write(&p, &bytes).unwrap();
+        if let Ok(mut src) = files::open_replay(&p) {
+            for _ in 0..10 {
+                match src.next_frame() {
+                    Ok(None) => break,
+                    Ok(Some(f)) => prop_assert_eq!(f.pixels.len(), (f.width * f.height) as usize),
+                    Err(e) => prop_assert!(!e.to_string().is_empty()),
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,304 @@
+//! The run loop through real iceoryx2 services: headers, bad frames, end of stream,
+//! shutdown, a missing subscriber, a dying estimator, and SIGTERM to the real binary.
+
+use image::{ImageBuffer, Luma};
+use producer::{RunError, RunOptions, run_with};
+use shared::Config;
+use shared::services::{create_node, frames_service, open_frames};
+use shared::wire::{self, FrameHeader};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+fn unique(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "ptest-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn px(w: u32, h: u32, seed: u16) -> Vec<u16> {
+    (0..w * h).map(|i| i as u16 * 3 + seed).collect()
+}
+
+/// f0..f{n-1}.png of 8x4 pixels; `bad` indices are written as garbage.
+fn recording(dir: &Path, n: u16, bad: &[u16]) {
+    for k in 0..n {
+        let p = dir.join(format!("f{k}.png"));
+        if bad.contains(&k) {
+            std::fs::write(&p, b"\x89PNG broken").unwrap();
+        } else {
+            ImageBuffer::<Luma<u16>, _>::from_raw(8, 4, px(8, 4, k))
+                .unwrap()
+                .save(&p)
+                .unwrap();
+        }
+    }
+}
+
+type Received = Vec<(FrameHeader, Vec<u16>)>;
+
+/// Subscribes as `mv-estimator` in its own thread and collects samples until END_OF_STREAM.
+fn collect(pipeline: &str, backpressure: bool) -> std::thread::JoinHandle<Received> {
+    let pipeline = pipeline.to_string();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let node = create_node("mv-estimator", &pipeline).unwrap();
+        let svc = open_frames(&node, &pipeline, backpressure).unwrap();
+        let sub = svc.subscriber_builder().create().unwrap();
+        tx.send(()).unwrap();
+        let mut got = Vec::new();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while Instant::now() < deadline {
+            match sub.receive().unwrap() {
+                Some(s) => {
+                    let h = *s.user_header();
+                    got.push((h, s.payload().to_vec()));
+                    if h.is_end() {
+                        break;
+                    }
+                }
+                None => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+        got
+    });
+    rx.recv().unwrap();
+    h
+}
+
+fn opts() -> RunOptions {
+    RunOptions {
+        subscriber_timeout: Duration::from_secs(10),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn replay_publishes_headers_bad_frames_and_end_of_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 5, &[0, 3]);
+    let pipeline = unique("e2e");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        phases: 2,
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true);
+    let stats = run_with(&cfg, &pipeline, 42, &AtomicBool::new(false), &opts()).unwrap();
+    let got = sub.join().unwrap();
+    assert_eq!(stats.frames, 5);
+    assert_eq!(stats.bad_frames, 2);
+    assert!(!stats.interrupted);
+    assert_eq!(got.len(), 6, "5 frames and END_OF_STREAM");
+    for (k, (h, pixels)) in got[..5].iter().enumerate() {
+        assert_eq!(h.format_version, wire::FORMAT_VERSION);
+        assert_eq!(h.run_id, 42);
+        assert_eq!(h.sequence, k as u64);
+        assert_eq!(h.phases, 2);
+        assert_eq!(h.phase, (k % 2) as u32);
+        assert_eq!(h.cycle, (k / 2) as u64);
+        if k == 0 || k == 3 {
+            assert!(h.is_bad());
+            assert!(pixels.is_empty());
+            let text = wire::text(&h.text);
+            assert!(text.contains(&format!("f{k}.png")), "{text}");
+        } else {
+            assert!(!h.is_bad());
+            assert_eq!((h.width, h.height, h.stride, h.bit_depth), (8, 4, 8, 16));
+            assert_eq!(pixels, &px(8, 4, k as u16));
+            assert!(h.timestamp_ns > 0);
+        }
+    }
+    let (end, payload) = &got[5];
+    assert!(end.is_end() && payload.is_empty());
+    assert_eq!(end.sequence, 5);
+}
+
+#[test]
+fn shutdown_flag_ends_a_looping_replay_with_end_of_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 3, &[]);
+    let pipeline = unique("loop");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        loop_replay: true,
+        fps: 200.0,
+        phases: 4,
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true);
+    let shutdown = AtomicBool::new(false);
+    let stats = std::thread::scope(|s| {
+        s.spawn(|| {
+            std::thread::sleep(Duration::from_millis(400));
+            shutdown.store(true, Ordering::Relaxed);
+        });
+        run_with(&cfg, &pipeline, 1, &shutdown, &opts()).unwrap()
+    });
+    let got = sub.join().unwrap();
+    assert!(stats.interrupted);
+    assert!(stats.passes >= 2, "{stats:?}");
+    // paced at 200 frames/s for about 0.4 s
+    assert!((20..=120).contains(&stats.frames), "{stats:?}");
+    let (end, _) = got.last().unwrap();
+    assert!(end.is_end());
+    assert_eq!(end.sequence, stats.frames);
+    // sequence keeps counting across passes; frames repeat with the recording
+    for (k, (h, p)) in got[..got.len() - 1].iter().enumerate() {
+        assert_eq!(h.sequence, k as u64);
+        assert_eq!(p, &px(8, 4, (k % 3) as u16));
+    }
+}
+
+#[test]
+fn no_subscriber_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 1, &[]);
+    let pipeline = unique("nosub");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
+    let o = RunOptions {
+        subscriber_timeout: Duration::from_millis(300),
+        ..Default::default()
+    };
+    let e = run_with(&cfg, &pipeline, 1, &AtomicBool::new(false), &o).unwrap_err();
+    assert!(matches!(e, RunError::NoSubscriber { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains(&frames_service(&pipeline)) && msg.contains("mv-estimator"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn bad_configuration_is_rejected() {
+    let pipeline = unique("cfg");
+    let e = run_with(
+        &Config::default(),
+        &pipeline,
+        1,
+        &AtomicBool::new(false),
+        &opts(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, RunError::Config(_)), "{e}");
+    let cfg = Config {
+        camera: Some("/dev/null".into()),
+        ..Default::default()
+    };
+    let e = run_with(&cfg, &pipeline, 1, &AtomicBool::new(false), &opts()).unwrap_err();
+    assert!(e.to_string().contains("/dev/null"), "{e}");
+}
+
+const CHILD_ENV: &str = "MV_PRODUCER_TEST_CHILD_PIPELINE";
+
+/// Not a test on its own: the body of the child process of
+/// `a_dying_estimator_ends_the_run_quickly` (does nothing unless the variable is set).
+#[test]
+fn child_estimator_that_never_reads() {
+    let Ok(pipeline) = std::env::var(CHILD_ENV) else {
+        return;
+    };
+    let node = create_node("mv-estimator", &pipeline).unwrap();
+    let svc = open_frames(&node, &pipeline, true).unwrap();
+    let _sub = svc.subscriber_builder().create().unwrap();
+    std::thread::sleep(Duration::from_secs(60));
+}
+
+#[test]
+fn a_dying_estimator_ends_the_run_quickly() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 3, &[]);
+    let pipeline = unique("dies");
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "child_estimator_that_never_reads",
+            "--test-threads=1",
+        ])
+        .env(CHILD_ENV, &pipeline)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        loop_replay: true,
+        ..Default::default()
+    };
+    let killed_at = std::thread::scope(|s| {
+        let run = s.spawn(|| run_with(&cfg, &pipeline, 1, &AtomicBool::new(false), &opts()));
+        // the producer fills the child's queue and blocks in send
+        std::thread::sleep(Duration::from_millis(1500));
+        assert!(
+            !run.is_finished(),
+            "the producer must block on backpressure"
+        );
+        child.kill().unwrap();
+        let killed_at = Instant::now();
+        let e = run.join().unwrap().unwrap_err();
+        assert!(matches!(e, RunError::PeerGone { .. }), "{e}");
+        assert!(e.to_string().contains("mv-estimator"), "{e}");
+        killed_at
+    });
+    let _ = child.wait();
+    assert!(
+        killed_at.elapsed() < Duration::from_secs(2),
+        "took {:?}",
+        killed_at.elapsed()
+    );
+}
+
+#[test]
+fn sigterm_ends_the_binary_cleanly_with_end_of_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 3, &[1]);
+    let pipeline = unique("sigterm");
+    let node = create_node("mv-estimator", &pipeline).unwrap();
+    let svc = open_frames(&node, &pipeline, true).unwrap();
+    let sub = svc.subscriber_builder().create().unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_mv-producer"))
+        .args(["--pipeline", &pipeline, "--run-id", "9", "--phases", "3"])
+        .arg("--replay")
+        .arg(dir.path())
+        .args(["--loop", "--fps", "500"])
+        .spawn()
+        .unwrap();
+    let mut got = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut signalled = false;
+    while Instant::now() < deadline {
+        match sub.receive().unwrap() {
+            Some(s) => {
+                got.push(*s.user_header());
+                if s.user_header().is_end() {
+                    break;
+                }
+            }
+            None => std::thread::sleep(Duration::from_micros(200)),
+        }
+        if got.len() >= 10 && !signalled {
+            let ok = std::process::Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(ok.success());
+            signalled = true;
+        }
+    }
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let end = got.last().unwrap();
+    assert!(end.is_end(), "END_OF_STREAM after SIGTERM");
+    assert_eq!(end.sequence as usize, got.len() - 1);
+    for (k, h) in got[..got.len() - 1].iter().enumerate() {
+        assert_eq!(h.sequence, k as u64);
+        assert_eq!(h.run_id, 9);
+        assert_eq!(h.phase, (k % 3) as u32);
+        assert_eq!(h.is_bad(), k % 3 == 1);
+    }
+}

@@ -1,0 +1,866 @@
+//! The result writer: `rotation.csv`, `harmonics.csv`, `harmonics_window.csv`,
+//! `summary.json` and the SVG plots of one run. No IPC in here; the tests drive it directly.
+//!
+//! Durability policy: every CSV row is written as one record and flushed at once, so a
+//! crash (even SIGKILL) loses nothing that was handed to the writer and never leaves a
+//! half-written row. `summary.json` is replaced atomically (write `summary.json.tmp`, then
+//! rename) every [`SUMMARY_EVERY_CYCLES`] cycles or [`SUMMARY_EVERY`], so a crashed run still
+//! leaves a valid summary with end state `running`.
+//!
+//! Files are created with mode 0644 (owner read-write, others read; the user's umask still
+//! applies): results are meant to be shared and hold no secrets. A folder that `create`
+//! makes gets the default mode (0777 minus umask).
+//!
+//! Cells: a NaN or infinite value is written as an empty cell. A frame whose status is not
+//! `ok` keeps its row; its measurement cells (angles, translations, rms) are empty whatever
+//! the estimator sent, while the diagnostic counters (`rois_used`, `rois_rejected`,
+//! `iterations`, `compute_us`) are kept because they help explain why it failed.
+
+use crate::plot;
+use serde::{Deserialize, Serialize};
+use shared::Config;
+use shared::wire::{EstimateMsg, HarmonicsMsg, MAX_HARMONICS, Status, harmonics_kind, text};
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Columns of `rotation.csv`, in order.
+pub const ROTATION_HEADER: [&str; 20] = [
+    "frame",
+    "phase",
+    "cycle",
+    "angle_deg",
+    "angle_se_deg",
+    "tx_px",
+    "ty_px",
+    "rms_px",
+    "status",
+    "rois_used",
+    "rois_rejected",
+    "iterations",
+    "angle_lsq_deg",
+    "angle_wlsq_deg",
+    "angle_pairs_deg",
+    "angle_pairs_se_deg",
+    "angle_pairs_w_deg",
+    "angle_pairs_w_se_deg",
+    "compute_us",
+    "reason",
+];
+
+/// Columns of `harmonics.csv`, in order.
+pub const HARMONICS_HEADER: [&str; 7] = [
+    "cycle",
+    "harmonic",
+    "pp_deg",
+    "pp_se_deg",
+    "phase_deg",
+    "phase_se_deg",
+    "mean_deg",
+];
+
+/// Columns of `harmonics_window.csv`: those of `harmonics.csv` plus `window_cycles`
+/// (`cycle` is the last cycle in the window).
+pub const WINDOW_HEADER: [&str; 8] = [
+    "cycle",
+    "harmonic",
+    "pp_deg",
+    "pp_se_deg",
+    "phase_deg",
+    "phase_se_deg",
+    "mean_deg",
+    "window_cycles",
+];
+
+pub const ROTATION_CSV: &str = "rotation.csv";
+pub const HARMONICS_CSV: &str = "harmonics.csv";
+pub const WINDOW_CSV: &str = "harmonics_window.csv";
+pub const SUMMARY_JSON: &str = "summary.json";
+pub const ANGLE_SVG: &str = "angle_vs_phase.svg";
+pub const PP_SVG: &str = "pp_per_cycle.svg";
+
+/// Files whose presence means "this folder already holds results".
+const RESULT_FILES: [&str; 4] = [ROTATION_CSV, HARMONICS_CSV, WINDOW_CSV, SUMMARY_JSON];
+
+/// The summary is rewritten after this many completed cycles...
+pub const SUMMARY_EVERY_CYCLES: u64 = 10;
+/// ...or when this much time has passed since the last rewrite (checked on each message).
+pub const SUMMARY_EVERY: Duration = Duration::from_secs(2);
+
+/// At most this many non-ok frames are listed one by one in `summary.json` (all are counted
+/// and all keep their row in `rotation.csv`); bounds the summary of a long soak run.
+pub const MAX_SKIPPED_LISTED: usize = 100_000;
+
+/// Errors of the writer. Setup errors (folder, files) name the path; I/O errors while
+/// running name the file. Plot failures are not errors: they are logged and reported in
+/// [`WriterReport::plot_errors`] so they can never cost the CSVs.
+#[derive(Debug, thiserror::Error)]
+pub enum WriterError {
+    /// The folder already holds results and `force` was not given.
+    #[error(
+        "output folder {dir} already holds results ({file}); choose another --out or pass --force to overwrite"
+    )]
+    ResultsExist { dir: PathBuf, file: String },
+    /// The output path exists but is not a folder.
+    #[error("output path {0} exists and is not a folder")]
+    NotADirectory(PathBuf),
+    /// Creating the folder or a file failed.
+    #[error("cannot create {path}: {source}")]
+    Create {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// Writing a CSV row failed (disk full, ...).
+    #[error("cannot write {path}: {source}")]
+    Csv { path: PathBuf, source: csv::Error },
+    /// Writing or renaming `summary.json` failed.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Identity of the run, written into `summary.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunMeta {
+    pub pipeline: String,
+    pub run_id: u64,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum EndState {
+    /// Still running (periodic summaries; what a crashed run leaves behind).
+    Running,
+    /// END_OF_STREAM received.
+    Complete,
+    /// SIGINT/SIGTERM or the caller's shutdown flag.
+    Interrupted,
+    /// A peer process died or vanished; holds its name.
+    PeerDied(String),
+}
+
+impl std::fmt::Display for EndState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Running => f.write_str("running"),
+            Self::Complete => f.write_str("complete"),
+            Self::Interrupted => f.write_str("interrupted"),
+            Self::PeerDied(name) => write!(f, "peer_died: {name}"),
+        }
+    }
+}
+
+/// One non-ok frame as listed in `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Skipped {
+    pub frame: u64,
+    pub status: String,
+    pub reason: String,
+}
+
+/// Frame and message counts.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Rows in `rotation.csv` (received frames plus dropped ones).
+    pub frames: u64,
+    pub ok: u64,
+    /// Rows per status word (`ok`, `bad_frame`, ..., `dropped`).
+    pub by_status: BTreeMap<String, u64>,
+    /// Rows with status `dropped` (lost before the estimator or between estimator and sink).
+    pub dropped: u64,
+    /// Of those, the frames the sink itself found missing (sequence gaps it filled in).
+    pub dropped_seen_by_sink: u64,
+    /// Estimates that arrived with a sequence at or below one already written (not written).
+    pub out_of_order: u64,
+    /// Messages of another run id or wire-format version (ignored).
+    pub ignored_foreign: u64,
+    /// Completed cycles (rows groups in `harmonics.csv`).
+    pub cycles: u64,
+    /// Running-window results received.
+    pub window_results: u64,
+    /// Non-ok frames beyond [`MAX_SKIPPED_LISTED`] that are counted but not listed.
+    pub skipped_not_listed: u64,
+}
+
+/// One harmonic of a harmonics result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Harmonic {
+    pub harmonic: u32,
+    pub pp_deg: Option<f64>,
+    pub pp_se_deg: Option<f64>,
+    pub phase_deg: Option<f64>,
+    pub phase_se_deg: Option<f64>,
+}
+
+/// The latest running-window harmonics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WindowHarmonics {
+    /// Last cycle in the window.
+    pub cycle: u64,
+    pub window_cycles: u32,
+    pub mean_deg: Option<f64>,
+    pub harmonics: Vec<Harmonic>,
+}
+
+/// Statistics of the estimator's per-frame compute time.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ComputeStats {
+    pub frames: u64,
+    pub mean_us: Option<f64>,
+    /// Quantiles from a log histogram: within 1 % of the exact value.
+    pub p50_us: Option<f64>,
+    pub p99_us: Option<f64>,
+    pub max_us: Option<f64>,
+}
+
+/// Timings of the run as seen by the sink.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Unix time the writer was created, seconds.
+    pub started_unix_s: f64,
+    /// Seconds from writer creation to this summary.
+    pub wall_s: f64,
+    /// Rows per wall second.
+    pub frames_per_s: f64,
+    pub compute_us: ComputeStats,
+}
+
+/// The content of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub tool: String,
+    pub version: String,
+    pub run: RunMeta,
+    pub end_state: String,
+    pub settings: Config,
+    pub counts: Counts,
+    /// Every non-ok frame (up to [`MAX_SKIPPED_LISTED`]) with its status and reason.
+    pub skipped: Vec<Skipped>,
+    /// Latest running-window harmonics, if any arrived.
+    pub window: Option<WindowHarmonics>,
+    pub timings: Timings,
+    /// Plots that could not be drawn (the CSVs are unaffected).
+    pub plot_errors: Vec<String>,
+}
+
+/// What [`ResultWriter::finish`] hands back.
+#[derive(Debug, Clone)]
+pub struct WriterReport {
+    pub out_dir: PathBuf,
+    pub end_state: EndState,
+    pub counts: Counts,
+    pub plot_errors: Vec<String>,
+}
+
+/// Log histogram of compute times: 1 % wide buckets, so quantiles are within 1 % and the
+/// memory does not grow with the run length.
+#[derive(Debug, Default)]
+struct LogHistogram {
+    buckets: BTreeMap<i32, u64>,
+    n: u64,
+    sum: f64,
+    max: f64,
+}
+
+impl LogHistogram {
+    const STEP: f64 = 0.01; // ln(1.01) is close enough to 1 %
+
+    fn add(&mut self, x: f64) {
+        if !x.is_finite() || x < 0.0 {
+            return;
+        }
+        let key = if x <= 0.0 {
+            i32::MIN
+        } else {
+            (x.ln() / Self::STEP).floor() as i32
+        };
+        *self.buckets.entry(key).or_default() += 1;
+        self.n += 1;
+        self.sum += x;
+        self.max = self.max.max(x);
+    }
+
+    fn quantile(&self, q: f64) -> Option<f64> {
+        if self.n == 0 {
+            return None;
+        }
+        let rank = ((q * self.n as f64).ceil() as u64).clamp(1, self.n);
+        let mut seen = 0;
+        for (&k, &c) in &self.buckets {
+            seen += c;
+            if seen >= rank {
+                if k == i32::MIN {
+                    return Some(0.0);
+                }
+                let mid = ((k as f64 + 0.5) * Self::STEP).exp();
+                return Some(mid.min(self.max));
+            }
+        }
+        Some(self.max)
+    }
+
+    fn stats(&self) -> ComputeStats {
+        ComputeStats {
+            frames: self.n,
+            mean_us: (self.n > 0).then(|| self.sum / self.n as f64),
+            p50_us: self.quantile(0.5),
+            p99_us: self.quantile(0.99),
+            max_us: (self.n > 0).then_some(self.max),
+        }
+    }
+}
+
+/// Data kept in memory for the plots, bounded for long runs.
+#[derive(Debug, Default)]
+pub(crate) struct PlotData {
+    pub phases: u32,
+    /// Per phase: mean over cycles (Welford) and the sum of squared per-frame SEs.
+    pub per_phase: Vec<PhaseAcc>,
+    /// Per-cycle traces (angle, se) by phase, for the first [`PlotData::MAX_TRACES`] cycles.
+    pub traces: BTreeMap<u64, Vec<(u32, f64, f64)>>,
+    /// phases = 1: (frame, angle, se) up to [`PlotData::MAX_POINTS`].
+    pub points: Vec<(u64, f64, f64)>,
+    /// (cycle, p-p of harmonic 1, its SE) up to [`PlotData::MAX_POINTS`].
+    pub pp: Vec<(u64, f64, f64)>,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct PhaseAcc {
+    pub n: u64,
+    pub mean: f64,
+    pub m2: f64,
+    pub se2_sum: f64,
+}
+
+impl PhaseAcc {
+    fn add(&mut self, x: f64, se: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+        if se.is_finite() {
+            self.se2_sum += se * se;
+        }
+    }
+
+    /// Standard error of the mean over cycles; with one cycle, the frame's own SE.
+    pub fn se(&self) -> f64 {
+        match self.n {
+            0 => f64::NAN,
+            1 => self.se2_sum.sqrt(),
+            n => (self.m2 / (n - 1) as f64 / n as f64).sqrt(),
+        }
+    }
+}
+
+impl PlotData {
+    pub const MAX_TRACES: usize = 12;
+    pub const MAX_POINTS: usize = 200_000;
+
+    fn add_frame(&mut self, seq: u64, phase: u32, cycle: u64, angle: f64, se: f64) {
+        if !angle.is_finite() {
+            return;
+        }
+        if self.phases <= 1 {
+            if self.points.len() < Self::MAX_POINTS {
+                self.points.push((seq, angle, se));
+            }
+            return;
+        }
+        if let Some(acc) = self.per_phase.get_mut(phase as usize) {
+            acc.add(angle, se);
+        }
+        if self.traces.len() < Self::MAX_TRACES || self.traces.contains_key(&cycle) {
+            self.traces
+                .entry(cycle)
+                .or_default()
+                .push((phase, angle, se));
+        }
+    }
+}
+
+/// Writes the results of one run into one folder. See the module docs for the policies.
+pub struct ResultWriter {
+    dir: PathBuf,
+    cfg: Config,
+    meta: RunMeta,
+    rotation: csv::Writer<File>,
+    harmonics: csv::Writer<File>,
+    window_csv: csv::Writer<File>,
+    /// Next expected frame sequence (rows are keyed by sequence, gaps are filled).
+    next_seq: u64,
+    /// Last written real frame: (sequence, phase, cycle), to place the frames of a gap.
+    last_frame: Option<(u64, u32, u64)>,
+    counts: Counts,
+    skipped: Vec<Skipped>,
+    window: Option<WindowHarmonics>,
+    compute: LogHistogram,
+    plot: PlotData,
+    started: Instant,
+    started_unix_s: f64,
+    last_summary: Instant,
+    cycles_at_last_summary: u64,
+    finished: bool,
+}
+
+fn open_new(path: &Path) -> Result<File, WriterError> {
+    let mut o = OpenOptions::new();
+    o.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        o.mode(0o644);
+    }
+    o.open(path).map_err(|source| WriterError::Create {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// A number cell: empty for NaN/inf, else with `digits` decimals.
+fn num(x: f64, digits: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.digits$}")
+    } else {
+        String::new()
+    }
+}
+
+fn opt(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// Decimals per unit: angles to 1e-7 degree, pixels to 1e-5 px.
+const DEG: usize = 7;
+const PX: usize = 5;
+
+impl ResultWriter {
+    /// Creates (or checks) `out_dir`, refuses one that already holds results unless
+    /// `cfg.force`, writes the CSV headers and a first `summary.json` (end state `running`).
+    pub fn create(out_dir: &Path, cfg: &Config, meta: RunMeta) -> Result<Self, WriterError> {
+        let dir = out_dir.to_path_buf();
+        Self::check_out_dir(&dir, cfg.force)?;
+        if dir.exists() {
+            if cfg.force {
+                // Stale plots of the old run must not sit next to the new CSVs.
+                for f in [ANGLE_SVG, PP_SVG, "summary.json.tmp"] {
+                    let _ = std::fs::remove_file(dir.join(f));
+                }
+            }
+        } else {
+            std::fs::create_dir_all(&dir).map_err(|source| WriterError::Create {
+                path: dir.clone(),
+                source,
+            })?;
+        }
+
+        let csv_writer = |name: &str, header: &[&str]| -> Result<csv::Writer<File>, WriterError> {
+            let path = dir.join(name);
+            let mut w = csv::WriterBuilder::new().from_writer(open_new(&path)?);
+            w.write_record(header)
+                .and_then(|_| w.flush().map_err(csv::Error::from))
+                .map_err(|source| WriterError::Csv { path, source })?;
+            Ok(w)
+        };
+        let rotation = csv_writer(ROTATION_CSV, &ROTATION_HEADER)?;
+        let harmonics = csv_writer(HARMONICS_CSV, &HARMONICS_HEADER)?;
+        let window_csv = csv_writer(WINDOW_CSV, &WINDOW_HEADER)?;
+
+        let now = Instant::now();
+        let mut w = Self {
+            dir,
+            cfg: cfg.clone(),
+            meta,
+            rotation,
+            harmonics,
+            window_csv,
+            next_seq: 0,
+            last_frame: None,
+            counts: Counts::default(),
+            skipped: Vec::new(),
+            window: None,
+            compute: LogHistogram::default(),
+            plot: PlotData {
+                phases: cfg.phases,
+                per_phase: vec![PhaseAcc::default(); cfg.phases.max(1) as usize],
+                ..Default::default()
+            },
+            started: now,
+            started_unix_s: SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map(|d| d.as_secs_f64())
+                .unwrap_or(0.0),
+            last_summary: now,
+            cycles_at_last_summary: 0,
+            finished: false,
+        };
+        w.write_summary(&EndState::Running, &[])?;
+        Ok(w)
+    }
+
+    /// Checks that `out_dir` may receive results: missing, or a folder without results, or
+    /// `force`. Changes nothing ([`ResultWriter::create`] calls it too; the process calls it
+    /// first so a refusal happens before any IPC).
+    pub fn check_out_dir(out_dir: &Path, force: bool) -> Result<(), WriterError> {
+        if !out_dir.exists() {
+            return Ok(());
+        }
+        if !out_dir.is_dir() {
+            return Err(WriterError::NotADirectory(out_dir.to_path_buf()));
+        }
+        if !force && let Some(f) = RESULT_FILES.iter().find(|f| out_dir.join(f).exists()) {
+            return Err(WriterError::ResultsExist {
+                dir: out_dir.to_path_buf(),
+                file: f.to_string(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The output folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Counts so far.
+    pub fn counts(&self) -> &Counts {
+        &self.counts
+    }
+
+    /// The sequence the next frame should have.
+    pub fn next_sequence(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// Counts a message of another run or wire version that was ignored.
+    pub fn note_ignored(&mut self) {
+        self.counts.ignored_foreign += 1;
+    }
+
+    fn rot_err(&self, source: csv::Error) -> WriterError {
+        WriterError::Csv {
+            path: self.dir.join(ROTATION_CSV),
+            source,
+        }
+    }
+
+    fn write_rotation_row(&mut self, row: &[String]) -> Result<(), WriterError> {
+        let r = self
+            .rotation
+            .write_record(row)
+            .and_then(|_| self.rotation.flush().map_err(csv::Error::from));
+        r.map_err(|e| self.rot_err(e))
+    }
+
+    fn count_row(&mut self, frame: u64, status: Status, reason: &str) {
+        self.counts.frames += 1;
+        *self
+            .counts
+            .by_status
+            .entry(status.as_str().to_string())
+            .or_default() += 1;
+        match status {
+            Status::Ok => self.counts.ok += 1,
+            s => {
+                if s == Status::Dropped {
+                    self.counts.dropped += 1;
+                }
+                if self.skipped.len() < MAX_SKIPPED_LISTED {
+                    self.skipped.push(Skipped {
+                        frame,
+                        status: s.as_str().to_string(),
+                        reason: reason.to_string(),
+                    });
+                } else {
+                    self.counts.skipped_not_listed += 1;
+                }
+            }
+        }
+    }
+
+    /// Writes `dropped` rows for sequences `self.next_seq..upto`. `anchor` = (sequence,
+    /// phase, cycle) of a real frame used to place the missing ones on the phase grid.
+    fn fill_gap(&mut self, upto: u64, anchor: Option<(u64, u32, u64)>) -> Result<(), WriterError> {
+        let phases = self.cfg.phases.max(1) as u64;
+        while self.next_seq < upto {
+            let seq = self.next_seq;
+            let (phase, cycle) = match anchor.or(self.last_frame) {
+                Some((s, p, c)) => {
+                    let g = (c * phases + p as u64) as i128 + seq as i128 - s as i128;
+                    if g >= 0 {
+                        let g = g as u64;
+                        ((g % phases).to_string(), (g / phases).to_string())
+                    } else {
+                        (String::new(), String::new())
+                    }
+                }
+                None => (String::new(), String::new()),
+            };
+            let reason = format!("lost in transport (sequence gap at frame {seq})");
+            let mut row = vec![String::new(); ROTATION_HEADER.len()];
+            row[0] = seq.to_string();
+            row[1] = phase;
+            row[2] = cycle;
+            row[8] = Status::Dropped.as_str().to_string();
+            row[19] = reason.clone();
+            self.write_rotation_row(&row)?;
+            self.count_row(seq, Status::Dropped, &reason);
+            self.counts.dropped_seen_by_sink += 1;
+            self.next_seq += 1;
+        }
+        Ok(())
+    }
+
+    /// Writes the row of one frame estimate (kind FRAME), after `dropped` rows for any
+    /// sequence gap before it. An estimate whose sequence was already written is counted
+    /// in `out_of_order` and not written.
+    pub fn write_estimate(&mut self, m: &EstimateMsg) -> Result<(), WriterError> {
+        if m.sequence < self.next_seq {
+            tracing::warn!(
+                frame = m.sequence,
+                expected = self.next_seq,
+                "estimate out of order or repeated; not written"
+            );
+            self.counts.out_of_order += 1;
+            return Ok(());
+        }
+        let anchor = Some((m.sequence, m.phase, m.cycle));
+        self.fill_gap(m.sequence, anchor)?;
+
+        let status = Status::from_code(m.status);
+        let ok = status == Status::Ok;
+        let meas = |x: f64, d: usize| if ok { num(x, d) } else { String::new() };
+        let mut reason = text(&m.text);
+        if reason.is_empty() && status == Status::Dropped {
+            reason = "lost before the estimator".into();
+        }
+        let row = [
+            m.sequence.to_string(),
+            m.phase.to_string(),
+            m.cycle.to_string(),
+            meas(m.angle_deg, DEG),
+            meas(m.angle_se_deg, DEG),
+            meas(m.tx_px, PX),
+            meas(m.ty_px, PX),
+            meas(m.rms_px, PX),
+            status.as_str().to_string(),
+            m.rois_used.to_string(),
+            m.rois_rejected.to_string(),
+            m.iterations.to_string(),
+            meas(m.angle_lsq_deg, DEG),
+            meas(m.angle_wlsq_deg, DEG),
+            meas(m.angle_pairs_deg, DEG),
+            meas(m.angle_pairs_se_deg, DEG),
+            meas(m.angle_pairs_w_deg, DEG),
+            meas(m.angle_pairs_w_se_deg, DEG),
+            if status == Status::Dropped {
+                String::new()
+            } else {
+                num(m.compute_us, 1)
+            },
+            reason.clone(),
+        ];
+        self.write_rotation_row(&row)?;
+        self.count_row(m.sequence, status, &reason);
+        if status != Status::Dropped {
+            self.compute.add(m.compute_us);
+        }
+        if ok {
+            self.plot
+                .add_frame(m.sequence, m.phase, m.cycle, m.angle_deg, m.angle_se_deg);
+        }
+        self.last_frame = Some((m.sequence, m.phase, m.cycle));
+        self.next_seq = m.sequence + 1;
+        self.maybe_summary()
+    }
+
+    /// Handles the END_OF_STREAM estimate: `frames` (its sequence) is the number of frames
+    /// the estimator saw; missing trailing frames get `dropped` rows.
+    pub fn end_of_stream(&mut self, frames: u64) -> Result<(), WriterError> {
+        self.fill_gap(frames, None)
+    }
+
+    fn harmonic_rows(m: &HarmonicsMsg) -> impl Iterator<Item = [String; 7]> + '_ {
+        let n = (m.count as usize).min(MAX_HARMONICS);
+        (0..n).map(move |k| {
+            [
+                m.cycle.to_string(),
+                (k + 1).to_string(),
+                num(m.pp_deg[k], DEG),
+                num(m.pp_se_deg[k], DEG),
+                num(m.phase_deg[k], 4),
+                num(m.phase_se_deg[k], 4),
+                num(m.mean_deg, DEG),
+            ]
+        })
+    }
+
+    /// Writes one harmonics result: a CYCLE result into `harmonics.csv` (one row per
+    /// harmonic), a WINDOW result into `harmonics_window.csv` and the summary's `window`.
+    pub fn write_harmonics(&mut self, m: &HarmonicsMsg) -> Result<(), WriterError> {
+        let is_window = m.kind == harmonics_kind::WINDOW;
+        let (w, name) = if is_window {
+            (&mut self.window_csv, WINDOW_CSV)
+        } else {
+            (&mut self.harmonics, HARMONICS_CSV)
+        };
+        let r: Result<(), csv::Error> = (|| {
+            for row in Self::harmonic_rows(m) {
+                if is_window {
+                    w.write_record(
+                        row.iter()
+                            .map(String::as_str)
+                            .chain([m.window_cycles.to_string().as_str()]),
+                    )?;
+                } else {
+                    w.write_record(&row)?;
+                }
+            }
+            w.flush()?;
+            Ok(())
+        })();
+        r.map_err(|source| WriterError::Csv {
+            path: self.dir.join(name),
+            source,
+        })?;
+
+        if is_window {
+            self.counts.window_results += 1;
+            let n = (m.count as usize).min(MAX_HARMONICS);
+            self.window = Some(WindowHarmonics {
+                cycle: m.cycle,
+                window_cycles: m.window_cycles,
+                mean_deg: opt(m.mean_deg),
+                harmonics: (0..n)
+                    .map(|k| Harmonic {
+                        harmonic: k as u32 + 1,
+                        pp_deg: opt(m.pp_deg[k]),
+                        pp_se_deg: opt(m.pp_se_deg[k]),
+                        phase_deg: opt(m.phase_deg[k]),
+                        phase_se_deg: opt(m.phase_se_deg[k]),
+                    })
+                    .collect(),
+            });
+        } else {
+            self.counts.cycles += 1;
+            if m.count > 0 && m.pp_deg[0].is_finite() && self.plot.pp.len() < PlotData::MAX_POINTS {
+                self.plot.pp.push((m.cycle, m.pp_deg[0], m.pp_se_deg[0]));
+            }
+        }
+        self.maybe_summary()
+    }
+
+    fn maybe_summary(&mut self) -> Result<(), WriterError> {
+        if self.counts.cycles >= self.cycles_at_last_summary + SUMMARY_EVERY_CYCLES
+            || self.last_summary.elapsed() >= SUMMARY_EVERY
+        {
+            self.write_summary(&EndState::Running, &[])?;
+        }
+        Ok(())
+    }
+
+    /// The summary as it would be written now.
+    pub fn summary(&self, end: &EndState, plot_errors: &[String]) -> Summary {
+        let wall_s = self.started.elapsed().as_secs_f64();
+        Summary {
+            tool: "microvision mv-sink".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            run: self.meta.clone(),
+            end_state: end.to_string(),
+            settings: self.cfg.clone(),
+            counts: self.counts.clone(),
+            skipped: self.skipped.clone(),
+            window: self.window.clone(),
+            timings: Timings {
+                started_unix_s: self.started_unix_s,
+                wall_s,
+                frames_per_s: if wall_s > 0.0 {
+                    self.counts.frames as f64 / wall_s
+                } else {
+                    0.0
+                },
+                compute_us: self.compute.stats(),
+            },
+            plot_errors: plot_errors.to_vec(),
+        }
+    }
+
+    /// Writes `summary.json` atomically (tmp file + rename).
+    pub fn write_summary(
+        &mut self,
+        end: &EndState,
+        plot_errors: &[String],
+    ) -> Result<(), WriterError> {
+        let s = self.summary(end, plot_errors);
+        let path = self.dir.join(SUMMARY_JSON);
+        let tmp = self.dir.join("summary.json.tmp");
+        let io = |source| WriterError::Io {
+            path: path.clone(),
+            source,
+        };
+        let text = serde_json::to_vec_pretty(&s).map_err(|e| io(std::io::Error::other(e)))?;
+        let mut f = open_new(&tmp)?;
+        f.write_all(&text).map_err(io)?;
+        f.write_all(b"\n").map_err(io)?;
+        // No fsync: the rename is atomic against a crashed process; surviving a power cut
+        // is not a goal, and fsync every 2 s would cost a laptop disk more than it buys.
+        drop(f);
+        std::fs::rename(&tmp, &path).map_err(io)?;
+        self.last_summary = Instant::now();
+        self.cycles_at_last_summary = self.counts.cycles;
+        Ok(())
+    }
+
+    /// Draws the plots (failures are logged and returned, never fatal).
+    pub fn write_plots(&self) -> Vec<String> {
+        let mut errors = Vec::new();
+        if let Err(e) = plot::angle_plot(&self.dir.join(ANGLE_SVG), &self.plot) {
+            tracing::warn!("cannot draw {ANGLE_SVG}: {e}");
+            errors.push(format!("{ANGLE_SVG}: {e}"));
+        }
+        if let Err(e) = plot::pp_plot(&self.dir.join(PP_SVG), &self.plot) {
+            tracing::warn!("cannot draw {PP_SVG}: {e}");
+            errors.push(format!("{PP_SVG}: {e}"));
+        }
+        errors
+    }
+
+    /// Flushes the CSVs, draws the plots and writes the final summary with `end`.
+    pub fn finish(mut self, end: EndState) -> Result<WriterReport, WriterError> {
+        self.finished = true;
+        let flush = |w: &mut csv::Writer<File>, name: &str, dir: &Path| {
+            w.flush().map_err(|source| WriterError::Io {
+                path: dir.join(name),
+                source,
+            })
+        };
+        flush(&mut self.rotation, ROTATION_CSV, &self.dir)?;
+        flush(&mut self.harmonics, HARMONICS_CSV, &self.dir)?;
+        flush(&mut self.window_csv, WINDOW_CSV, &self.dir)?;
+        let plot_errors = self.write_plots();
+        self.write_summary(&end, &plot_errors)?;
+        Ok(WriterReport {
+            out_dir: self.dir.clone(),
+            end_state: end,
+            counts: self.counts.clone(),
+            plot_errors,
+        })
+    }
+}
+
+impl Drop for ResultWriter {
+    fn drop(&mut self) {
+        if !self.finished {
+            // Dropped without finish (an error path or a panic): the CSVs are already
+            // flushed row by row; leave the summary as last written, marked as such.
+            tracing::warn!(
+                "result writer for {} dropped without finish; summary.json says \"running\"",
+                self.dir.display()
+            );
+        }
+    }
+}

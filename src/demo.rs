@@ -1,0 +1,161 @@
+//! `microvision synth` (the core's analytic generator) and `microvision demo` (synthesize a
+//! sinusoidal recording, run the whole pipeline on it, compare with the truth).
+
+use crate::launch::{self, Outcome};
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use estimator::synth::{Format, Recording, Scenario, SynthConfig};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ScenarioArg {
+    /// Frame 0 then 10 irregularly ordered angles within +/-1 degree (phases = 1).
+    Calibration,
+    /// Like calibration over +/-5 degrees.
+    LargeAngles,
+    /// 16 phases x 4 cycles of a 0.4291 degree p-p resonance with a small 2nd harmonic.
+    Sinusoid,
+    /// 200 cycles x 16 phases with drift and a 15% amplitude drop at cycle 120.
+    LongRun,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum FormatArg {
+    Png,
+    Tiff,
+    Both,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SynthArgs {
+    /// Output folder (frames/, frames.tiff, background.png, mask.png, truth.csv, ...).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "sinusoid")]
+    pub scenario: ScenarioArg,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Cycles (sinusoid, long-run).
+    #[arg(long)]
+    pub cycles: Option<u32>,
+    /// Phases per cycle (sinusoid, long-run).
+    #[arg(long)]
+    pub phases: Option<u32>,
+    /// Render without temporal noise and fixed-pattern noise.
+    #[arg(long)]
+    pub no_noise: bool,
+    #[arg(long, value_enum, default_value = "png")]
+    pub format: FormatArg,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct DemoArgs {
+    /// Folder for the recording (DIR/recording) and the results (DIR/results).
+    #[arg(long, default_value = "microvision-demo")]
+    pub out: PathBuf,
+    /// Overwrite an earlier demo's results.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn scenario(a: &SynthArgs) -> Scenario {
+    let mut s = match a.scenario {
+        ScenarioArg::Calibration => Scenario::calibration(),
+        ScenarioArg::LargeAngles => Scenario::large_angles(),
+        ScenarioArg::Sinusoid => Scenario::sinusoid(),
+        ScenarioArg::LongRun => Scenario::long_run(),
+    };
+    match &mut s {
+        Scenario::Sinusoid { phases, cycles, .. } | Scenario::LongRun { phases, cycles, .. } => {
+            if let Some(c) = a.cycles {
+                *cycles = c;
+            }
+            if let Some(p) = a.phases {
+                *phases = p;
+            }
+        }
+        _ => {}
+    }
+    s
+}
+
+pub fn synth(a: SynthArgs) -> Result<Recording> {
+    let cfg = SynthConfig {
+        width: a.width,
+        height: a.height,
+        scenario: scenario(&a),
+        seed: a.seed,
+        noise: !a.no_noise,
+        fpn: !a.no_noise,
+        ..SynthConfig::default()
+    };
+    let rec = Recording::new(cfg).context("invalid synthetic recording")?;
+    let format = match a.format {
+        FormatArg::Png => Format::Png,
+        FormatArg::Tiff => Format::Tiff,
+        FormatArg::Both => Format::Both,
+    };
+    rec.write(&a.out, format)
+        .with_context(|| format!("cannot write the recording into {}", a.out.display()))?;
+    eprintln!(
+        "microvision synth: {} frames of {}x{} into {}",
+        rec.frame_count(),
+        rec.width(),
+        rec.height(),
+        a.out.display()
+    );
+    Ok(rec)
+}
+
+pub fn demo(a: DemoArgs) -> Result<Outcome> {
+    let rec_dir = a.out.join("recording");
+    let results = a.out.join("results");
+    let rec = synth(SynthArgs {
+        out: rec_dir.clone(),
+        scenario: ScenarioArg::Sinusoid,
+        width: 640,
+        height: 480,
+        seed: 1,
+        cycles: Some(4),
+        phases: Some(16),
+        no_noise: false,
+        format: FormatArg::Png,
+    })?;
+    let cfg = shared::Config {
+        replay: Some(rec_dir.join("frames")),
+        phases: 16,
+        background: Some(rec_dir.join("background.png")),
+        mask: Some(rec_dir.join("mask.png")),
+        out: results.clone(),
+        force: a.force,
+        ..shared::Config::default()
+    };
+    let outcome = launch::run_config(&cfg)?;
+    // compare harmonics.csv with the truth
+    let mut rd = csv::Reader::from_path(results.join("harmonics.csv"))?;
+    let truth = rec.truth_harmonics();
+    let mut worst = 0.0f64;
+    for r in rd.records() {
+        let r = r?;
+        let (cycle, k, pp): (u32, u32, f64) = (r[0].parse()?, r[1].parse()?, r[2].parse()?);
+        if let Some(t) = truth.iter().find(|t| t.cycle == cycle && t.harmonic == k) {
+            if k == 1 {
+                let e = (pp - t.pp_deg).abs() * 1000.0;
+                worst = worst.max(e);
+                println!(
+                    "cycle {cycle}: p-p {pp:.5} deg, truth {:.5} deg, error {e:.3} millidegrees",
+                    t.pp_deg
+                );
+            }
+        }
+    }
+    println!(
+        "demo: worst p-p error {worst:.3} millidegrees; results in {}",
+        results.display()
+    );
+    Ok(outcome)
+}

@@ -1,0 +1,385 @@
+//! `microvision run`: spawns mv-sink, mv-estimator and mv-producer (its direct children)
+//! under a unique pipeline name, shows progress, waits for the end of stream, and exits
+//! non-zero with the failing process's message if one fails.
+//!
+//! Exit codes (documented in the README):
+//! - 0: every frame measured;
+//! - 1: the run completed but some frames were not measured (bad, invalid, untrusted or
+//!   lost); `summary.json` lists each with its reason;
+//! - 2: a process failed (bad setup, a crashed peer, ...);
+//! - 130: interrupted (Ctrl-C / SIGTERM); results written so far are flushed.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use shared::Config;
+use std::io::{IsTerminal, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+pub const EXIT_SKIPPED: u8 = 1;
+pub const EXIT_FAILED: u8 = 2;
+pub const EXIT_INTERRUPTED: u8 = 130;
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Complete,
+    Skipped,
+    Interrupted,
+}
+
+impl Outcome {
+    pub fn exit_code(self) -> ExitCode {
+        match self {
+            Outcome::Complete => ExitCode::SUCCESS,
+            Outcome::Skipped => ExitCode::from(EXIT_SKIPPED),
+            Outcome::Interrupted => ExitCode::from(EXIT_INTERRUPTED),
+        }
+    }
+}
+
+/// Flags of `microvision run`; the same names are the keys of the `--config` TOML file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct RunArgs {
+    /// A directory of PNG/TIFF frames (file-name order) or a multi-page TIFF stack.
+    #[arg(long, conflicts_with = "camera")]
+    pub replay: Option<PathBuf>,
+    /// A V4L2 camera device such as /dev/video0.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Strobe phases per drive cycle (1 = non-periodic, e.g. a calibration series).
+    #[arg(long)]
+    pub phases: Option<u32>,
+    /// Camera: phase of the first frame.
+    #[arg(long)]
+    pub phase_offset: Option<u32>,
+    /// Background (mirror) image: fixed-pattern-noise weights and flat field.
+    #[arg(long)]
+    pub background: Option<PathBuf>,
+    /// Mask of the moving part in frame 0 (nonzero = moving); ROIs tile it.
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Explicit ROI list (CSV x,y,w,h or TOML [[roi]]).
+    #[arg(long)]
+    pub rois: Option<PathBuf>,
+    /// ROI side, pixels (16..=256, default 64).
+    #[arg(long)]
+    pub roi_size: Option<u32>,
+    /// Output folder (default ./out); results go straight into it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// TOML config file; flags given here override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Replay pacing, frames per second (default: as fast as possible).
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Replay the recording again and again (soak runs); stop with Ctrl-C.
+    #[arg(long = "loop")]
+    pub loop_replay: bool,
+    /// Cycles in the running-window estimate (default 10).
+    #[arg(long)]
+    pub window_cycles: Option<u32>,
+    /// Translation mode: iterative (default) or thesis.
+    #[arg(long, value_parser = parse_mode)]
+    pub mode: Option<shared::config::Mode>,
+    /// Do not divide frames by the normalised background.
+    #[arg(long)]
+    pub no_flat_field: bool,
+    /// Largest rotation the coarse search covers, degrees (default 6).
+    #[arg(long)]
+    pub max_angle_deg: Option<f64>,
+    /// Overwrite results already in --out.
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn parse_mode(s: &str) -> Result<shared::config::Mode, String> {
+    match s {
+        "iterative" => Ok(shared::config::Mode::Iterative),
+        "thesis" => Ok(shared::config::Mode::Thesis),
+        _ => Err(format!("unknown mode {s:?} (iterative or thesis)")),
+    }
+}
+
+/// The effective configuration: the file, then the flags.
+pub fn config(a: &RunArgs) -> Result<Config> {
+    let mut c = match &a.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    if let Some(v) = &a.replay {
+        c.replay = Some(v.clone());
+        c.camera = None;
+    }
+    if let Some(v) = &a.camera {
+        c.camera = Some(v.clone());
+        c.replay = None;
+    }
+    macro_rules! set {
+        ($($f:ident),*) => { $( if let Some(v) = a.$f.clone() { c.$f = v.into(); } )* };
+    }
+    set!(phases, phase_offset, roi_size, out, fps, window_cycles, mode, max_angle_deg);
+    if a.background.is_some() {
+        c.background = a.background.clone();
+    }
+    if a.mask.is_some() {
+        c.mask = a.mask.clone();
+    }
+    if a.rois.is_some() {
+        c.rois = a.rois.clone();
+    }
+    if a.loop_replay {
+        c.loop_replay = true;
+    }
+    if a.no_flat_field {
+        c.flat_field = false;
+    }
+    if a.force {
+        c.force = true;
+    }
+    c.validate()?;
+    if c.replay.is_none() && c.camera.is_none() {
+        bail!("give --replay PATH (a folder of frames or a TIFF stack) or --camera /dev/videoN");
+    }
+    Ok(c)
+}
+
+/// Checks the inputs before any process starts, so that a typo fails fast and clearly.
+fn preflight(c: &Config) -> Result<()> {
+    if let Some(p) = &c.replay {
+        if !p.exists() {
+            bail!("replay path {} does not exist", p.display());
+        }
+        if p.is_dir() {
+            let n = producer::files::list_frame_files(p)
+                .with_context(|| format!("replay folder {}", p.display()))?
+                .len();
+            if n == 0 {
+                bail!("replay folder {} holds no PNG or TIFF frames", p.display());
+            }
+        }
+    }
+    for (what, p) in [("background", &c.background), ("mask", &c.mask), ("ROI list", &c.rois)] {
+        if let Some(p) = p {
+            std::fs::File::open(p).with_context(|| format!("{what} {}", p.display()))?;
+        }
+    }
+    sink::writer::ResultWriter::check_out_dir(&c.out, c.force)?;
+    Ok(())
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot locate the microvision executable")?;
+    let p = exe.with_file_name(name);
+    if !p.exists() {
+        bail!(
+            "{} not found next to {} (build the whole workspace: cargo build --release --workspace)",
+            name,
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+fn unique_pipeline() -> (String, u64) {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    let id = nanos ^ ((std::process::id() as u64) << 32);
+    (format!("mv{}-{:x}", std::process::id(), nanos & 0xffff_ffff), id)
+}
+
+struct Proc {
+    name: &'static str,
+    child: Child,
+    status: Option<std::process::ExitStatus>,
+}
+
+fn signal(child: &Child, sig: &str) {
+    let _ = Command::new("kill").arg(sig).arg(child.id().to_string()).status();
+}
+
+/// Counts the rows the sink has flushed to rotation.csv (reads only the new bytes).
+struct Progress {
+    path: PathBuf,
+    offset: u64,
+    lines: u64,
+    rows: u64,
+    total: Option<u64>,
+    start: Instant,
+    last_print: Instant,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    fn new(out: &Path, total: Option<u64>) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = match total {
+                Some(t) => indicatif::ProgressBar::new(t),
+                None => indicatif::ProgressBar::new_spinner(),
+            };
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames {per_sec} ETA {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        Self {
+            path: out.join("rotation.csv"),
+            offset: 0,
+            lines: 0,
+            rows: 0,
+            total,
+            start: Instant::now(),
+            last_print: Instant::now(),
+            bar,
+        }
+    }
+
+    fn poll(&mut self) {
+        let Ok(mut f) = std::fs::File::open(&self.path) else { return };
+        if f.seek(SeekFrom::Start(self.offset)).is_err() {
+            return;
+        }
+        let mut buf = Vec::new();
+        if f.read_to_end(&mut buf).is_ok() {
+            self.offset += buf.len() as u64;
+            self.lines += buf.iter().filter(|&&b| b == b'\n').count() as u64;
+            self.rows = self.lines.saturating_sub(1); // the header is the first line
+        }
+        let fps = self.rows as f64 / self.start.elapsed().as_secs_f64().max(1e-3);
+        if let Some(b) = &self.bar {
+            b.set_position(self.rows);
+        } else if self.last_print.elapsed() >= Duration::from_secs(5) {
+            self.last_print = Instant::now();
+            let eta = self
+                .total
+                .map(|t| format!(", ETA {:.0} s", (t.saturating_sub(self.rows)) as f64 / fps.max(1e-3)))
+                .unwrap_or_default();
+            eprintln!("microvision: {} frames, {fps:.0} frames/s{eta}", self.rows);
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// Runs a pipeline with the given configuration.
+pub fn run_config(cfg: &Config) -> Result<Outcome> {
+    preflight(cfg)?;
+    let (pipeline, run_id) = unique_pipeline();
+    let cfg_path = std::env::temp_dir().join(format!("microvision-{pipeline}.toml"));
+    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("cannot write {}", cfg_path.display()))?;
+    let total = match &cfg.replay {
+        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p).ok().map(|v| v.len() as u64),
+        _ => None,
+    };
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
+    }
+    let spawn = |name: &'static str| -> Result<Proc> {
+        let child = Command::new(sibling(name)?)
+            .arg("--pipeline")
+            .arg(&pipeline)
+            .arg("--run-id")
+            .arg(run_id.to_string())
+            .arg("--config")
+            .arg(&cfg_path)
+            .spawn()
+            .with_context(|| format!("cannot start {name}"))?;
+        Ok(Proc {
+            name,
+            child,
+            status: None,
+        })
+    };
+    let mut procs = vec![spawn("mv-sink")?, spawn("mv-estimator")?, spawn("mv-producer")?];
+    let mut progress = Progress::new(&cfg.out, total);
+    let mut first_failure: Option<(String, Instant)> = None;
+    let mut forwarded = false;
+    loop {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            if let Ok(Some(st)) = p.child.try_wait() {
+                p.status = Some(st);
+                if !st.success() && first_failure.is_none() && !interrupted.load(Ordering::SeqCst) {
+                    first_failure = Some((format!("{} failed ({st})", p.name), Instant::now()));
+                }
+            }
+        }
+        if procs.iter().all(|p| p.status.is_some()) {
+            break;
+        }
+        if interrupted.load(Ordering::SeqCst) && !forwarded {
+            // children in our process group got the terminal's SIGINT too; a SIGTERM sent to
+            // the launcher alone is forwarded so the children flush and exit
+            forwarded = true;
+            for p in procs.iter().filter(|p| p.status.is_none()) {
+                signal(&p.child, "-TERM");
+            }
+        }
+        if let Some((_, since)) = &first_failure {
+            // peers notice a dead process within 2 s; after 5 s stop whatever still runs
+            if since.elapsed() > Duration::from_secs(5) {
+                for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                    signal(&p.child, "-TERM");
+                    std::thread::sleep(Duration::from_millis(500));
+                    let _ = p.child.kill();
+                }
+            }
+        }
+        progress.poll();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    progress.poll();
+    progress.finish();
+    let _ = std::fs::remove_file(&cfg_path);
+    if let Some((msg, _)) = first_failure {
+        bail!("{msg}; results written so far are in {}", cfg.out.display());
+    }
+    if interrupted.load(Ordering::SeqCst) {
+        eprintln!("microvision: interrupted; results so far are in {}", cfg.out.display());
+        return Ok(Outcome::Interrupted);
+    }
+    let skipped = count_not_ok(&cfg.out.join("rotation.csv"))?;
+    eprintln!(
+        "microvision: {} frames, {} not measured; results in {}",
+        progress.rows,
+        skipped,
+        cfg.out.display()
+    );
+    Ok(if skipped > 0 { Outcome::Skipped } else { Outcome::Complete })
+}
+
+/// Rows of rotation.csv whose status is not `ok`.
+pub fn count_not_ok(path: &Path) -> Result<u64> {
+    let mut rd = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let idx = rd
+        .headers()?
+        .iter()
+        .position(|h| h == "status")
+        .context("rotation.csv has no status column")?;
+    let mut n = 0;
+    for r in rd.records() {
+        if r?.get(idx) != Some("ok") {
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+pub fn run(a: RunArgs) -> Result<Outcome> {
+    let cfg = config(&a)?;
+    run_config(&cfg)
+}

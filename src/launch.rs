@@ -86,9 +86,9 @@ pub struct RunArgs {
     /// Translation mode: iterative (default) or thesis.
     #[arg(long, value_parser = parse_mode)]
     pub mode: Option<shared::config::Mode>,
-    /// Do not divide frames by the normalised background.
+    /// Divide frames by the (smoothed, normalised) background before estimating.
     #[arg(long)]
-    pub no_flat_field: bool,
+    pub flat_field: bool,
     /// Largest rotation the coarse search covers, degrees (default 6).
     #[arg(long)]
     pub max_angle_deg: Option<f64>,
@@ -122,7 +122,16 @@ pub fn config(a: &RunArgs) -> Result<Config> {
     macro_rules! set {
         ($($f:ident),*) => { $( if let Some(v) = a.$f.clone() { c.$f = v.into(); } )* };
     }
-    set!(phases, phase_offset, roi_size, out, fps, window_cycles, mode, max_angle_deg);
+    set!(
+        phases,
+        phase_offset,
+        roi_size,
+        out,
+        fps,
+        window_cycles,
+        mode,
+        max_angle_deg
+    );
     if a.background.is_some() {
         c.background = a.background.clone();
     }
@@ -135,8 +144,8 @@ pub fn config(a: &RunArgs) -> Result<Config> {
     if a.loop_replay {
         c.loop_replay = true;
     }
-    if a.no_flat_field {
-        c.flat_field = false;
+    if a.flat_field {
+        c.flat_field = true;
     }
     if a.force {
         c.force = true;
@@ -163,7 +172,11 @@ fn preflight(c: &Config) -> Result<()> {
             }
         }
     }
-    for (what, p) in [("background", &c.background), ("mask", &c.mask), ("ROI list", &c.rois)] {
+    for (what, p) in [
+        ("background", &c.background),
+        ("mask", &c.mask),
+        ("ROI list", &c.rois),
+    ] {
         if let Some(p) = p {
             std::fs::File::open(p).with_context(|| format!("{what} {}", p.display()))?;
         }
@@ -191,7 +204,10 @@ fn unique_pipeline() -> (String, u64) {
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
     let id = nanos ^ ((std::process::id() as u64) << 32);
-    (format!("mv{}-{:x}", std::process::id(), nanos & 0xffff_ffff), id)
+    (
+        format!("mv{}-{:x}", std::process::id(), nanos & 0xffff_ffff),
+        id,
+    )
 }
 
 struct Proc {
@@ -201,7 +217,10 @@ struct Proc {
 }
 
 fn signal(child: &Child, sig: &str) {
-    let _ = Command::new("kill").arg(sig).arg(child.id().to_string()).status();
+    let _ = Command::new("kill")
+        .arg(sig)
+        .arg(child.id().to_string())
+        .status();
 }
 
 /// Counts the rows the sink has flushed to rotation.csv (reads only the new bytes).
@@ -244,7 +263,9 @@ impl Progress {
     }
 
     fn poll(&mut self) {
-        let Ok(mut f) = std::fs::File::open(&self.path) else { return };
+        let Ok(mut f) = std::fs::File::open(&self.path) else {
+            return;
+        };
         if f.seek(SeekFrom::Start(self.offset)).is_err() {
             return;
         }
@@ -261,7 +282,12 @@ impl Progress {
             self.last_print = Instant::now();
             let eta = self
                 .total
-                .map(|t| format!(", ETA {:.0} s", (t.saturating_sub(self.rows)) as f64 / fps.max(1e-3)))
+                .map(|t| {
+                    format!(
+                        ", ETA {:.0} s",
+                        (t.saturating_sub(self.rows)) as f64 / fps.max(1e-3)
+                    )
+                })
                 .unwrap_or_default();
             eprintln!("microvision: {} frames, {fps:.0} frames/s{eta}", self.rows);
         }
@@ -279,9 +305,12 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
     preflight(cfg)?;
     let (pipeline, run_id) = unique_pipeline();
     let cfg_path = std::env::temp_dir().join(format!("microvision-{pipeline}.toml"));
-    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("cannot write {}", cfg_path.display()))?;
+    std::fs::write(&cfg_path, cfg.to_toml())
+        .with_context(|| format!("cannot write {}", cfg_path.display()))?;
     let total = match &cfg.replay {
-        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p).ok().map(|v| v.len() as u64),
+        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p)
+            .ok()
+            .map(|v| v.len() as u64),
         _ => None,
     };
     let interrupted = Arc::new(AtomicBool::new(false));
@@ -305,7 +334,11 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
             status: None,
         })
     };
-    let mut procs = vec![spawn("mv-sink")?, spawn("mv-estimator")?, spawn("mv-producer")?];
+    let mut procs = vec![
+        spawn("mv-sink")?,
+        spawn("mv-estimator")?,
+        spawn("mv-producer")?,
+    ];
     let mut progress = Progress::new(&cfg.out, total);
     let mut first_failure: Option<(String, Instant)> = None;
     let mut forwarded = false;
@@ -349,7 +382,10 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
         bail!("{msg}; results written so far are in {}", cfg.out.display());
     }
     if interrupted.load(Ordering::SeqCst) {
-        eprintln!("microvision: interrupted; results so far are in {}", cfg.out.display());
+        eprintln!(
+            "microvision: interrupted; results so far are in {}",
+            cfg.out.display()
+        );
         return Ok(Outcome::Interrupted);
     }
     let skipped = count_not_ok(&cfg.out.join("rotation.csv"))?;
@@ -359,12 +395,17 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
         skipped,
         cfg.out.display()
     );
-    Ok(if skipped > 0 { Outcome::Skipped } else { Outcome::Complete })
+    Ok(if skipped > 0 {
+        Outcome::Skipped
+    } else {
+        Outcome::Complete
+    })
 }
 
 /// Rows of rotation.csv whose status is not `ok`.
 pub fn count_not_ok(path: &Path) -> Result<u64> {
-    let mut rd = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut rd =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
     let idx = rd
         .headers()?
         .iter()

@@ -34,8 +34,25 @@ pub fn roi_variances(background: &Image, layout: &RoiLayout, floor: f64) -> Vec<
 /// of the background below 5% of its mean (dead) get gain 1.
 pub fn flat_field_gain(background: &Image) -> Vec<f32> {
     let mean = background.mean() as f32;
-    background
-        .data
+    // A single mirror frame carries its own shot noise (about 1% per pixel at 8000 e-),
+    // which dividing by it would imprint on every frame as a new static pattern. Smooth it
+    // with the 5-tap prefilter twice (sigma ~1.2 px): vignetting and dust (blobs of 3-15 px)
+    // survive, the per-pixel noise drops ~4x. Measured in tests/accuracy.rs.
+    let (w, h) = (background.width, background.height);
+    let k = crate::gradient::PREFILTER;
+    let once = crate::gradient::filter_separable(&background.data, w, h, &k, &k);
+    let twice = crate::gradient::filter_separable(&once, w, h, &k, &k);
+    let smooth: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            if x >= 4 && y >= 4 && x + 4 < w && y + 4 < h {
+                twice[i]
+            } else {
+                background.data[i]
+            }
+        })
+        .collect();
+    smooth
         .iter()
         .map(|&b| if b > 0.05 * mean { mean / b } else { 1.0 })
         .collect()
@@ -53,7 +70,13 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 // left half flat, right half with a checker pattern of +-10%
-                let v = if x < 32 { 1000.0 } else if (x + y) % 2 == 0 { 1100.0 } else { 900.0 };
+                let v = if x < 32 {
+                    1000.0
+                } else if (x + y) % 2 == 0 {
+                    1100.0
+                } else {
+                    900.0
+                };
                 bg.data[y * w + x] = v;
             }
         }
@@ -61,8 +84,18 @@ mod tests {
             w,
             h,
             vec![
-                Roi { x: 4, y: 4, w: 20, h: 20 },
-                Roi { x: 36, y: 4, w: 20, h: 20 },
+                Roi {
+                    x: 4,
+                    y: 4,
+                    w: 20,
+                    h: 20,
+                },
+                Roi {
+                    x: 36,
+                    y: 4,
+                    w: 20,
+                    h: 20,
+                },
             ],
         )
         .unwrap();

@@ -50,7 +50,9 @@ impl GradSums {
     pub fn solve(&self) -> Option<[f64; 2]> {
         let det = self.det();
         let tr = self.sxx + self.syy;
-        if !(det > 1e-9 * tr * tr) || !det.is_finite() {
+        if det.partial_cmp(&(1e-9 * tr * tr)) != Some(std::cmp::Ordering::Greater)
+            || !det.is_finite()
+        {
             return None;
         }
         let dx = -(self.syy * self.sxt - self.sxy * self.syt) / det;
@@ -216,7 +218,9 @@ mod tests {
         assert!((d[4 * w + 10] - 2.0).abs() < 1e-4);
         // sinusoid of 0.8 rad/px: derivative / prefiltered signal vs exact w*cos/sin ratio
         let f = 0.8f64;
-        let s: Vec<f32> = (0..w * 8).map(|i| ((i % w) as f64 * f).sin() as f32).collect();
+        let s: Vec<f32> = (0..w * 8)
+            .map(|i| ((i % w) as f64 * f).sin() as f32)
+            .collect();
         let dx = filter_separable(&s, w, 8, &DERIVATIVE, &PREFILTER);
         let px = filter_separable(&s, w, 8, &PREFILTER, &PREFILTER);
         // amplitude ratio via energy over a row

@@ -58,7 +58,8 @@ impl HarmonicsPlan {
         for (b, &v) in self.buf.iter_mut().zip(x) {
             *b = Complex64::new(v, 0.0);
         }
-        self.fft.process_with_scratch(&mut self.buf, &mut self.scratch);
+        self.fft
+            .process_with_scratch(&mut self.buf, &mut self.scratch);
         let nf = self.n as f64;
         for (j, h) in out.iter_mut().enumerate() {
             let k = j + 1;
@@ -75,7 +76,7 @@ impl HarmonicsPlan {
             let (sp, cp) = phase.sin_cos();
             *h = Harmonic {
                 k,
-                pp: 4.0 * mag / nf,                                      // A.6
+                pp: 4.0 * mag / nf,                                       // A.6
                 pp_se: 4.0 / nf * (vre * cp * cp + vim * sp * sp).sqrt(), // A.13
                 phase,
                 phase_se: if mag > 0.0 {
@@ -169,7 +170,9 @@ mod tests {
         for _ in 0..2000 {
             for (xi, c) in x.iter_mut().zip(&clean) {
                 let mut u = || {
-                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
                     ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
                 };
                 let g = (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos();
@@ -183,7 +186,12 @@ mod tests {
             let m = v.iter().sum::<f64>() / v.len() as f64;
             (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
         };
-        assert!((sd(&pps) / out[0].pp_se - 1.0).abs() < 0.1, "{} vs {}", sd(&pps), out[0].pp_se);
+        assert!(
+            (sd(&pps) / out[0].pp_se - 1.0).abs() < 0.1,
+            "{} vs {}",
+            sd(&pps),
+            out[0].pp_se
+        );
         assert!((sd(&phs) / out[0].phase_se - 1.0).abs() < 0.1);
     }
 

@@ -145,7 +145,11 @@ mod tests {
         for y in 2..27 {
             for x in 2..37 {
                 let v = s.sample(x as f64, y as f64);
-                assert!((v - img.at(x, y)).abs() < 2e-3, "({x},{y}) {v} vs {}", img.at(x, y));
+                assert!(
+                    (v - img.at(x, y)).abs() < 2e-3,
+                    "({x},{y}) {v} vs {}",
+                    img.at(x, y)
+                );
             }
         }
     }

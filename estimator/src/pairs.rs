@@ -56,7 +56,9 @@ pub fn pairs_estimates(
     }
     let nf = n as f64;
     let mean = s1 / nf; // 3.7
-    let se = ((nf * s2 - s1 * s1) / (nf * nf * (nf - 1.0))).max(0.0).sqrt(); // 3.9
+    let se = ((nf * s2 - s1 * s1) / (nf * nf * (nf - 1.0)))
+        .max(0.0)
+        .sqrt(); // 3.9
     let wmean = swt / sw; // 3.18
     let wse = ((swt2 / sw - wmean * wmean) / (nf - 1.0)).max(0.0).sqrt(); // 3.22
     Some((
@@ -107,7 +109,13 @@ mod tests {
         assert!((u.se - se).abs() < 1e-12);
         let sw: f64 = wt.iter().sum();
         let wmean = th.iter().zip(&wt).map(|(t, w)| t * w).sum::<f64>() / sw;
-        let wvar = th.iter().zip(&wt).map(|(t, w)| w * (t - wmean).powi(2)).sum::<f64>() / sw / 2.0;
+        let wvar = th
+            .iter()
+            .zip(&wt)
+            .map(|(t, w)| w * (t - wmean).powi(2))
+            .sum::<f64>()
+            / sw
+            / 2.0;
         assert!((w.mean - wmean).abs() < 1e-12);
         assert!((w.se - wvar.sqrt()).abs() < 1e-12);
         assert_eq!(u.pairs, 3);

@@ -4,7 +4,10 @@
 //!
 //! Stages of one frame:
 //! 1. **Checks**: size and blank/saturated frames give [`Status::Invalid`].
-//! 2. **Flat field** (default on): frame times `mean(bg)/bg`.
+//! 2. **Flat field** (off by default, `flat_field`): frame times `mean(bg)/bg` (background
+//!    smoothed). Measured on the synthetic sinusoid (4 cycles, noise and FPN on): p-p error
+//!    0.47 mdeg with it, 0.27 mdeg without; a single mirror frame carries shot noise that
+//!    the division imprints on every frame, and the ROI weights already discount dusty ROIs.
 //! 3. **Coarse stage**: a box pyramid (down to ~48 px) of the masked region *including its
 //!    edges*; a Gauss-Newton rigid fit (angle, translation) from the previous frame's
 //!    estimate, level by level. At the coarsest level the etch-hole grid (pitch ~13 px) is
@@ -57,7 +60,7 @@ impl Default for Settings {
     fn default() -> Self {
         Self {
             mode: Mode::Iterative,
-            flat_field: true,
+            flat_field: false,
             max_angle_deg: 6.0,
             tol_px: 1e-4,
             max_iterations: 40,
@@ -79,7 +82,9 @@ pub enum PlanError {
         want_w: usize,
         want_h: usize,
     },
-    #[error("ROI {0} has no texture in some direction (singular gradient matrix); choose other ROIs")]
+    #[error(
+        "ROI {0} has no texture in some direction (singular gradient matrix); choose other ROIs"
+    )]
     Flat(usize),
     #[error("fewer than 3 ROIs")]
     TooFewRois,
@@ -234,7 +239,10 @@ impl FrameEstimator {
                 Ok(())
             }
         };
-        check("the ROI layout's frame", &Image::zeros(layout.width, layout.height))?;
+        check(
+            "the ROI layout's frame",
+            &Image::zeros(layout.width, layout.height),
+        )?;
         if let Some(b) = background {
             check("the background image", b)?;
         }
@@ -354,7 +362,11 @@ impl FrameEstimator {
             return FrameEstimate::failed(Status::Invalid, "frame buffer smaller than the frame");
         }
         // blank / saturated
-        let top = if bit_depth >= 16 { u16::MAX } else { ((1u32 << bit_depth) - 1) as u16 };
+        let top = if bit_depth >= 16 {
+            u16::MAX
+        } else {
+            ((1u32 << bit_depth) - 1) as u16
+        };
         let (mut lo, mut hi, mut sat) = (u16::MAX, 0u16, 0usize);
         for r in 0..self.height {
             for &v in &px[r * stride..r * stride + self.width] {
@@ -367,7 +379,10 @@ impl FrameEstimator {
             return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
         }
         if sat * 2 > self.width * self.height {
-            return FrameEstimate::failed(Status::Invalid, "saturated frame (over half the pixels at full scale)");
+            return FrameEstimate::failed(
+                Status::Invalid,
+                "saturated frame (over half the pixels at full scale)",
+            );
         }
         self.frame.copy_from_u16(stride, px);
         if let Some(g) = &self.gain {
@@ -394,7 +409,13 @@ impl FrameEstimator {
         match self.settings.mode {
             Mode::Iterative => self.spline.fit(&self.frame),
             Mode::Thesis => {
-                let p = filter_separable(&self.frame.data, self.width, self.height, &PREFILTER, &PREFILTER);
+                let p = filter_separable(
+                    &self.frame.data,
+                    self.width,
+                    self.height,
+                    &PREFILTER,
+                    &PREFILTER,
+                );
                 self.framep.data.copy_from_slice(&p);
             }
         }
@@ -406,7 +427,12 @@ impl FrameEstimator {
             let pose = if start == 0 {
                 coarse_refine(&self.levels, self.o, self.prev, self.levels.len())
             } else {
-                match coarse_search(&self.levels, self.o, self.settings.max_angle_deg.to_radians(), self.width.max(self.height)) {
+                match coarse_search(
+                    &self.levels,
+                    self.o,
+                    self.settings.max_angle_deg.to_radians(),
+                    self.width.max(self.height),
+                ) {
                     Some(p) => coarse_refine(&self.levels, self.o, p, self.levels.len()),
                     None => None,
                 }
@@ -434,7 +460,10 @@ impl FrameEstimator {
         for i in 0..n {
             let c = self.templates[i].centre;
             let r = rotate(angle, [c[0] - self.o[0], c[1] - self.o[1]]);
-            self.t[i] = [r[0] + self.o[0] + pose.t[0] - c[0], r[1] + self.o[1] + pose.t[1] - c[1]];
+            self.t[i] = [
+                r[0] + self.o[0] + pose.t[0] - c[0],
+                r[1] + self.o[1] + pose.t[1] - c[1],
+            ];
         }
         let mut iterations = 0;
         match self.settings.mode {
@@ -480,10 +509,16 @@ impl FrameEstimator {
                         &self.valid,
                         self.o,
                     ) else {
-                        return FrameEstimate::failed(Status::Untrusted, "fewer than 3 ROIs inside the frame");
+                        return FrameEstimate::failed(
+                            Status::Untrusted,
+                            "fewer than 3 ROIs inside the frame",
+                        );
                     };
                     // the angle's effect at the ROI corners
-                    let lever = self.templates[0].offs.last().map_or(32.0, |q| (q[0].abs() + q[1].abs()) as f64);
+                    let lever = self.templates[0]
+                        .offs
+                        .last()
+                        .map_or(32.0, |q| (q[0].abs() + q[1].abs()) as f64);
                     let da = (fit.angle - angle).abs() * lever;
                     angle = fit.angle;
                     if worst < self.settings.tol_px && da < self.settings.tol_px {
@@ -516,8 +551,10 @@ impl FrameEstimator {
             &self.weights,
             &self.valid,
             self.o,
-            s.outlier_k,
-            s.outlier_floor_px,
+            crate::rigid::OutlierRule {
+                k: s.outlier_k,
+                floor_px: s.outlier_floor_px,
+            },
             &mut self.keep,
             &mut self.scratch,
         ) else {
@@ -573,7 +610,11 @@ fn thesis_subset(c: &[[f64; 2]], d: &[[f64; 2]], keep: &[bool], w: Option<&[f64]
         return None;
     }
     for i in 0..n {
-        buf[i] = if keep[i] { w.map_or(1.0, |w| w[i]) } else { 0.0 };
+        buf[i] = if keep[i] {
+            w.map_or(1.0, |w| w[i])
+        } else {
+            0.0
+        };
     }
     thesis_lsq(c, d, &buf[..n]).map(|r| r.theta)
 }
@@ -581,7 +622,12 @@ fn thesis_subset(c: &[[f64; 2]], d: &[[f64; 2]], keep: &[bool], w: Option<&[f64]
 /// One Gauss-Newton step of the iterative gradient method for one ROI: the frame resampled
 /// at `centre + t + R(angle) q` against the reference. Returns the update of t and the sums
 /// (linearised at t), or None if the ROI left the frame.
-fn refine_step(tp: &Template, spline: &Spline, angle: f64, t: [f64; 2]) -> Option<([f64; 2], GradSums)> {
+fn refine_step(
+    tp: &Template,
+    spline: &Spline,
+    angle: f64,
+    t: [f64; 2],
+) -> Option<([f64; 2], GradSums)> {
     let (s, c) = angle.sin_cos();
     let bx0 = tp.centre[0] + t[0];
     let by0 = tp.centre[1] + t[1];
@@ -630,7 +676,13 @@ fn thesis_step(tp: &Template, framep: &Image, t0: [f64; 2]) -> Option<([f64; 2],
     };
     let d = sums.solve()?;
     let m = tp.bias;
-    Some(([m[0][0] * d[0] + m[0][1] * d[1], m[1][0] * d[0] + m[1][1] * d[1]], sums))
+    Some((
+        [
+            m[0][0] * d[0] + m[0][1] * d[1],
+            m[1][0] * d[0] + m[1][1] * d[1],
+        ],
+        sums,
+    ))
 }
 
 /// The thesis's linear bias compensation for one ROI: the reference resampled at known
@@ -642,7 +694,10 @@ fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2] {
     for (col, s) in [[shift, 0.0], [0.0, shift]].iter().enumerate() {
         // content moved by +s: F(x) = Ref(x - s); prefilter F on the ROI window
         let (x0, y0) = (tp.px[0][0] as i64, tp.px[0][1] as i64);
-        let (x1, y1) = (tp.px.last().unwrap()[0] as i64, tp.px.last().unwrap()[1] as i64);
+        let (x1, y1) = (
+            tp.px.last().unwrap()[0] as i64,
+            tp.px.last().unwrap()[1] as i64,
+        );
         let (ww, wh) = ((x1 - x0 + 5) as usize, (y1 - y0 + 5) as usize);
         let mut win = vec![0.0f32; ww * wh];
         let mut ok = true;
@@ -669,7 +724,12 @@ fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2] {
             bx += tp.gx[k] as f64 * r;
             by += tp.gy[k] as f64 * r;
         }
-        let Some(d) = (GradSums { sxt: bx, syt: by, ..tp.a }).solve() else {
+        let Some(d) = (GradSums {
+            sxt: bx,
+            syt: by,
+            ..tp.a
+        })
+        .solve() else {
             return [[1.0, 0.0], [0.0, 1.0]];
         };
         est[0][col] = d[0];
@@ -681,7 +741,10 @@ fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2] {
         return [[1.0, 0.0], [0.0, 1.0]];
     }
     let k = shift / det;
-    [[k * est[1][1], -k * est[0][1]], [-k * est[1][0], k * est[0][0]]]
+    [
+        [k * est[1][1], -k * est[0][1]],
+        [-k * est[1][0], k * est[0][0]],
+    ]
 }
 
 /// Coarse levels f = 2, 4, ... down to about 48 px on the long side, template = the mask
@@ -736,7 +799,13 @@ fn build_levels(refimg: &Image, layout: &RoiLayout, mask: Option<&Image>) -> Vec
                 let k = j * lw + i;
                 let gx = (img[k + 1] - img[k - 1]) / (2.0 * f as f32);
                 let gy = (img[k + lw] - img[k - lw]) / (2.0 * f as f32);
-                pts.push([i as f32 * f as f32 + half, j as f32 * f as f32 + half, img[k], gx, gy]);
+                pts.push([
+                    i as f32 * f as f32 + half,
+                    j as f32 * f as f32 + half,
+                    img[k],
+                    gx,
+                    gy,
+                ]);
             }
         }
         levels.push(Level {
@@ -870,7 +939,13 @@ fn coarse_search(levels: &[Level], o: [f64; 2], max_angle: f64, size: usize) -> 
 }
 
 /// Builds the template of one ROI from a (flat-fielded) reference and its filtered planes.
-fn make_template(refimg: &Image, gx: &[f32], gy: &[f32], pp: &[f32], r: &crate::roi::Roi) -> Template {
+fn make_template(
+    refimg: &Image,
+    gx: &[f32],
+    gy: &[f32],
+    pp: &[f32],
+    r: &crate::roi::Roi,
+) -> Template {
     let w = refimg.width;
     let c = r.centre();
     let mut t = Template {
@@ -887,7 +962,8 @@ fn make_template(refimg: &Image, gx: &[f32], gy: &[f32], pp: &[f32], r: &crate::
     for y in r.y..r.y + r.h {
         for x in r.x..r.x + r.w {
             let k = y * w + x;
-            t.offs.push([(x as f64 - c[0]) as f32, (y as f64 - c[1]) as f32]);
+            t.offs
+                .push([(x as f64 - c[0]) as f32, (y as f64 - c[1]) as f32]);
             t.refv.push(refimg.data[k]);
             t.gx.push(gx[k]);
             t.gy.push(gy[k]);

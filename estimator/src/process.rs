@@ -21,11 +21,12 @@ use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
+use shared::Config;
 use shared::services::{self, PeerState};
 use shared::wire::{
-    self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, Status, estimate_kind, harmonics_kind,
+    self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, Status, estimate_kind,
+    harmonics_kind,
 };
-use shared::Config;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -45,7 +46,12 @@ pub struct Report {
 
 /// Builds the ROI layout of a run from the config: an explicit list, or tiles over the mask,
 /// or (neither given) tiles over the whole frame.
-pub fn layout_for(cfg: &Config, width: usize, height: usize, mask: Option<&Image>) -> Result<RoiLayout> {
+pub fn layout_for(
+    cfg: &Config,
+    width: usize,
+    height: usize,
+    mask: Option<&Image>,
+) -> Result<RoiLayout> {
     let size = cfg.roi_size as usize;
     if let Some(path) = &cfg.rois {
         return Ok(RoiLayout::from_file(path, width, height)?);
@@ -144,7 +150,15 @@ fn fill(msg: &mut EstimateMsg, e: &FrameEstimate) {
     }
 }
 
-fn harmonics_msg(run_id: u64, kind: u32, cycle: u64, window: u32, phases: usize, hs: &[Harmonic], mean: f64) -> HarmonicsMsg {
+fn harmonics_msg(
+    run_id: u64,
+    kind: u32,
+    cycle: u64,
+    window: u32,
+    phases: usize,
+    hs: &[Harmonic],
+    mean: f64,
+) -> HarmonicsMsg {
     let mut m = HarmonicsMsg {
         run_id,
         kind,
@@ -172,8 +186,18 @@ impl Run<'_> {
         let load = |p: &std::path::Path, what: &str| {
             Image::load_sized(p, w, hgt).with_context(|| format!("{what} {}", p.display()))
         };
-        let mask = self.cfg.mask.as_deref().map(|p| load(p, "mask")).transpose()?;
-        let background = self.cfg.background.as_deref().map(|p| load(p, "background")).transpose()?;
+        let mask = self
+            .cfg
+            .mask
+            .as_deref()
+            .map(|p| load(p, "mask"))
+            .transpose()?;
+        let background = self
+            .cfg
+            .background
+            .as_deref()
+            .map(|p| load(p, "background"))
+            .transpose()?;
         let layout = layout_for(self.cfg, w, hgt, mask.as_ref())?;
         let settings = Settings {
             mode: self.cfg.mode,
@@ -182,10 +206,23 @@ impl Run<'_> {
             ..Settings::default()
         };
         let n_rois = layout.rois.len();
-        let plan = FrameEstimator::new(&reference, layout, background.as_ref(), mask.as_ref(), settings)
-            .context("cannot build the estimator from frame 0")?;
-        tracing::info!("{n_rois} ROIs of {} px, reference {w}x{hgt}", self.cfg.roi_size);
-        self.window = Some(Window::new(self.phases, n_rois, self.cfg.window_cycles as usize));
+        let plan = FrameEstimator::new(
+            &reference,
+            layout,
+            background.as_ref(),
+            mask.as_ref(),
+            settings,
+        )
+        .context("cannot build the estimator from frame 0")?;
+        tracing::info!(
+            "{n_rois} ROIs of {} px, reference {w}x{hgt}",
+            self.cfg.roi_size
+        );
+        self.window = Some(Window::new(
+            self.phases,
+            n_rois,
+            self.cfg.window_cycles as usize,
+        ));
         self.ref_bits = h.bit_depth;
         self.plan = Some(plan);
         Ok(())
@@ -203,7 +240,11 @@ impl Run<'_> {
         let t0 = Instant::now();
         if h.is_bad() {
             if self.plan.is_none() {
-                bail!("frame {} (the reference) is unreadable: {}", h.sequence, wire::text(&h.text));
+                bail!(
+                    "frame {} (the reference) is unreadable: {}",
+                    h.sequence,
+                    wire::text(&h.text)
+                );
             }
             msg.status = Status::BadFrame as u32;
             msg.text = h.text;
@@ -217,13 +258,19 @@ impl Run<'_> {
                 msg.status = Status::Invalid as u32;
                 wire::set_text(
                     &mut msg.text,
-                    &format!("frame {}: size {}x{} differs from frame 0 ({w}x{hh})", h.sequence, h.width, h.height),
+                    &format!(
+                        "frame {}: size {}x{} differs from frame 0 ({w}x{hh})",
+                        h.sequence, h.width, h.height
+                    ),
                 );
             } else if h.bit_depth != self.ref_bits {
                 msg.status = Status::Invalid as u32;
                 wire::set_text(
                     &mut msg.text,
-                    &format!("frame {}: {}-bit frame in a {}-bit run", h.sequence, h.bit_depth, self.ref_bits),
+                    &format!(
+                        "frame {}: {}-bit frame in a {}-bit run",
+                        h.sequence, h.bit_depth, self.ref_bits
+                    ),
                 );
             } else {
                 let e = plan.estimate(px, h.stride as usize, h.bit_depth);
@@ -261,22 +308,30 @@ impl Run<'_> {
                 let hp = self.hplan.as_mut().expect("planned for N >= 3");
                 let hs = &mut self.hbuf[..nh];
                 let mean = hp.analyze(&self.cycle.angles, &self.cycle.ses, hs);
-                out.push(harmonics_msg(self.run_id, harmonics_kind::CYCLE, msg.cycle, 1, self.phases, hs, mean));
+                out.push(harmonics_msg(
+                    self.run_id,
+                    harmonics_kind::CYCLE,
+                    msg.cycle,
+                    1,
+                    self.phases,
+                    hs,
+                    mean,
+                ));
             }
-            if nh > 0 {
-                if let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref()) {
-                    if let Some(r) = win.result(plan.centres(), plan.weights(), plan.reference_point(), nh) {
-                        out.push(harmonics_msg(
-                            self.run_id,
-                            harmonics_kind::WINDOW,
-                            msg.cycle,
-                            r.cycles as u32,
-                            self.phases,
-                            &r.harmonics,
-                            r.mean_deg,
-                        ));
-                    }
-                }
+            if nh > 0
+                && let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref())
+                && let Some(r) =
+                    win.result(plan.centres(), plan.weights(), plan.reference_point(), nh)
+            {
+                out.push(harmonics_msg(
+                    self.run_id,
+                    harmonics_kind::WINDOW,
+                    msg.cycle,
+                    r.cycles as u32,
+                    self.phases,
+                    &r.harmonics,
+                    r.mean_deg,
+                ));
             }
         }
     }
@@ -289,10 +344,12 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     let frames = services::open_frames(&node, pipeline, cfg.camera.is_none())?;
     let estimates = services::open_estimates(&node, pipeline)?;
     let harmonics_f = services::open_harmonics(&node, pipeline)?;
-    let subscriber = frames
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e:?}", services::frames_service(pipeline)))?;
+    let subscriber = frames.subscriber_builder().create().map_err(|e| {
+        anyhow::anyhow!(
+            "cannot subscribe to {}: {e:?}",
+            services::frames_service(pipeline)
+        )
+    })?;
     let est_pub = estimates
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
@@ -324,8 +381,11 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     };
     // iceoryx2 0.10 can return Ok(0) (not delivered) from a send even with backpressure
     // when the sink's queue is full: send again while the sink is still subscribed.
-    let send_est = |m: EstimateMsg| -> Result<()> { deliver(|| est_pub.send_copy(m), &estimates, pipeline) };
-    let send_harm = |m: HarmonicsMsg| -> Result<()> { deliver(|| harm_pub.send_copy(m), &harmonics_f, pipeline) };
+    let send_est =
+        |m: EstimateMsg| -> Result<()> { deliver(|| est_pub.send_copy(m), &estimates, pipeline) };
+    let send_harm = |m: HarmonicsMsg| -> Result<()> {
+        deliver(|| harm_pub.send_copy(m), &harmonics_f, pipeline)
+    };
     let mut hout = Vec::with_capacity(4);
     let mut last_poll = Instant::now();
     let (mut producer_seen, mut failure): (bool, Option<String>) = (false, None);
@@ -355,7 +415,10 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                 // a short payload is a bad frame, not a crash
                 let mut msg = estimate_msg(run_id, &h);
                 msg.status = Status::Invalid as u32;
-                wire::set_text(&mut msg.text, &format!("frame {}: payload shorter than its header says", h.sequence));
+                wire::set_text(
+                    &mut msg.text,
+                    &format!("frame {}: payload shorter than its header says", h.sequence),
+                );
                 run.report.frames += 1;
                 run.report.not_ok += 1;
                 run.expected = h.sequence + 1;
@@ -380,10 +443,8 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
         if shutdown.load(Ordering::Relaxed) {
             break;
         }
-        if !got {
-            if node.wait(Duration::from_micros(200)).is_err() {
-                break; // SIGINT / SIGTERM
-            }
+        if !got && node.wait(Duration::from_micros(200)).is_err() {
+            break; // SIGINT / SIGTERM
         }
         if last_poll.elapsed() >= PEER_POLL {
             last_poll = Instant::now();
@@ -395,11 +456,11 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                 }
                 PeerState::Absent if producer_seen => {
                     // it may have exited right after its end-of-stream: drain once more
-                    if let Ok(Some(s)) = subscriber.receive() {
-                        if s.user_header().is_end() {
-                            ended = true;
-                            break;
-                        }
+                    if let Ok(Some(s)) = subscriber.receive()
+                        && s.user_header().is_end()
+                    {
+                        ended = true;
+                        break;
                     }
                     failure = Some("mv-producer exited without end of stream".into());
                     break;
@@ -449,7 +510,9 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
         if factory.dynamic_config().number_of_subscribers() == 0 {
             bail!("mv-sink of pipeline {pipeline} is gone; results could not be delivered");
         }
-        if tries % 1024 == 0 && services::peer_state(pipeline, "mv-sink") != PeerState::Alive {
+        if tries.is_multiple_of(1024)
+            && services::peer_state(pipeline, "mv-sink") != PeerState::Alive
+        {
             bail!("mv-sink of pipeline {pipeline} died; results could not be delivered");
         }
         std::thread::yield_now();

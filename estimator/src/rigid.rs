@@ -160,21 +160,32 @@ pub fn fit_rigid_subset(
     })
 }
 
+/// When a ROI counts as an outlier of the rigid fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutlierRule {
+    /// Residual above this many times the median residual ...
+    pub k: f64,
+    /// ... and above this many pixels.
+    pub floor_px: f64,
+}
+
 /// [`fit_rigid_subset`] over all ROIs with `valid[i]`, rejecting outliers one at a time: a
 /// ROI whose residual exceeds `k_outlier` times the median residual (and `floor_px`) is
 /// dropped and the fit repeated, while at least 3 ROIs and 2/3 of the valid ones remain.
 /// `keep` receives the final selection.
+// Parallel per-ROI slices plus caller-owned scratch (so the per-frame path never allocates).
+#[allow(clippy::too_many_arguments)]
 pub fn fit_rigid(
     c: &[[f64; 2]],
     d: &[[f64; 2]],
     w: &[f64],
     valid: &[bool],
     o: [f64; 2],
-    k_outlier: f64,
-    floor_px: f64,
+    rule: OutlierRule,
     keep: &mut Vec<bool>,
     scratch: &mut Vec<f64>,
 ) -> Option<RigidFit> {
+    let (k_outlier, floor_px) = (rule.k, rule.floor_px);
     keep.clear();
     keep.extend_from_slice(valid);
     let n_valid = valid.iter().filter(|&&v| v).count();
@@ -197,7 +208,9 @@ pub fn fit_rigid(
         scratch.sort_by(|a, b| a.total_cmp(b));
         let median = scratch[scratch.len() / 2];
         let remaining = fit.used - 1;
-        if worst.1 > (k_outlier * median).max(floor_px) && remaining >= 3 && remaining * 3 >= n_valid * 2
+        if worst.1 > (k_outlier * median).max(floor_px)
+            && remaining >= 3
+            && remaining * 3 >= n_valid * 2
         {
             keep[worst.0] = false;
             rejected += 1;
@@ -270,7 +283,12 @@ mod tests {
                 b[2 * i + 1] = d[i][1] * s;
             }
             let sol = a.clone().svd(true, true).solve(&b, 1e-14).unwrap();
-            assert!((th.theta - sol[0]).abs() < 1e-12, "{} vs {}", th.theta, sol[0]);
+            assert!(
+                (th.theta - sol[0]).abs() < 1e-12,
+                "{} vs {}",
+                th.theta,
+                sol[0]
+            );
             assert!((th.xs - sol[1]).abs() < 1e-9);
             assert!((th.ys - sol[2]).abs() < 1e-9);
             let r = &a * &sol - &b;
@@ -313,8 +331,20 @@ mod tests {
         d[7][0] += 0.8; // a ROI dominated by stationary dust
         let w = vec![1.0; c.len()];
         let (mut keep, mut scratch) = (Vec::new(), Vec::new());
-        let fit = fit_rigid(&c, &d, &w, &vec![true; c.len()], [0.0, 0.0], 4.0, 0.02, &mut keep, &mut scratch)
-            .unwrap();
+        let fit = fit_rigid(
+            &c,
+            &d,
+            &w,
+            &vec![true; c.len()],
+            [0.0, 0.0],
+            OutlierRule {
+                k: 4.0,
+                floor_px: 0.02,
+            },
+            &mut keep,
+            &mut scratch,
+        )
+        .unwrap();
         assert_eq!(fit.rejected, 1);
         assert!(!keep[7]);
         assert!((fit.angle - 0.01).abs() < 1e-4);
@@ -352,7 +382,14 @@ mod tests {
         let sd = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
         let mean_se = ses.iter().sum::<f64>() / ses.len() as f64;
         assert!((mean_se / sd - 1.0).abs() < 0.15, "se {mean_se} vs sd {sd}");
-        let within = errs.iter().zip(&ses).filter(|(e, s)| e.abs() <= 2.0 * **s).count();
-        assert!(within as f64 >= 0.9 * errs.len() as f64, "{within}/400 within 2 SE");
+        let within = errs
+            .iter()
+            .zip(&ses)
+            .filter(|(e, s)| e.abs() <= 2.0 * **s)
+            .count();
+        assert!(
+            within as f64 >= 0.9 * errs.len() as f64,
+            "{within}/400 within 2 SE"
+        );
     }
 }

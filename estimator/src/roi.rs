@@ -32,7 +32,9 @@ impl Roi {
 pub enum RoiError {
     #[error("{path}: {reason}")]
     File { path: PathBuf, reason: String },
-    #[error("ROI {index} ({x},{y},{w},{h}) is not inside the {width}x{height} frame with a {border}-pixel border")]
+    #[error(
+        "ROI {index} ({x},{y},{w},{h}) is not inside the {width}x{height} frame with a {border}-pixel border"
+    )]
     Outside {
         index: usize,
         x: usize,
@@ -43,7 +45,9 @@ pub enum RoiError {
         height: usize,
         border: usize,
     },
-    #[error("no {size}x{size} ROI fits inside the mask{origin} (need at least 3 ROIs for a rotation)")]
+    #[error(
+        "no {size}x{size} ROI fits inside the mask{origin} (need at least 3 ROIs for a rotation)"
+    )]
     NoRoom { size: usize, origin: String },
     #[error("ROI size {0} is outside 16..=256")]
     Size(usize),
@@ -153,7 +157,12 @@ impl RoiLayout {
     }
 
     /// Tiles a rectangle (x, y, w, h).
-    pub fn rectangle(width: usize, height: usize, rect: Roi, size: usize) -> Result<Self, RoiError> {
+    pub fn rectangle(
+        width: usize,
+        height: usize,
+        rect: Roi,
+        size: usize,
+    ) -> Result<Self, RoiError> {
         let layout = Self::tile(width, height, size, |x, y| {
             x >= rect.x && x < rect.x + rect.w && y >= rect.y && y < rect.y + rect.h
         })?;
@@ -218,7 +227,12 @@ mod tests {
         let l = RoiLayout::tile(w, h, 32, inside).unwrap();
         assert!(!l.rois.is_empty());
         for r in &l.rois {
-            for (x, y) in [(r.x, r.y), (r.x + 31, r.y), (r.x, r.y + 31), (r.x + 31, r.y + 31)] {
+            for (x, y) in [
+                (r.x, r.y),
+                (r.x + 31, r.y),
+                (r.x, r.y + 31),
+                (r.x + 31, r.y + 31),
+            ] {
                 assert!(inside(x, y));
             }
         }

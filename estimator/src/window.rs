@@ -108,11 +108,12 @@ impl Window {
         let ring = &self.rings[phase];
         for i in 0..out.len() {
             valid[i] = false;
-            if ring.filled > 0 && ring.count[i] as usize == ring.filled {
-                if let Some(d) = ring.total[i].solve() {
-                    out[i] = d;
-                    valid[i] = true;
-                }
+            if ring.filled > 0
+                && ring.count[i] as usize == ring.filled
+                && let Some(d) = ring.total[i].solve()
+            {
+                out[i] = d;
+                valid[i] = true;
             }
         }
     }
@@ -135,7 +136,19 @@ impl Window {
         let mut ok = true;
         for p in 0..phases {
             self.phase_translations(p, &mut d, &mut valid);
-            match fit_rigid(centres, &d, weights, &valid, o, 5.0, 0.03, &mut self.keep, &mut self.scratch) {
+            match fit_rigid(
+                centres,
+                &d,
+                weights,
+                &valid,
+                o,
+                crate::rigid::OutlierRule {
+                    k: 5.0,
+                    floor_px: 0.03,
+                },
+                &mut self.keep,
+                &mut self.scratch,
+            ) {
                 Some(fit) => {
                     // mean of n frames: its SE shrinks as sqrt(n) only if frames are independent;
                     // the fit's residual SE already reflects the averaged translations.
@@ -203,7 +216,13 @@ mod tests {
     #[test]
     fn an_unmeasured_frame_leaves_an_empty_slot() {
         let mut w = Window::new(1, 2, 2);
-        w.push(0, Some((&[sums_for([1.0, 0.0]), sums_for([2.0, 0.0])], &[true, false])));
+        w.push(
+            0,
+            Some((
+                &[sums_for([1.0, 0.0]), sums_for([2.0, 0.0])],
+                &[true, false],
+            )),
+        );
         w.push(0, None);
         let mut out = [[0.0; 2]; 2];
         let mut valid = [false; 2];

@@ -32,7 +32,11 @@ fn estimator_for(rec: &Recording, settings: Settings, roi: usize) -> FrameEstima
 }
 
 /// Runs a recording through the estimator; returns (truth, estimate) per frame.
-fn run(rec: &Recording, settings: Settings, roi: usize) -> Vec<(f64, estimator::plan::FrameEstimate)> {
+fn run(
+    rec: &Recording,
+    settings: Settings,
+    roi: usize,
+) -> Vec<(f64, estimator::plan::FrameEstimate)> {
     let mut fe = estimator_for(rec, settings, roi);
     let (w, h) = (rec.width(), rec.height());
     (0..rec.frame_count())
@@ -76,20 +80,49 @@ fn translation_bias_on_noise_free_rois_is_below_2_millipixels() {
     let reference = Image {
         width: w,
         height: h,
-        data: rec.render_scene_at(&Pose::translation(0.0, 0.0)).iter().map(|&v| v as f32).collect(),
+        data: rec
+            .render_scene_at(&Pose::translation(0.0, 0.0))
+            .iter()
+            .map(|&v| v as f32)
+            .collect(),
     };
     let mask = mask_image(&rec);
     let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).unwrap();
     let roi: Roi = layout.rois[layout.rois.len() / 2];
     let mut worst = 0.0f64;
-    for &(mag, dir) in &[(0.0, 0.0), (0.3, 0.0), (0.5, 45.0), (1.0, 90.0), (1.7, 200.0), (2.5, 300.0), (3.0, 135.0), (3.0, 0.0)] {
-        let d: [f64; 2] = [mag * f64::to_radians(dir).cos(), mag * f64::to_radians(dir).sin()];
+    for &(mag, dir) in &[
+        (0.0, 0.0),
+        (0.3, 0.0),
+        (0.5, 45.0),
+        (1.0, 90.0),
+        (1.7, 200.0),
+        (2.5, 300.0),
+        (3.0, 135.0),
+        (3.0, 0.0),
+    ] {
+        let d: [f64; 2] = [
+            mag * f64::to_radians(dir).cos(),
+            mag * f64::to_radians(dir).sin(),
+        ];
         let frame = Image {
             width: w,
             height: h,
-            data: rec.render_scene_at(&Pose::translation(d[0], d[1])).iter().map(|&v| v as f32).collect(),
+            data: rec
+                .render_scene_at(&Pose::translation(d[0], d[1]))
+                .iter()
+                .map(|&v| v as f32)
+                .collect(),
         };
-        let (t, _) = track_translation(&reference, &frame, roi, [0.0, 0.0], Mode::Iterative, 1e-5, 100).unwrap();
+        let (t, _) = track_translation(
+            &reference,
+            &frame,
+            roi,
+            [0.0, 0.0],
+            Mode::Iterative,
+            1e-5,
+            100,
+        )
+        .unwrap();
         let e = ((t[0] - d[0]).powi(2) + (t[1] - d[1]).powi(2)).sqrt();
         println!("shift {mag:.2} px at {dir:>5.1} deg: error {:.5} px", e);
         worst = worst.max(e);
@@ -231,8 +264,16 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
     };
     let rec = Recording::new(c).unwrap();
     let (w, h) = (rec.width(), rec.height());
-    let clean0: Vec<f32> = rec.render_scene_at(&Pose::translation(0.0, 0.0)).iter().map(|&v| v as f32).collect();
-    let clean1: Vec<f32> = rec.render_scene_at(&Pose::translation(0.6, -0.4)).iter().map(|&v| v as f32).collect();
+    let clean0: Vec<f32> = rec
+        .render_scene_at(&Pose::translation(0.0, 0.0))
+        .iter()
+        .map(|&v| v as f32)
+        .collect();
+    let clean1: Vec<f32> = rec
+        .render_scene_at(&Pose::translation(0.6, -0.4))
+        .iter()
+        .map(|&v| v as f32)
+        .collect();
     let mask = mask_image(&rec);
     let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).unwrap();
     let roi = layout.rois[layout.rois.len() / 2];
@@ -254,33 +295,62 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
     let mut state = 42u64;
     let mut gauss = move || {
         let mut u = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
         };
         (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos()
     };
     let (mut ex, mut ey) = (Vec::new(), Vec::new());
     for _ in 0..60 {
-        let r = Image { width: w, height: h, data: clean0.iter().map(|&v| v + (sigma * gauss()) as f32).collect() };
-        let f = Image { width: w, height: h, data: clean1.iter().map(|&v| v + (sigma * gauss()) as f32).collect() };
-        let (t, _) = track_translation(&r, &f, roi, [0.0, 0.0], Mode::Iterative, 1e-5, 100).unwrap();
+        let r = Image {
+            width: w,
+            height: h,
+            data: clean0
+                .iter()
+                .map(|&v| v + (sigma * gauss()) as f32)
+                .collect(),
+        };
+        let f = Image {
+            width: w,
+            height: h,
+            data: clean1
+                .iter()
+                .map(|&v| v + (sigma * gauss()) as f32)
+                .collect(),
+        };
+        let (t, _) =
+            track_translation(&r, &f, roi, [0.0, 0.0], Mode::Iterative, 1e-5, 100).unwrap();
         ex.push(t[0] - 0.6);
         ey.push(t[1] + 0.4);
     }
     let sd = |v: &[f64]| (v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64).sqrt();
     let (sx, sy) = (sd(&ex), sd(&ey));
-    println!("noisy translation: spread x {sx:.5} px (CRB {crb_x:.5}), y {sy:.5} px (CRB {crb_y:.5}), ratios {:.2} {:.2}", sx / crb_x, sy / crb_y);
+    println!(
+        "noisy translation: spread x {sx:.5} px (CRB {crb_x:.5}), y {sy:.5} px (CRB {crb_y:.5}), ratios {:.2} {:.2}",
+        sx / crb_x,
+        sy / crb_y
+    );
     assert!(sx <= 1.5 * crb_x && sy <= 1.5 * crb_y);
     // and it is not implausibly below the bound (a check that could fail)
     assert!(sx >= 0.6 * crb_x && sy >= 0.6 * crb_y);
 }
 
 #[test]
-fn flat_field_and_weights_measured() {
-    // Measurement behind the defaults: flat-field on vs off on the same noisy recording.
+fn flat_field_default_is_chosen_by_measurement() {
+    // The default (flat field off) was picked on the sinusoid's p-p error; this keeps the
+    // measurement visible and checks that both settings stay within the calibration goal.
     let rec = Recording::new(cfg(Scenario::calibration(), 3, true)).unwrap();
-    let on = max_err_mdeg(&run(&rec, Settings::default(), 64));
-    let off = max_err_mdeg(&run(&rec, Settings { flat_field: false, ..Settings::default() }, 64));
-    println!("flat field on: max |error| {on:.4} mdeg; off: {off:.4} mdeg");
-    assert!(on <= 1.0 && off.is_finite());
+    let on = max_err_mdeg(&run(
+        &rec,
+        Settings {
+            flat_field: true,
+            ..Settings::default()
+        },
+        64,
+    ));
+    let off = max_err_mdeg(&run(&rec, Settings::default(), 64));
+    println!("calibration, flat field on: max |error| {on:.4} mdeg; off (default): {off:.4} mdeg");
+    assert!(on <= 1.0 && off <= 1.0, "on {on} off {off}");
 }

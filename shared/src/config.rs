@@ -84,7 +84,7 @@ impl Default for Config {
             loop_replay: false,
             window_cycles: 10,
             mode: Mode::Iterative,
-            flat_field: true,
+            flat_field: false,
             max_angle_deg: 6.0,
             force: false,
         }

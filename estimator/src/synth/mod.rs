@@ -266,7 +266,8 @@ impl Recording {
     }
 
     /// 255 where the plate is in frame 0 (its outline, holes included, at >= 50 % coverage,
-    /// eroded by `scene.mask_erode_px`), 0 elsewhere.
+    /// eroded by `scene.mask_erode_px`), 0 elsewhere. Comb fingers are included only when
+    /// they are wide enough to survive the erosion whole (not with the defaults).
     pub fn mask(&self) -> Vec<u8> {
         self.scene.outline_mask(self.cfg.scene.mask_erode_px)
     }

@@ -361,6 +361,23 @@ impl Geometry {
         c
     }
 
+    /// Blurred outline (holes filled) at `(u, v)` with the exact CDF; comb fingers only
+    /// with `fingers`.
+    fn outline_exact(&self, u: f64, v: f64, fingers: bool) -> f64 {
+        let is = self.inv_sigma;
+        let p = &self.plate;
+        let mut c = box1(&ExactCdf, is, u, p[0], p[2]) * box1(&ExactCdf, is, v, p[1], p[3]);
+        if fingers && let Some(f) = &self.fingers {
+            c += f.coverage_exact(is, u, v);
+        }
+        c
+    }
+
+    /// Width of a comb finger, pixels (0 without fingers).
+    fn finger_width(&self) -> f64 {
+        self.fingers.as_ref().map_or(0.0, |f| 2.0 * f.half[0])
+    }
+
     /// Outline rectangle `[x0, y0, x1, y1]` in frame-0 pixels.
     pub(crate) fn plate_rect(&self) -> [f64; 4] {
         self.plate
@@ -600,13 +617,15 @@ impl Scene {
 
     /// 255 where the plate outline (holes filled) covers the pixel centre at the reference
     /// pose by at least 50 %, eroded by `erode` pixels (square element; the frame border
-    /// does not erode).
+    /// does not erode). Comb fingers are left out unless they are wide enough to survive the
+    /// erosion whole (`width >= 2 erode + 3` px): otherwise they would leave 1-px slivers.
     pub(crate) fn outline_mask(&self, erode: u32) -> Vec<u8> {
         let (w, h) = (self.width, self.height);
+        let fingers = self.geom.finger_width() >= f64::from(2 * erode + 3);
         let mut m: Vec<bool> = (0..w * h)
             .map(|i| {
                 let (u, v) = ((i % w) as f64, (i / w) as f64);
-                self.geom.coverage(&ExactCdf, u, v, false) >= 0.5
+                self.geom.outline_exact(u, v, fingers) >= 0.5
             })
             .collect();
         let e = erode as usize;

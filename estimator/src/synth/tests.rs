@@ -373,21 +373,3 @@ fn synth_render_speed() {
         println!("{w}x{h} 3x3 supersampling, noise+FPN: {ms:.1} ms/frame");
     }
 }
-
-#[test]
-#[ignore]
-fn synth_tmp_demo() {
-    let rec = Recording::new(SynthConfig { scenario: Scenario::large_angles(), ..SynthConfig::default() }).unwrap();
-    rec.write(std::path::Path::new("/tmp/synth_demo"), Format::Png).unwrap();
-}
-
-#[test]
-#[ignore]
-fn synth_tmp_view() {
-    let rec = Recording::new(SynthConfig { scenario: Scenario::large_angles(), ..SynthConfig::default() }).unwrap();
-    let (w, h) = (rec.width() as u32, rec.height() as u32);
-    for (name, img) in [("f0", rec.render_frame(0)), ("f6", rec.render_frame(6)), ("bg", rec.background())] {
-        let v: Vec<u8> = img.iter().map(|&x| (x / 4) as u8).collect();
-        ::image::GrayImage::from_raw(w, h, v).unwrap().save(format!("/tmp/synth_demo/{name}_8.png")).unwrap();
-    }
-}

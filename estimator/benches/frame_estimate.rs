@@ -1,1 +1,72 @@
-fn main() {}
+//! Per-frame estimation time at 640x480 and 1534x1024 with ROIs tiling the moving part,
+//! beside a plain pass that reads the same ROI pixels once. Steady state: consecutive
+//! frames of a sinusoid, each warm-started from the previous estimate.
+//!
+//!     cargo bench -p estimator --bench frame_estimate
+//!
+//! Report the ratio estimate / plain pass from one run.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use estimator::image::Image;
+use estimator::plan::{FrameEstimator, Settings};
+use estimator::roi::RoiLayout;
+use estimator::synth::{Recording, Scenario, SynthConfig};
+use std::hint::black_box;
+
+fn setup(w: u32, h: u32) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
+    let rec = Recording::new(SynthConfig {
+        width: w,
+        height: h,
+        scenario: Scenario::sinusoid(),
+        supersample: 2,
+        ..SynthConfig::default()
+    })
+    .expect("valid synthetic config");
+    let (w, h) = (rec.width(), rec.height());
+    let frames: Vec<Vec<u16>> = (0..4).map(|i| rec.render_frame(i)).collect();
+    let m = rec.mask();
+    let mask = Image {
+        width: w,
+        height: h,
+        data: m.iter().map(|&v| v as f32).collect(),
+    };
+    let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).expect("ROIs fit");
+    let reference = Image::from_u16(w, h, w, &frames[0]);
+    let fe = FrameEstimator::new(&reference, layout.clone(), None, Some(&mask), Settings::default())
+        .expect("plan");
+    (fe, frames, layout)
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("frame");
+    g.sample_size(10);
+    for (w, h) in [(640u32, 480u32), (1534, 1024)] {
+        let (mut fe, frames, layout) = setup(w, h);
+        let width = w as usize;
+        let mut k = 1;
+        g.bench_function(format!("estimate_{w}x{h}_{}rois", layout.rois.len()), |b| {
+            b.iter(|| {
+                k = k % 3 + 1; // frames 1, 2, 3, 1, ... (warm start from the previous one)
+                black_box(fe.estimate(&frames[k], width, 10))
+            })
+        });
+        g.bench_function(format!("plain_pass_{w}x{h}"), |b| {
+            b.iter(|| {
+                let px = &frames[1];
+                let mut s = 0u64;
+                for r in &layout.rois {
+                    for y in r.y..r.y + r.h {
+                        for &v in &px[y * width + r.x..y * width + r.x + r.w] {
+                            s += v as u64;
+                        }
+                    }
+                }
+                black_box(s)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -142,15 +142,15 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
     for r in rd.records() {
         let r = r?;
         let (cycle, k, pp): (u32, u32, f64) = (r[0].parse()?, r[1].parse()?, r[2].parse()?);
-        if let Some(t) = truth.iter().find(|t| t.cycle == cycle && t.harmonic == k) {
-            if k == 1 {
-                let e = (pp - t.pp_deg).abs() * 1000.0;
-                worst = worst.max(e);
-                println!(
-                    "cycle {cycle}: p-p {pp:.5} deg, truth {:.5} deg, error {e:.3} millidegrees",
-                    t.pp_deg
-                );
-            }
+        if k == 1
+            && let Some(t) = truth.iter().find(|t| t.cycle == cycle && t.harmonic == k)
+        {
+            let e = (pp - t.pp_deg).abs() * 1000.0;
+            worst = worst.max(e);
+            println!(
+                "cycle {cycle}: p-p {pp:.5} deg, truth {:.5} deg, error {e:.3} millidegrees",
+                t.pp_deg
+            );
         }
     }
     println!(

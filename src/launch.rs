@@ -334,7 +334,7 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
             status: None,
         })
     };
-    let mut procs = vec![
+    let mut procs = [
         spawn("mv-sink")?,
         spawn("mv-estimator")?,
         spawn("mv-producer")?,

@@ -54,15 +54,15 @@ pub enum ConvertError {
 /// Camera failures; each names the device.
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
-    #[error("cannot open camera {device}: {source}")]
+    #[error("cannot open camera {device}: {cause}")]
     Open {
         device: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("{device} is not a V4L2 video device (VIDIOC_QUERYCAP failed: {source})")]
+    #[error("{device} is not a V4L2 video device (VIDIOC_QUERYCAP failed: {cause})")]
     NotV4l2 {
         device: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("camera {device} ({card}) lacks {missing} (has {caps})")]
     MissingCapability {
@@ -73,17 +73,17 @@ pub enum CameraError {
     },
     #[error("camera {device}: no accepted pixel format (GREY, Y10, Y12, Y16); {detail}")]
     Format { device: PathBuf, detail: String },
-    #[error("camera {device}: streaming failed: {source}")]
+    #[error("camera {device}: streaming failed: {cause}")]
     Stream {
         device: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// One buffer could not be converted (a bad frame, not fatal).
-    #[error("camera {device}, buffer #{sequence}: {source}")]
+    #[error("camera {device}, buffer #{sequence}: {cause}")]
     Convert {
         device: PathBuf,
         sequence: u32,
-        source: ConvertError,
+        cause: ConvertError,
     },
 }
 
@@ -201,13 +201,13 @@ impl CameraSource {
     /// maps the buffers. Never panics on non-camera paths.
     pub fn open(device: &Path) -> Result<Self, CameraError> {
         let path = device.to_path_buf();
-        let dev = Device::with_path(device).map_err(|source| CameraError::Open {
+        let dev = Device::with_path(device).map_err(|cause| CameraError::Open {
             device: path.clone(),
-            source,
+            cause,
         })?;
-        let caps = dev.query_caps().map_err(|source| CameraError::NotV4l2 {
+        let caps = dev.query_caps().map_err(|cause| CameraError::NotV4l2 {
             device: path.clone(),
-            source,
+            cause,
         })?;
         let mut missing = Vec::new();
         if !caps.capabilities.contains(CapFlags::VIDEO_CAPTURE) {
@@ -263,10 +263,10 @@ impl CameraSource {
             return Err(fmt_err(format!("frame size {}x{}", fmt.width, fmt.height)));
         }
         let mut stream =
-            Stream::with_buffers(&dev, Type::VideoCapture, BUFFERS).map_err(|source| {
+            Stream::with_buffers(&dev, Type::VideoCapture, BUFFERS).map_err(|cause| {
                 CameraError::Stream {
                     device: path.clone(),
-                    source,
+                    cause,
                 }
             })?;
         stream.set_timeout(POLL_TIMEOUT);
@@ -289,10 +289,10 @@ impl FrameSource for CameraSource {
         let (data, meta) = match CaptureStream::next(&mut self.stream) {
             Ok(v) => v,
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return Ok(Read::Pending),
-            Err(source) => {
+            Err(cause) => {
                 return Err(CameraError::Stream {
                     device: self.device.clone(),
-                    source,
+                    cause,
                 }
                 .into());
             }
@@ -314,10 +314,10 @@ impl FrameSource for CameraSource {
             &data[..used],
             &mut frame.pixels,
         )
-        .map_err(|source| CameraError::Convert {
+        .map_err(|cause| CameraError::Convert {
             device: self.device.clone(),
             sequence,
-            source,
+            cause,
         })?;
         frame.width = self.width;
         frame.height = self.height;

@@ -46,7 +46,7 @@ enum Fault {
 impl Fault {
     fn at(self, index: u64, at: Location) -> FrameError {
         match self {
-            Fault::Io(source) => FrameError::Read { index, at, source },
+            Fault::Io(cause) => FrameError::Read { index, at, cause },
             Fault::Decode(reason) => FrameError::Decode { index, at, reason },
             Fault::Unsupported(reason) => FrameError::Unsupported { index, at, reason },
             Fault::TooLarge { w, h, reason } => FrameError::TooLarge {
@@ -274,9 +274,9 @@ fn trim_zeros(d: &[u8]) -> &[u8] {
 
 /// Frame files of a directory in replay order (see the module docs).
 pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
-    let open_err = |source| FrameError::OpenRecording {
+    let open_err = |cause| FrameError::OpenRecording {
         path: dir.to_path_buf(),
-        source,
+        cause,
     };
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(open_err)? {
@@ -295,9 +295,9 @@ pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
 
 /// Opens `path` as a recording: a directory of frames, a TIFF stack, or a single PNG.
 pub fn open_replay(path: &Path) -> Result<Box<dyn FrameSource + Send>, FrameError> {
-    let meta = std::fs::metadata(path).map_err(|source| FrameError::OpenRecording {
+    let meta = std::fs::metadata(path).map_err(|cause| FrameError::OpenRecording {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     if meta.is_dir() {
         return Ok(Box::new(DirSource::open(path)?));
@@ -310,7 +310,7 @@ pub fn open_replay(path: &Path) -> Result<Box<dyn FrameSource + Send>, FrameErro
         ))),
         None => Err(FrameError::OpenRecording {
             path: path.to_path_buf(),
-            source: std::io::Error::new(
+            cause: std::io::Error::new(
                 std::io::ErrorKind::InvalidInput,
                 "not a directory, .png, .tif or .tiff file",
             ),
@@ -416,9 +416,9 @@ pub struct TiffStack {
 impl TiffStack {
     /// Checks that the file can be opened; pages are read lazily.
     pub fn open(path: &Path) -> Result<Self, FrameError> {
-        let meta = std::fs::metadata(path).map_err(|source| FrameError::OpenRecording {
+        let meta = std::fs::metadata(path).map_err(|cause| FrameError::OpenRecording {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Ok(Self {
             path: path.to_path_buf(),

@@ -2,7 +2,9 @@
 //!
 //! Order of events: create the node `mv-producer/<pipeline>`, open the frames service
 //! (backpressure for replay, drop-oldest for a camera), read ahead to the first good frame
-//! to size the publisher, wait for the estimator's subscriber, then one sample per frame:
+//! to size the publisher, wait for the estimator's subscriber (plus
+//! [`RunOptions::connect_settle`] so that it attaches to the new publisher: without it the
+//! first samples can vanish, iceoryx2 #923), then one sample per frame:
 //! loan `stride * height` pixels, fill the [`FrameHeader`], copy the decoded pixels in once
 //! (`write_from_slice`; writing into the loan in place would need `unsafe`
 //! `assume_init`, which the workspace denies), send. A frame that cannot be read is sent as
@@ -17,6 +19,7 @@
 //! estimator is gone, so the producer exits within about 0.5 s with an error naming it.
 
 use crate::source::{Frame, FrameError, FrameSource, Read};
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use shared::Config;
@@ -46,6 +49,9 @@ pub struct RunOptions {
     pub shutdown_grace: Duration,
     /// Write a progress line to stderr every this many frames (0 = never).
     pub progress_every: u64,
+    /// Pause between seeing the subscriber and the first frame, so that it attaches to the
+    /// new publisher (see [`run_with`]).
+    pub connect_settle: Duration,
 }
 
 impl Default for RunOptions {
@@ -57,6 +63,7 @@ impl Default for RunOptions {
             peer_poll: Duration::from_millis(200),
             shutdown_grace: Duration::from_secs(2),
             progress_every: 0,
+            connect_settle: Duration::from_millis(100),
         }
     }
 }
@@ -352,7 +359,13 @@ impl Publishing<'_> {
         *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(pixels);
         match sample.send() {
-            Ok(n) => Ok(n > 0),
+            Ok(0) => {
+                // Delivered to nobody: possibly an orphaned connection (iceoryx2 #923/#1641,
+                // FACTS.md); re-attach for the next frame. The receiver counts the gap.
+                let _ = publisher.update_connections();
+                Ok(false)
+            }
+            Ok(_) => Ok(true),
             Err(e) => match self.sup.peer_gone() {
                 Some(how) => Err(self.peer_error(how, frames)),
                 // a shutdown that waited out its grace period on a full queue
@@ -448,6 +461,13 @@ impl Publishing<'_> {
             return Ok(stats);
         }
 
+        // The subscriber count says a subscriber registered, not that it has attached to this
+        // (new) publisher: a subscriber created before the publisher attaches in its next
+        // `receive()`, and samples sent before that are lost (iceoryx2 #923). Connect
+        // explicitly and give subscribers a moment to poll once.
+        let _ = publisher.update_connections();
+        std::thread::sleep(self.opts.connect_settle);
+        let _ = publisher.update_connections();
         let start = Instant::now();
         let mut seq: u64 = 0;
         let mut items_this_pass = pending.len() as u64;

@@ -63,20 +63,20 @@ impl fmt::Display for Location {
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
     /// The recording (file or directory) cannot be opened or listed. Fatal.
-    #[error("cannot open recording {path}: {source}")]
+    #[error("cannot open recording {path}: {cause}")]
     OpenRecording {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The recording holds no frame file. Fatal.
     #[error("recording {path} holds no PNG or TIFF frames")]
     NoFrames { path: PathBuf },
     /// The frame's file could not be read.
-    #[error("frame {index} ({at}): cannot read: {source}")]
+    #[error("frame {index} ({at}): cannot read: {cause}")]
     Read {
         index: u64,
         at: Location,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The frame's data are corrupt or truncated.
     #[error("frame {index} ({at}): cannot decode: {reason}")]

@@ -55,10 +55,10 @@ pub enum ServiceError {
     #[error("invalid node name {name:?}: {reason}")]
     InvalidNodeName { name: String, reason: String },
     /// iceoryx2 could not create the node (permissions, corrupted `/tmp/iceoryx2`, ...).
-    #[error("cannot create iceoryx2 node {name:?}: {source}")]
+    #[error("cannot create iceoryx2 node {name:?}: {cause}")]
     CreateNode {
         name: String,
-        source: NodeCreationFailure,
+        cause: NodeCreationFailure,
     },
     /// The pipeline name does not make a valid service name.
     #[error("invalid service name {service:?}: {reason}")]
@@ -68,17 +68,17 @@ pub enum ServiceError {
     /// pipeline name is still active.
     #[error(
         "service {service:?} exists with incompatible settings or types \
-         (another run with this pipeline name, or another microvision version?): {source}"
+         (another run with this pipeline name, or another microvision version?): {cause}"
     )]
     Incompatible {
         service: String,
-        source: PublishSubscribeOpenOrCreateError,
+        cause: PublishSubscribeOpenOrCreateError,
     },
     /// Any other failure of opening or creating the service.
-    #[error("cannot open or create service {service:?}: {source}")]
+    #[error("cannot open or create service {service:?}: {cause}")]
     Open {
         service: String,
-        source: PublishSubscribeOpenOrCreateError,
+        cause: PublishSubscribeOpenOrCreateError,
     },
 }
 
@@ -149,9 +149,9 @@ pub fn create_node(role: &str, pipeline: &str) -> Result<Node<Ipc>, ServiceError
     let node = NodeBuilder::new()
         .name(&node_name)
         .create::<Ipc>()
-        .map_err(|source| ServiceError::CreateNode {
+        .map_err(|cause| ServiceError::CreateNode {
             name: name.clone(),
-            source,
+            cause,
         })?;
     // Node creation already cleans dead nodes by default (config); do it explicitly so that
     // a changed config does not bring back stale services of crashed runs.
@@ -166,9 +166,9 @@ fn service_name(service: &str) -> Result<ServiceName, ServiceError> {
     })
 }
 
-fn open_error(service: String, source: PublishSubscribeOpenOrCreateError) -> ServiceError {
+fn open_error(service: String, cause: PublishSubscribeOpenOrCreateError) -> ServiceError {
     use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
-    match source {
+    match cause {
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
             O::IncompatibleTypes
             | O::IncompatibleMessagingPattern
@@ -181,8 +181,8 @@ fn open_error(service: String, source: PublishSubscribeOpenOrCreateError) -> Ser
             | O::DoesNotSupportRequestedAmountOfSubscribers
             | O::DoesNotSupportRequestedAmountOfNodes
             | O::VersionMismatch,
-        ) => ServiceError::Incompatible { service, source },
-        _ => ServiceError::Open { service, source },
+        ) => ServiceError::Incompatible { service, cause },
+        _ => ServiceError::Open { service, cause },
     }
 }
 
@@ -300,6 +300,12 @@ pub fn peer_state(pipeline: &str, role: &str) -> PeerState {
 /// returns whether the subscribers are there. Polls every millisecond (this is a start-up
 /// wait, not a hot path). Works for every publish-subscribe service of [`open_frames`],
 /// [`open_estimates`] and [`open_harmonics`].
+///
+/// A registered subscriber has not necessarily attached to a publisher created after it:
+/// it does so in its next `receive()`, and samples sent before that can be lost (measured
+/// here with iceoryx2 0.10; upstream issue #923). Publishers should call
+/// `update_connections()` and allow a short settle time (the producer waits 100 ms) before
+/// the first sample; subscribers should call `receive()` regularly from the start.
 pub fn wait_for_subscribers<Payload, UserHeader>(
     factory: &PortFactory<Ipc, Payload, UserHeader>,
     n: usize,

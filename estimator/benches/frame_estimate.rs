@@ -32,8 +32,14 @@ fn setup(w: u32, h: u32) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
     };
     let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).expect("ROIs fit");
     let reference = Image::from_u16(w, h, w, &frames[0]);
-    let fe = FrameEstimator::new(&reference, layout.clone(), None, Some(&mask), Settings::default())
-        .expect("plan");
+    let fe = FrameEstimator::new(
+        &reference,
+        layout.clone(),
+        None,
+        Some(&mask),
+        Settings::default(),
+    )
+    .expect("plan");
     (fe, frames, layout)
 }
 

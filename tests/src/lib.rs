@@ -1,1 +1,379 @@
-//! tests (under construction)
+//! End-to-end test harness: builds the workspace binaries once per test binary, writes
+//! synthetic recordings through the estimator library, runs the real `microvision` launcher
+//! (which spawns mv-sink, mv-estimator and mv-producer) with a timeout, and reads its CSVs.
+
+use anyhow::{Context, Result, bail};
+use estimator::synth::{Format, HarmonicTruth, Recording, SynthConfig};
+use serde::Deserialize;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+pub use estimator::synth;
+
+/// Default time limit of one `microvision` run.
+pub const RUN_TIMEOUT: Duration = Duration::from_secs(240);
+
+/// `target/release` (or whichever profile directory holds this test executable).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("cannot locate the test executable");
+    let mut dir = exe
+        .parent()
+        .expect("test executable has no parent")
+        .to_path_buf();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    dir
+}
+
+/// Builds every binary of the workspace once per test binary (so that
+/// `cargo test --release --workspace` on a fresh clone is enough), unless
+/// `MICROVISION_SKIP_BUILD` is set. Panics if the build fails.
+pub fn ensure_built() {
+    static BUILT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
+    let r = BUILT.get_or_init(|| {
+        if std::env::var_os("MICROVISION_SKIP_BUILD").is_some() {
+            return Ok(());
+        }
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
+        let mut cmd = Command::new(&cargo);
+        cmd.args([
+            "build",
+            "--release",
+            "--bins",
+            "--workspace",
+            "--manifest-path",
+        ])
+        .arg(&manifest);
+        let st = cmd
+            .status()
+            .map_err(|e| format!("cannot run {cargo:?} build: {e}"))?;
+        if !st.success() {
+            return Err(format!(
+                "`cargo build --release --bins --workspace` failed ({st})"
+            ));
+        }
+        Ok(())
+    });
+    if let Err(e) = r {
+        panic!("{e}");
+    }
+    for name in ["microvision", "mv-sink", "mv-estimator", "mv-producer"] {
+        let p = bin_dir().join(name);
+        assert!(
+            p.exists(),
+            "{} missing (build the workspace in release)",
+            p.display()
+        );
+    }
+}
+
+/// The `microvision` executable (built if needed).
+pub fn microvision_bin() -> PathBuf {
+    ensure_built();
+    bin_dir().join("microvision")
+}
+
+/// Renders `cfg` into `dir` (frames in `format`, background.png, mask.png, truth CSVs).
+pub fn synth(dir: &Path, cfg: SynthConfig, format: Format) -> Recording {
+    let rec = Recording::new(cfg).expect("invalid synthetic recording config");
+    rec.write(dir, format)
+        .unwrap_or_else(|e| panic!("cannot write the recording into {}: {e}", dir.display()));
+    rec
+}
+
+/// The usual `run` arguments for a recording written by [`synth`].
+pub fn run_args(replay: &Path, rec_dir: &Path, phases: u32, out: &Path) -> Vec<String> {
+    vec![
+        "run".into(),
+        "--replay".into(),
+        replay.display().to_string(),
+        "--phases".into(),
+        phases.to_string(),
+        "--mask".into(),
+        rec_dir.join("mask.png").display().to_string(),
+        "--background".into(),
+        rec_dir.join("background.png").display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ]
+}
+
+/// Starts `microvision ARGS` with piped stdout/stderr (it becomes the caller's to wait for).
+pub fn spawn_microvision<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Child {
+    Command::new(microvision_bin())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cannot start microvision")
+}
+
+fn drain<R: Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut buf = Vec::new();
+        if let Some(mut r) = r {
+            let _ = r.read_to_end(&mut buf);
+        }
+        buf
+    })
+}
+
+/// Waits for a child spawned by [`spawn_microvision`] for at most `timeout`; on timeout it
+/// is killed and `Err` describes what it printed so far.
+pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<Output> {
+    let out = drain(child.stdout.take());
+    let err = drain(child.stderr.take());
+    let start = Instant::now();
+    let status: Option<ExitStatus> = loop {
+        if let Some(st) = child.try_wait()? {
+            break Some(st);
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stdout = out.join().unwrap_or_default();
+    let stderr = err.join().unwrap_or_default();
+    match status {
+        Some(status) => Ok(Output {
+            status,
+            stdout,
+            stderr,
+        }),
+        None => bail!(
+            "microvision did not finish within {timeout:?}; killed.\nstdout:\n{}\nstderr:\n{}",
+            String::from_utf8_lossy(&stdout),
+            String::from_utf8_lossy(&stderr)
+        ),
+    }
+}
+
+/// Runs `microvision ARGS` to completion (killed and panics after [`RUN_TIMEOUT`]).
+pub fn run_microvision<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
+    run_microvision_timeout(args, RUN_TIMEOUT)
+}
+
+/// Like [`run_microvision`] with an explicit time limit.
+pub fn run_microvision_timeout<S: AsRef<std::ffi::OsStr>>(args: &[S], timeout: Duration) -> Output {
+    wait_with_timeout(spawn_microvision(args), timeout).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// stdout and stderr of a run, for assertion messages.
+pub fn describe(o: &Output) -> String {
+    format!(
+        "exit {}\n--- stdout ---\n{}\n--- stderr ---\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Panics unless the run exited 0.
+pub fn assert_success(o: &Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what}: microvision run failed: {}",
+        describe(o)
+    );
+}
+
+/// One row of `rotation.csv` (measurement cells of non-ok rows are empty = `None`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct RotationRow {
+    pub frame: u64,
+    pub phase: u32,
+    pub cycle: u64,
+    pub angle_deg: Option<f64>,
+    pub angle_se_deg: Option<f64>,
+    pub tx_px: Option<f64>,
+    pub ty_px: Option<f64>,
+    pub rms_px: Option<f64>,
+    pub status: String,
+    pub rois_used: Option<u32>,
+    pub rois_rejected: Option<u32>,
+    pub iterations: Option<u32>,
+    pub angle_lsq_deg: Option<f64>,
+    pub angle_wlsq_deg: Option<f64>,
+    pub angle_pairs_deg: Option<f64>,
+    pub angle_pairs_se_deg: Option<f64>,
+    pub angle_pairs_w_deg: Option<f64>,
+    pub angle_pairs_w_se_deg: Option<f64>,
+    pub compute_us: Option<f64>,
+    pub reason: Option<String>,
+}
+
+/// One row of `harmonics.csv`.
+#[derive(Debug, Clone, Deserialize)]
+pub struct HarmonicsRow {
+    pub cycle: u64,
+    pub harmonic: u32,
+    pub pp_deg: Option<f64>,
+    pub pp_se_deg: Option<f64>,
+    pub phase_deg: Option<f64>,
+    pub phase_se_deg: Option<f64>,
+    pub mean_deg: Option<f64>,
+}
+
+/// One row of `truth.csv`.
+#[derive(Debug, Clone, Deserialize)]
+pub struct TruthRow {
+    pub frame: u64,
+    pub phase: u32,
+    pub cycle: u64,
+    pub angle_deg: f64,
+    pub tx_px: f64,
+    pub ty_px: f64,
+}
+
+/// Reads a whole CSV file into rows, every row must parse (a torn row is an error).
+pub fn read_csv<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
+    let mut rd = csv::ReaderBuilder::new()
+        .flexible(false)
+        .from_path(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    let mut rows = Vec::new();
+    for (i, r) in rd.deserialize().enumerate() {
+        rows.push(
+            r.with_context(|| format!("{}: data row {} does not parse", path.display(), i + 1))?,
+        );
+    }
+    Ok(rows)
+}
+
+/// The header line of a CSV file.
+pub fn csv_header(path: &Path) -> Result<Vec<String>> {
+    let mut rd =
+        csv::Reader::from_path(path).with_context(|| format!("cannot open {}", path.display()))?;
+    Ok(rd.headers()?.iter().map(str::to_owned).collect())
+}
+
+pub fn read_rotation(out: &Path) -> Vec<RotationRow> {
+    read_csv(&out.join("rotation.csv")).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+pub fn read_harmonics(out: &Path) -> Vec<HarmonicsRow> {
+    read_csv(&out.join("harmonics.csv")).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+pub fn read_truth(rec_dir: &Path) -> Vec<TruthRow> {
+    read_csv(&rec_dir.join("truth.csv")).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// `summary.json` as a JSON value (panics if missing or invalid).
+pub fn read_summary(out: &Path) -> serde_json::Value {
+    let p = out.join("summary.json");
+    let s =
+        std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()));
+    serde_json::from_str(&s)
+        .unwrap_or_else(|e| panic!("{} is not valid JSON: {e}\n{s}", p.display()))
+}
+
+/// Largest |measured - truth| angle over all frames, millidegrees, with the frame; panics if
+/// a frame is missing, not `ok`, or has no angle.
+pub fn max_angle_error_mdeg(rows: &[RotationRow], truth: &[TruthRow]) -> (f64, u64) {
+    assert_eq!(
+        rows.len(),
+        truth.len(),
+        "rotation.csv has {} rows, truth.csv {}",
+        rows.len(),
+        truth.len()
+    );
+    let mut worst = (0.0f64, 0u64);
+    for (r, t) in rows.iter().zip(truth) {
+        assert_eq!(r.frame, t.frame, "rotation.csv frame order");
+        assert_eq!(r.status, "ok", "frame {} not ok: {:?}", r.frame, r);
+        let a = r
+            .angle_deg
+            .unwrap_or_else(|| panic!("frame {} has no angle", r.frame));
+        let e = (a - t.angle_deg).abs() * 1000.0;
+        if e > worst.0 {
+            worst = (e, r.frame);
+        }
+    }
+    worst
+}
+
+/// The measured harmonic `k` of `cycle`.
+pub fn find_harmonic(rows: &[HarmonicsRow], cycle: u64, k: u32) -> Option<&HarmonicsRow> {
+    rows.iter().find(|r| r.cycle == cycle && r.harmonic == k)
+}
+
+/// The truth of harmonic `k` of `cycle`.
+pub fn find_truth_harmonic(truth: &[HarmonicTruth], cycle: u64, k: u32) -> Option<&HarmonicTruth> {
+    truth
+        .iter()
+        .find(|t| u64::from(t.cycle) == cycle && t.harmonic == k)
+}
+
+/// Every mv-* child of `pid`: `(pid, comm)` pairs, from /proc/*/stat.
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut v = Vec::new();
+    let Ok(rd) = std::fs::read_dir("/proc") else {
+        return v;
+    };
+    for e in rd.flatten() {
+        let Some(p) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...; comm may contain spaces, so split at the last ')'
+        let (Some(l), Some(r)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let comm = stat[l + 1..r].to_string();
+        let mut rest = stat[r + 1..].split_whitespace();
+        let state = rest.next().unwrap_or("");
+        let ppid: u32 = rest.next().and_then(|s| s.parse().ok()).unwrap_or(0);
+        if ppid == pid && state != "Z" {
+            v.push((p, comm));
+        }
+    }
+    v
+}
+
+/// Whether process `pid` exists and is not a zombie.
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            let state = stat
+                .rfind(')')
+                .and_then(|r| stat[r + 1..].split_whitespace().next().map(str::to_owned));
+            state.as_deref() != Some("Z") && state.as_deref() != Some("X")
+        }
+        Err(_) => false,
+    }
+}
+
+/// Data rows in `rotation.csv` (0 while it is missing), counting complete lines only.
+pub fn rotation_rows_so_far(out: &Path) -> usize {
+    std::fs::read(out.join("rotation.csv"))
+        .map(|b| b.iter().filter(|&&c| c == b'\n').count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+/// A fresh temporary folder for one test.
+pub fn tempdir() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("microvision-e2e-")
+        .tempdir()
+        .expect("cannot create a temporary folder")
+}
+
+/// Wall time of a closure, printed as `name: N.NN s`.
+pub fn timed<T>(name: &str, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let v = f();
+    println!("{name}: {:.2} s", t.elapsed().as_secs_f64());
+    v
+}

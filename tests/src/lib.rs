@@ -103,46 +103,75 @@ pub fn run_args(replay: &Path, rec_dir: &Path, phases: u32, out: &Path) -> Vec<S
     ]
 }
 
-/// Starts `microvision ARGS` with piped stdout/stderr (it becomes the caller's to wait for).
-pub fn spawn_microvision<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Child {
-    Command::new(microvision_bin())
+/// A started `microvision` whose stdout and stderr go to anonymous temporary files (not
+/// pipes: the launcher's children inherit them, and a pipe held open by a leaked child would
+/// block the reader forever).
+pub struct Running {
+    pub child: Child,
+    stdout: std::fs::File,
+    stderr: std::fs::File,
+}
+
+impl Running {
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+/// Starts `microvision ARGS`.
+pub fn spawn_microvision<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Running {
+    let stdout = tempfile::tempfile().expect("cannot create a temporary file");
+    let stderr = tempfile::tempfile().expect("cannot create a temporary file");
+    let child = Command::new(microvision_bin())
         .args(args)
         .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stdout(stdout.try_clone().expect("dup"))
+        .stderr(stderr.try_clone().expect("dup"))
         .spawn()
-        .expect("cannot start microvision")
+        .expect("cannot start microvision");
+    Running {
+        child,
+        stdout,
+        stderr,
+    }
 }
 
-fn drain<R: Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
-    std::thread::spawn(move || {
-        let mut buf = Vec::new();
-        if let Some(mut r) = r {
-            let _ = r.read_to_end(&mut buf);
-        }
-        buf
-    })
+fn read_back(mut f: &std::fs::File) -> Vec<u8> {
+    use std::io::Seek;
+    let mut buf = Vec::new();
+    let _ = f.seek(std::io::SeekFrom::Start(0));
+    let _ = f.read_to_end(&mut buf);
+    buf
 }
 
-/// Waits for a child spawned by [`spawn_microvision`] for at most `timeout`; on timeout it
-/// is killed and `Err` describes what it printed so far.
-pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Result<Output> {
-    let out = drain(child.stdout.take());
-    let err = drain(child.stderr.take());
+/// Kills `pid`'s mv-* children (SIGKILL), then returns their names and pids.
+pub fn kill_children(pid: u32) -> Vec<(u32, String)> {
+    let kids = children_of(pid);
+    for (p, _) in &kids {
+        let _ = Command::new("kill").arg("-9").arg(p.to_string()).status();
+    }
+    kids
+}
+
+/// Waits for a child started by [`spawn_microvision`] for at most `timeout`; on timeout it
+/// and its children are killed and `Err` describes what it printed so far.
+pub fn wait_with_timeout(mut r: Running, timeout: Duration) -> Result<Output> {
     let start = Instant::now();
     let status: Option<ExitStatus> = loop {
-        if let Some(st) = child.try_wait()? {
+        if let Some(st) = r.child.try_wait()? {
             break Some(st);
         }
         if start.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
+            let kids = kill_children(r.child.id());
+            eprintln!("timeout: killed the launcher's children {kids:?}");
+            let _ = r.child.kill();
+            let _ = r.child.wait();
             break None;
         }
         std::thread::sleep(Duration::from_millis(20));
     };
-    let stdout = out.join().unwrap_or_default();
-    let stderr = err.join().unwrap_or_default();
+    let stdout = read_back(&r.stdout);
+    let stderr = read_back(&r.stderr);
     match status {
         Some(status) => Ok(Output {
             status,

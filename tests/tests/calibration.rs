@@ -1,0 +1,71 @@
+//! Calibration series as a PNG folder: every frame measured within 1 millidegree.
+
+use estimator::synth::{Format, Scenario, SynthConfig};
+use tests::*;
+
+#[test]
+fn calibration_png_within_one_millidegree() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let cfg = SynthConfig {
+        scenario: Scenario::calibration(),
+        noise: true,
+        fpn: true,
+        ..SynthConfig::default()
+    };
+    assert_eq!((cfg.width, cfg.height), (640, 480));
+    timed("synth calibration 640x480", || {
+        synth(&rec_dir, cfg, Format::Png)
+    });
+    let o = timed("run calibration", || {
+        run_microvision_timeout(
+            &run_args(&rec_dir.join("frames"), &rec_dir, 1, &out),
+            std::time::Duration::from_secs(60),
+        )
+    });
+    assert_success(&o, "calibration");
+
+    let rows = read_rotation(&out);
+    let truth = read_truth(&rec_dir);
+    for (r, t) in rows.iter().zip(&truth) {
+        println!(
+            "frame {:2}: status {:3} angle {:>10.6} deg, truth {:>6.3} deg, error {:+.4} mdeg",
+            r.frame,
+            r.status,
+            r.angle_deg.unwrap_or(f64::NAN),
+            t.angle_deg,
+            (r.angle_deg.unwrap_or(f64::NAN) - t.angle_deg) * 1000.0
+        );
+    }
+    let bad: Vec<_> = rows.iter().filter(|r| r.status != "ok").collect();
+    assert!(bad.is_empty(), "frames not ok: {bad:#?}");
+    let (worst, frame) = max_angle_error_mdeg(&rows, &truth);
+    println!("calibration: max |angle error| = {worst:.4} mdeg (frame {frame})");
+    assert!(
+        worst <= 1.0,
+        "calibration: max |angle - truth| = {worst:.4} mdeg at frame {frame} (limit 1 mdeg)"
+    );
+
+    let hpath = out.join("harmonics.csv");
+    let header = csv_header(&hpath).unwrap();
+    assert_eq!(
+        header,
+        [
+            "cycle",
+            "harmonic",
+            "pp_deg",
+            "pp_se_deg",
+            "phase_deg",
+            "phase_se_deg",
+            "mean_deg"
+        ],
+        "harmonics.csv header"
+    );
+    let h = read_harmonics(&out);
+    assert!(
+        h.is_empty(),
+        "--phases 1 must give no harmonics rows, got {h:#?}"
+    );
+}

@@ -1,0 +1,144 @@
+//! SIGKILL the producer mid-run: the launcher fails fast, its other children go, and the
+//! results written so far are complete and consistent.
+
+use estimator::synth::{Format, Scenario, SynthConfig};
+use std::process::Command;
+use std::time::{Duration, Instant};
+use tests::*;
+
+const PHASES: u64 = 16;
+
+#[test]
+fn killed_producer_fails_the_run_and_keeps_results() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut scenario = Scenario::sinusoid();
+    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
+        *cycles = 40; // 640 frames: 12.8 s at 50 frames/s
+    }
+    let cfg = SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario,
+        ..SynthConfig::default()
+    };
+    timed("synth 320x240 sinusoid x40", || {
+        synth(&rec_dir, cfg, Format::Png)
+    });
+    let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
+    args.extend(["--roi-size", "32", "--fps", "50"].map(String::from));
+    let run = spawn_microvision(&args);
+    let launcher = run.id();
+
+    let t0 = Instant::now();
+    while rotation_rows_so_far(&out) <= 2 * PHASES as usize + 4 {
+        if t0.elapsed() > Duration::from_secs(60) {
+            let o = wait_with_timeout(run, Duration::from_secs(1));
+            panic!("rotation.csv never got 2 cycles of rows: {o:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let kids = children_of(launcher);
+    println!("launcher {launcher} children: {kids:?}");
+    let producer = kids
+        .iter()
+        .find(|(_, c)| c == "mv-producer")
+        .unwrap_or_else(|| panic!("no mv-producer child of {launcher}: {kids:?}"))
+        .0;
+    let others: Vec<(u32, String)> = kids
+        .iter()
+        .filter(|(p, _)| *p != producer)
+        .cloned()
+        .collect();
+    let rows_at_kill = rotation_rows_so_far(&out);
+    let st = Command::new("kill")
+        .args(["-9", &producer.to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill -9 {producer} failed");
+    let killed = Instant::now();
+    println!("killed mv-producer {producer} with {rows_at_kill} rows in rotation.csv");
+
+    let o = wait_with_timeout(run, Duration::from_secs(30)).unwrap_or_else(|e| panic!("{e:#}"));
+    let exit_after = killed.elapsed().as_secs_f64();
+    println!(
+        "launcher exited {:?} {exit_after:.2} s after the kill\n{}",
+        o.status.code(),
+        describe(&o)
+    );
+    assert!(
+        !o.status.success(),
+        "launcher exited 0 after its producer was killed"
+    );
+    assert!(
+        exit_after <= 7.0,
+        "launcher took {exit_after:.2} s to exit after the producer died"
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    let alive_now: Vec<_> = others.iter().filter(|(p, _)| alive(*p)).cloned().collect();
+    for (p, _) in &alive_now {
+        let _ = Command::new("kill").args(["-9", &p.to_string()]).status();
+    }
+    assert!(
+        alive_now.is_empty(),
+        "still running after the launcher exited: {alive_now:?}"
+    );
+
+    let rows = read_rotation(&out);
+    let h = read_harmonics(&out);
+    println!(
+        "after the kill: {} rotation rows (had {rows_at_kill} at the kill), {} harmonics rows",
+        rows.len(),
+        h.len()
+    );
+    assert!(rows.len() >= rows_at_kill, "rotation.csv lost rows");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(
+            r.frame, i as u64,
+            "rotation.csv row {i} is frame {}",
+            r.frame
+        );
+        if r.status == "ok" {
+            assert!(
+                r.angle_deg.is_some()
+                    && r.tx_px.is_some()
+                    && r.ty_px.is_some()
+                    && r.rms_px.is_some(),
+                "incomplete ok row {r:?}"
+            );
+        }
+    }
+    let last_cycle = rows.last().map(|r| r.cycle).unwrap_or(0);
+    let mut complete = Vec::new();
+    for c in 0..=last_cycle {
+        let n = rows
+            .iter()
+            .filter(|r| r.cycle == c && r.status == "ok")
+            .count();
+        if n as u64 == PHASES {
+            complete.push(c);
+            for k in 1..=3 {
+                assert!(
+                    find_harmonic(&h, c, k).is_some(),
+                    "cycle {c} has all {PHASES} rows ok but no harmonic {k} in harmonics.csv (harmonics cycles: {:?})",
+                    h.iter()
+                        .map(|r| r.cycle)
+                        .collect::<std::collections::BTreeSet<_>>()
+                );
+            }
+        }
+    }
+    println!("complete cycles with harmonics: {complete:?}");
+    assert!(
+        complete.len() >= 2,
+        "fewer than 2 complete cycles: {complete:?}"
+    );
+    let s = read_summary(&out);
+    println!(
+        "summary end_state {} counts {}",
+        s["end_state"], s["counts"]
+    );
+}

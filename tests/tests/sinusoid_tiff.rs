@@ -1,0 +1,64 @@
+//! Sinusoid as a multi-page TIFF stack: harmonics of every cycle, p-p within 0.5 mdeg.
+
+use estimator::synth::{Format, Scenario, SynthConfig};
+use tests::*;
+
+#[test]
+fn sinusoid_tiff_stack_pp_within_half_millidegree() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        ..SynthConfig::default()
+    };
+    let rec = timed("synth sinusoid tiff", || synth(&rec_dir, cfg, Format::Tiff));
+    let tiff = rec_dir.join("frames.tiff");
+    assert!(tiff.is_file(), "{} missing", tiff.display());
+    assert!(
+        !rec_dir.join("frames").exists(),
+        "Format::Tiff wrote PNG frames too"
+    );
+    let o = timed("run sinusoid", || {
+        run_microvision(&run_args(&tiff, &rec_dir, 16, &out))
+    });
+    assert_success(&o, "sinusoid (TIFF)");
+
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count(), "rotation.csv rows");
+    let truth = read_truth(&rec_dir);
+    let (worst_angle, f) = max_angle_error_mdeg(&rows, &truth);
+    println!("sinusoid: max |angle error| = {worst_angle:.4} mdeg (frame {f})");
+
+    let h = read_harmonics(&out);
+    let th = rec.truth_harmonics();
+    let cycles = rec.frame_count() as u64 / 16;
+    let mut worst = 0.0f64;
+    let mut errs = Vec::new();
+    for c in 0..cycles {
+        for k in 1..=3 {
+            let m = find_harmonic(&h, c, k).unwrap_or_else(|| {
+                panic!("harmonics.csv has no row for cycle {c} harmonic {k}: {h:#?}")
+            });
+            let t = find_truth_harmonic(&th, c, k).unwrap();
+            let pp = m
+                .pp_deg
+                .unwrap_or_else(|| panic!("cycle {c} harmonic {k}: empty pp_deg"));
+            let e = (pp - t.pp_deg) * 1000.0;
+            println!(
+                "cycle {c} h{k}: pp {pp:.6} deg (se {:?}), truth {:.6} deg, error {e:+.4} mdeg; phase {:?} vs {:.3}",
+                m.pp_se_deg, t.pp_deg, m.phase_deg, t.phase_deg
+            );
+            if k == 1 {
+                worst = worst.max(e.abs());
+                errs.push(e);
+            }
+        }
+    }
+    println!("sinusoid: harmonic-1 p-p errors (mdeg) {errs:.4?}, worst {worst:.4} mdeg");
+    assert!(
+        worst <= 0.5,
+        "sinusoid: harmonic-1 p-p error up to {worst:.4} mdeg (limit 0.5 mdeg); per cycle {errs:.4?} mdeg"
+    );
+}

@@ -334,11 +334,22 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
             status: None,
         })
     };
-    let mut procs = [
-        spawn("mv-sink")?,
-        spawn("mv-estimator")?,
-        spawn("mv-producer")?,
-    ];
+    // Start in order; if one cannot start, stop the ones already running.
+    let mut started: Vec<Proc> = Vec::with_capacity(3);
+    for name in ["mv-sink", "mv-estimator", "mv-producer"] {
+        match spawn(name) {
+            Ok(p) => started.push(p),
+            Err(e) => {
+                for p in &mut started {
+                    let _ = p.child.kill();
+                    let _ = p.child.wait();
+                }
+                let _ = std::fs::remove_file(&cfg_path);
+                return Err(e);
+            }
+        }
+    }
+    let mut procs = started;
     let mut progress = Progress::new(&cfg.out, total);
     let mut first_failure: Option<(String, Instant)> = None;
     let mut forwarded = false;

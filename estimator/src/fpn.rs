@@ -103,8 +103,31 @@ mod tests {
         assert!(v[0] < 1e-10);
         // +-100 around a mean of 1000 => sigma 0.1 (times n/(n-1))
         assert!((v[1] - 0.01 * 400.0 / 399.0).abs() < 1e-6, "{}", v[1]);
+    }
+
+    #[test]
+    fn flat_field_removes_smooth_shading_and_not_pixel_noise() {
+        // vignetting-like quadratic falloff plus a +-2% per-pixel checker ("shot noise")
+        let (w, h) = (80, 60);
+        let mut bg = Image::zeros(w, h);
+        let shade = |x: usize, y: usize| {
+            let (dx, dy) = (x as f64 - 40.0, y as f64 - 30.0);
+            1000.0 * (1.0 - 0.05 * (dx * dx + dy * dy) / 2500.0)
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let n = if (x + y) % 2 == 0 { 1.02 } else { 0.98 };
+                bg.data[y * w + x] = (shade(x, y) * n) as f32;
+            }
+        }
         let g = flat_field_gain(&bg);
-        let corrected: Vec<f32> = bg.data.iter().zip(&g).map(|(b, g)| b * g).collect();
-        assert!(corrected.iter().all(|&c| (c - 1000.0).abs() < 1e-2));
+        let mean = bg.mean();
+        // a frame with the shading but without the background's pixel noise comes out flat
+        for y in 8..h - 8 {
+            for x in 8..w - 8 {
+                let c = shade(x, y) * g[y * w + x] as f64;
+                assert!((c / mean - 1.0).abs() < 0.003, "({x},{y}) {}", c / mean);
+            }
+        }
     }
 }

@@ -32,6 +32,8 @@ use std::time::{Duration, Instant};
 
 pub const ROLE: &str = "mv-estimator";
 const PEER_POLL: Duration = Duration::from_millis(250);
+/// How long the estimator waits for a producer that never shows up.
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
 
 /// What one run did.
@@ -388,6 +390,7 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     };
     let mut hout = Vec::with_capacity(4);
     let mut last_poll = Instant::now();
+    let started = Instant::now();
     let (mut producer_seen, mut failure): (bool, Option<String>) = (false, None);
     let mut ended = false;
     'outer: loop {
@@ -402,6 +405,7 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                 }
             };
             got = true;
+            producer_seen = true;
             let h = *sample.user_header();
             if h.format_version != wire::FORMAT_VERSION || h.run_id != run_id {
                 continue;
@@ -465,7 +469,15 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                     failure = Some("mv-producer exited without end of stream".into());
                     break;
                 }
-                PeerState::Absent => {}
+                PeerState::Absent => {
+                    if started.elapsed() > STARTUP_TIMEOUT {
+                        failure = Some(format!(
+                            "mv-producer of pipeline {pipeline} did not appear within {} s",
+                            STARTUP_TIMEOUT.as_secs()
+                        ));
+                        break;
+                    }
+                }
             }
             if services::peer_state(pipeline, "mv-sink") == PeerState::Dead {
                 bail!("mv-sink died; estimator of pipeline {pipeline} stops");

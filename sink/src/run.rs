@@ -68,6 +68,13 @@ pub enum SinkError {
         frames: u64,
         out: PathBuf,
     },
+    /// The estimator ended the stream early because of a failure upstream.
+    #[error("the stream ended early: {reason}; {frames} frames written, results in {out}")]
+    Upstream {
+        reason: String,
+        frames: u64,
+        out: PathBuf,
+    },
     /// The estimator did not appear in time.
     #[error("{peer} of pipeline {pipeline:?} did not appear within {waited:?}; is it running?")]
     PeerNeverAppeared {
@@ -137,7 +144,8 @@ pub fn run(
 
 enum Flow {
     Continue,
-    EndOfStream(u64),
+    /// Frames seen, and the reason if the stream ended because of a failure upstream.
+    EndOfStream(u64, String),
 }
 
 fn accept(version: u32, id: u64, run_id: u64) -> bool {
@@ -228,7 +236,12 @@ pub fn run_with(
                 }
                 match m.kind {
                     estimate_kind::FRAME => writer.write_estimate(m)?,
-                    estimate_kind::END_OF_STREAM => return Ok((n, Flow::EndOfStream(m.sequence))),
+                    estimate_kind::END_OF_STREAM => {
+                        return Ok((
+                            n,
+                            Flow::EndOfStream(m.sequence, shared::wire::text(&m.text)),
+                        ));
+                    }
                     k => {
                         tracing::warn!("estimate of unknown kind {k} ignored");
                         writer.note_ignored();
@@ -239,27 +252,37 @@ pub fn run_with(
         };
     // After END_OF_STREAM: the estimator publishes a cycle's harmonics before the estimate
     // that ends the stream, so they are queued already; drain until quiet for a moment.
-    let finish_stream = |mut writer: ResultWriter, frames: u64| -> Result<SinkReport, SinkError> {
-        let quiet = Duration::from_millis(20);
-        let mut last = Instant::now();
-        while last.elapsed() < quiet {
-            if drain_harmonics(&mut writer)? > 0 {
-                last = Instant::now();
-            } else {
-                std::thread::sleep(Duration::from_millis(1));
+    let finish_stream =
+        |mut writer: ResultWriter, frames: u64, reason: String| -> Result<SinkReport, SinkError> {
+            let quiet = Duration::from_millis(20);
+            let mut last = Instant::now();
+            while last.elapsed() < quiet {
+                if drain_harmonics(&mut writer)? > 0 {
+                    last = Instant::now();
+                } else {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             }
-        }
-        writer.end_of_stream(frames)?;
-        let r = writer.finish(EndState::Complete)?;
-        tracing::info!(
-            "mv-sink: complete: {} frames ({} ok, {} dropped), {} cycles",
-            r.counts.frames,
-            r.counts.ok,
-            r.counts.dropped,
-            r.counts.cycles
-        );
-        Ok(SinkReport::new(r, started))
-    };
+            writer.end_of_stream(frames)?;
+            if !reason.is_empty() {
+                tracing::error!("mv-sink: the stream ended early: {reason}");
+                let r = writer.finish(EndState::Failed(reason.clone()))?;
+                return Err(SinkError::Upstream {
+                    reason,
+                    frames: r.counts.frames,
+                    out: r.out_dir,
+                });
+            }
+            let r = writer.finish(EndState::Complete)?;
+            tracing::info!(
+                "mv-sink: complete: {} frames ({} ok, {} dropped), {} cycles",
+                r.counts.frames,
+                r.counts.ok,
+                r.counts.dropped,
+                r.counts.cycles
+            );
+            Ok(SinkReport::new(r, started))
+        };
 
     loop {
         if shutdown.load(Ordering::Relaxed) {
@@ -269,8 +292,8 @@ pub fn run_with(
         }
         let nh = drain_harmonics(&mut writer)?;
         let (ne, flow) = drain_estimates(&mut writer, opt.batch)?;
-        if let Flow::EndOfStream(frames) = flow {
-            return finish_stream(writer, frames);
+        if let Flow::EndOfStream(frames, reason) = flow {
+            return finish_stream(writer, frames, reason);
         }
         if nh + ne > 0 {
             seen_estimator = true;
@@ -293,8 +316,8 @@ pub fn run_with(
                 loop {
                     drain_harmonics(&mut writer)?;
                     let (n, flow) = drain_estimates(&mut writer, usize::MAX)?;
-                    if let Flow::EndOfStream(frames) = flow {
-                        return finish_stream(writer, frames);
+                    if let Flow::EndOfStream(frames, reason) = flow {
+                        return finish_stream(writer, frames, reason);
                     }
                     if n == 0 {
                         break;

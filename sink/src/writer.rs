@@ -141,6 +141,9 @@ pub enum EndState {
     Interrupted,
     /// A peer process died or vanished; holds its name.
     PeerDied(String),
+    /// The stream ended early because an upstream process failed; holds the reason the
+    /// estimator sent with its end of stream (e.g. "mv-producer died (no end of stream)").
+    Failed(String),
 }
 
 impl std::fmt::Display for EndState {
@@ -150,6 +153,7 @@ impl std::fmt::Display for EndState {
             Self::Complete => f.write_str("complete"),
             Self::Interrupted => f.write_str("interrupted"),
             Self::PeerDied(name) => write!(f, "peer_died: {name}"),
+            Self::Failed(reason) => write!(f, "failed: {reason}"),
         }
     }
 }

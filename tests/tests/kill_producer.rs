@@ -141,4 +141,9 @@ fn killed_producer_fails_the_run_and_keeps_results() {
         "summary end_state {} counts {}",
         s["end_state"], s["counts"]
     );
+    let end = s["end_state"].as_str().unwrap_or_default();
+    assert!(
+        end.starts_with("failed:") && end.contains("mv-producer"),
+        "summary.json must say the run failed and name the dead process, got {end:?}"
+    );
 }

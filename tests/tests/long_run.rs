@@ -10,9 +10,7 @@ const PHASES: u32 = 8;
 const CYCLES: u32 = 200;
 
 #[test]
-#[ignore = "fails today: 12 of 200 cycles exceed 1.5 mdeg p-p error at 320x240 with 32-px ROIs (mean error drifts to -1 mdeg mid-run); see the issue note"]
 fn long_run_tracks_every_cycle_and_the_crack() {
-    ensure_built();
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");

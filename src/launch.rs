@@ -170,6 +170,13 @@ fn preflight(c: &Config) -> Result<()> {
             if n == 0 {
                 bail!("replay folder {} holds no PNG or TIFF frames", p.display());
             }
+            if n < c.phases as usize && !c.loop_replay {
+                bail!(
+                    "replay folder {} holds {n} frames, fewer than one cycle of {} phases",
+                    p.display(),
+                    c.phases
+                );
+            }
         }
     }
     for (what, p) in [

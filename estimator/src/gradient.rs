@@ -120,26 +120,43 @@ impl SubAssign for GradSums {
 /// only where the full 5x5 support is inside; the 2-pixel border is left 0.
 pub fn filter_separable(src: &[f32], w: usize, h: usize, kx: &[f64; 5], ky: &[f64; 5]) -> Vec<f32> {
     let mut tmp = vec![0.0f32; w * h];
+    let mut out = vec![0.0f32; w * h];
+    filter_separable_into(src, w, h, kx, ky, &mut tmp, &mut out);
+    out
+}
+
+/// [`filter_separable`] into caller-owned buffers (`tmp` and `out` of `w * h`), so a
+/// per-frame caller allocates nothing. The 2-pixel border of `out` is left as it was.
+pub fn filter_separable_into(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    kx: &[f64; 5],
+    ky: &[f64; 5],
+    tmp: &mut [f32],
+    out: &mut [f32],
+) {
     for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
         for x in 2..w.saturating_sub(2) {
-            let mut a = 0.0f64;
-            for (j, k) in kx.iter().enumerate() {
-                a += k * src[y * w + x + j - 2] as f64;
-            }
+            let a = kx[0] * row[x - 2] as f64
+                + kx[1] * row[x - 1] as f64
+                + kx[2] * row[x] as f64
+                + kx[3] * row[x + 1] as f64
+                + kx[4] * row[x + 2] as f64;
             tmp[y * w + x] = a as f32;
         }
     }
-    let mut out = vec![0.0f32; w * h];
     for y in 2..h.saturating_sub(2) {
         for x in 2..w.saturating_sub(2) {
-            let mut a = 0.0f64;
-            for (j, k) in ky.iter().enumerate() {
-                a += k * tmp[(y + j - 2) * w + x] as f64;
-            }
+            let a = ky[0] * tmp[(y - 2) * w + x] as f64
+                + ky[1] * tmp[(y - 1) * w + x] as f64
+                + ky[2] * tmp[y * w + x] as f64
+                + ky[3] * tmp[(y + 1) * w + x] as f64
+                + ky[4] * tmp[(y + 2) * w + x] as f64;
             out[y * w + x] = a as f32;
         }
     }
-    out
 }
 
 #[cfg(test)]

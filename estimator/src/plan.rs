@@ -29,7 +29,7 @@
 //!    thesis's LSQ/WLSQ and the ROI-pairs means on the same ROI translations.
 
 use crate::fpn;
-use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable};
+use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable, filter_separable_into};
 use crate::image::Image;
 use crate::interp::Spline;
 use crate::pairs::{PairsEstimate, pairs_estimates};
@@ -54,6 +54,10 @@ pub struct Settings {
     pub outlier_floor_px: f64,
     /// A fit whose rms residual exceeds this is not trusted.
     pub rms_limit_px: f64,
+    /// Smooth reference and frames with the 5-tap prefilter (both axes) before everything
+    /// else: removes the near-Nyquist content that the B-spline cannot interpolate without
+    /// a shift-dependent error.
+    pub presmooth: bool,
 }
 
 impl Default for Settings {
@@ -68,6 +72,7 @@ impl Default for Settings {
             outlier_k: 5.0,
             outlier_floor_px: 0.03,
             rms_limit_px: 0.3,
+            presmooth: false,
         }
     }
 }
@@ -206,6 +211,7 @@ pub struct FrameEstimator {
     // per-frame scratch (allocated once)
     frame: Image,
     framep: Image,
+    ftmp: Vec<f32>,
     spline: Spline,
     t: Vec<[f64; 2]>,
     sums: Vec<GradSums>,
@@ -270,6 +276,9 @@ impl FrameEstimator {
                 *v *= g;
             }
         }
+        if settings.presmooth {
+            smooth(&mut refimg, &mut vec![0.0; w * h], &mut vec![0.0; w * h]);
+        }
         let gx = filter_separable(&refimg.data, w, h, &DERIVATIVE, &PREFILTER);
         let gy = filter_separable(&refimg.data, w, h, &PREFILTER, &DERIVATIVE);
         let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
@@ -301,6 +310,7 @@ impl FrameEstimator {
             levels,
             frame: Image::zeros(w, h),
             framep: Image::zeros(w, h),
+            ftmp: vec![0.0; w * h],
             spline: Spline::new(w, h),
             t: vec![[0.0; 2]; n],
             sums: vec![GradSums::default(); n],
@@ -375,14 +385,20 @@ impl FrameEstimator {
                 sat += (v >= top) as usize;
             }
         }
-        if hi == lo {
-            return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
+        if hi > top {
+            return FrameEstimate::failed(
+                Status::Invalid,
+                "pixel values above the frame's declared bit depth",
+            );
         }
         if sat * 2 > self.width * self.height {
             return FrameEstimate::failed(
                 Status::Invalid,
                 "saturated frame (over half the pixels at full scale)",
             );
+        }
+        if hi == lo {
+            return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
         }
         self.frame.copy_from_u16(stride, px);
         if let Some(g) = &self.gain {
@@ -406,18 +422,21 @@ impl FrameEstimator {
     }
 
     fn estimate_prepared(&mut self) -> FrameEstimate {
+        let (w, h) = (self.width, self.height);
+        if self.settings.presmooth {
+            smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
+        }
         match self.settings.mode {
             Mode::Iterative => self.spline.fit(&self.frame),
-            Mode::Thesis => {
-                let p = filter_separable(
-                    &self.frame.data,
-                    self.width,
-                    self.height,
-                    &PREFILTER,
-                    &PREFILTER,
-                );
-                self.framep.data.copy_from_slice(&p);
-            }
+            Mode::Thesis => filter_separable_into(
+                &self.frame.data,
+                w,
+                h,
+                &PREFILTER,
+                &PREFILTER,
+                &mut self.ftmp,
+                &mut self.framep.data,
+            ),
         }
         build_frame_levels(&self.frame, &mut self.levels);
         let mut attempts = 0;
@@ -598,6 +617,15 @@ impl FrameEstimator {
         }
         est
     }
+}
+
+/// Smooths `img` in place with PREFILTER along both axes (border pixels kept), using two
+/// caller-owned scratch planes of the image's size.
+fn smooth(img: &mut Image, tmp: &mut [f32], out: &mut [f32]) {
+    let (w, h) = (img.width, img.height);
+    out.copy_from_slice(&img.data); // keeps the 2-pixel border
+    filter_separable_into(&img.data, w, h, &PREFILTER, &PREFILTER, tmp, out);
+    img.data.copy_from_slice(out);
 }
 
 /// Thesis LSQ/WLSQ over the kept ROIs without allocating: returns theta (thesis sign).

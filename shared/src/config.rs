@@ -94,12 +94,23 @@ impl Default for Config {
 impl Config {
     /// Parses a TOML text; `origin` names the file in errors.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: origin.to_path_buf(),
-            message: e.message().to_string()
-                + &e.span()
-                    .map(|s| format!(" (at byte {})", s.start))
-                    .unwrap_or_default(),
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            // Name the line and its key: toml's message for an ill-typed value does not.
+            let at = e.span().map(|sp| {
+                let start = sp.start.min(text.len());
+                let line_no = text[..start].matches('\n').count() + 1;
+                let line = text.lines().nth(line_no - 1).unwrap_or("");
+                let key = line.split('=').next().unwrap_or("").trim();
+                if key.is_empty() || key.starts_with('[') {
+                    format!(" (line {line_no})")
+                } else {
+                    format!(" (key `{key}`, line {line_no})")
+                }
+            });
+            ConfigError::Parse {
+                path: origin.to_path_buf(),
+                message: e.message().trim_end().to_string() + &at.unwrap_or_default(),
+            }
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -126,6 +137,13 @@ impl Config {
                 "phases = {} (must be 1..=64)",
                 self.phases
             )));
+        }
+        if self.phases == 2 {
+            return Err(ConfigError::Invalid(
+                "phases = 2: harmonics need at least 3 phases per cycle; use phases = 1 for a \
+                 non-periodic recording (e.g. a calibration series)"
+                    .into(),
+            ));
         }
         if self.phase_offset >= self.phases {
             return Err(ConfigError::Invalid(format!(
@@ -191,14 +209,23 @@ mod tests {
 
     #[test]
     fn ill_typed_key_is_rejected() {
-        let e = Config::from_toml_str("phases = \"sixteen\"\n", Path::new("c.toml")).unwrap_err();
-        assert!(e.to_string().contains("c.toml"), "{e}");
+        let e = Config::from_toml_str("fps = 5\nphases = \"sixteen\"\n", Path::new("c.toml"))
+            .unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("c.toml") && msg.contains("`phases`") && msg.contains("line 2"),
+            "{msg}"
+        );
     }
 
     #[test]
     fn out_of_range_values_are_rejected() {
         assert!(Config::from_toml_str("roi-size = 8\n", Path::new("c")).is_err());
         assert!(Config::from_toml_str("phases = 0\n", Path::new("c")).is_err());
+        let two = Config::from_toml_str("phases = 2\n", Path::new("c")).unwrap_err();
+        assert!(two.to_string().contains("at least 3"), "{two}");
+        assert!(Config::from_toml_str("phases = 1\n", Path::new("c")).is_ok());
+        assert!(Config::from_toml_str("phases = 3\n", Path::new("c")).is_ok());
         assert!(Config::from_toml_str("phases = 4\nphase-offset = 4\n", Path::new("c")).is_err());
     }
 
@@ -211,5 +238,56 @@ mod tests {
         };
         let back = Config::from_toml_str(&c.to_toml(), Path::new("t")).unwrap();
         assert_eq!(back, c);
+    }
+
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        const KNOWN: [&str; 16] = [
+            "replay",
+            "camera",
+            "phases",
+            "phase-offset",
+            "background",
+            "mask",
+            "rois",
+            "roi-size",
+            "out",
+            "fps",
+            "loop",
+            "window-cycles",
+            "mode",
+            "flat-field",
+            "max-angle-deg",
+            "force",
+        ];
+
+        proptest! {
+            #[test]
+            fn arbitrary_text_never_panics(s in "\\PC{0,300}") {
+                let _ = Config::from_toml_str(&s, Path::new("fuzz.toml"));
+            }
+
+            #[test]
+            fn arbitrary_assignments_never_panic(
+                k in prop::sample::select(KNOWN.to_vec()),
+                v in prop_oneof![
+                    Just("1".to_string()), Just("-1".to_string()), Just("1e308".to_string()),
+                    Just("nan".to_string()), Just("\"x\"".to_string()), Just("true".to_string()),
+                    Just("[1, 2]".to_string()), Just("{ a = 1 }".to_string()),
+                    "-?[0-9]{1,12}", "-?[0-9]{1,4}\\.[0-9]{1,4}",
+                ],
+            ) {
+                let _ = Config::from_toml_str(&format!("{k} = {v}\n"), Path::new("fuzz.toml"));
+            }
+
+            #[test]
+            fn unknown_keys_are_rejected_by_name(k in "[a-z][a-z_]{2,14}") {
+                prop_assume!(!KNOWN.contains(&k.as_str()));
+                let e = Config::from_toml_str(&format!("{k} = 1\n"), Path::new("fuzz.toml")).unwrap_err();
+                prop_assert!(e.to_string().contains(&k), "{}", e);
+            }
+        }
     }
 }

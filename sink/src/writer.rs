@@ -417,7 +417,7 @@ fn open_new(path: &Path) -> Result<File, WriterError> {
     #[cfg(unix)]
     {
         use std::os::unix::fs::OpenOptionsExt;
-        o.mode(0o644);
+        o.mode(0o600); // results are the owner's: readable and writable by the owner only
     }
     o.open(path).map_err(|source| WriterError::Create {
         path: path.to_path_buf(),
@@ -456,7 +456,14 @@ impl ResultWriter {
                 }
             }
         } else {
-            std::fs::create_dir_all(&dir).map_err(|source| WriterError::Create {
+            let mut b = std::fs::DirBuilder::new();
+            b.recursive(true);
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::DirBuilderExt;
+                b.mode(0o700);
+            }
+            b.create(&dir).map_err(|source| WriterError::Create {
                 path: dir.clone(),
                 source,
             })?;
@@ -829,6 +836,13 @@ impl ResultWriter {
         if let Err(e) = plot::pp_plot(&self.dir.join(PP_SVG), &self.plot) {
             tracing::warn!("cannot draw {PP_SVG}: {e}");
             errors.push(format!("{PP_SVG}: {e}"));
+        }
+        // plotters creates its files with the umask's mode; make them owner-only like the rest
+        #[cfg(unix)]
+        for f in [ANGLE_SVG, PP_SVG] {
+            use std::os::unix::fs::PermissionsExt;
+            let _ =
+                std::fs::set_permissions(self.dir.join(f), std::fs::Permissions::from_mode(0o600));
         }
         errors
     }

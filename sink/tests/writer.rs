@@ -385,3 +385,27 @@ fn plots_are_svg_for_periodic_single_phase_and_empty_runs() {
     assert!(t.contains("<svg") && t.contains("no data"));
     assert_eq!(read_summary(d.path()).end_state, "interrupted");
 }
+
+#[cfg(unix)]
+#[test]
+fn outputs_are_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("new-out");
+    let mut w = ResultWriter::create(&dir, &cfg(8), meta()).unwrap();
+    for seq in 0..16 {
+        w.write_estimate(&ok_frame(seq, 8)).unwrap();
+    }
+    w.finish(EndState::Complete).unwrap();
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode(&dir), 0o700, "output folder");
+    for f in [
+        "rotation.csv",
+        "harmonics.csv",
+        "summary.json",
+        "angle_vs_phase.svg",
+        "pp_per_cycle.svg",
+    ] {
+        assert_eq!(mode(&dir.join(f)), 0o600, "{f}");
+    }
+}

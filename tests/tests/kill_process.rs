@@ -1,5 +1,5 @@
-//! SIGKILL the producer mid-run: the launcher fails fast, its other children go, and the
-//! results written so far are complete and consistent.
+//! SIGKILL one process (producer, estimator or sink) mid-run: the launcher fails fast naming
+//! it, its other children go, and the results written so far are complete and consistent.
 
 use estimator::synth::{Format, Scenario, SynthConfig};
 use std::process::Command;
@@ -10,6 +10,20 @@ const PHASES: u64 = 16;
 
 #[test]
 fn killed_producer_fails_the_run_and_keeps_results() {
+    kill_mid_run("mv-producer");
+}
+
+#[test]
+fn killed_estimator_fails_the_run_and_keeps_results() {
+    kill_mid_run("mv-estimator");
+}
+
+#[test]
+fn killed_sink_fails_the_run_and_keeps_results() {
+    kill_mid_run("mv-sink");
+}
+
+fn kill_mid_run(victim: &str) {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
@@ -45,8 +59,8 @@ fn killed_producer_fails_the_run_and_keeps_results() {
     println!("launcher {launcher} children: {kids:?}");
     let producer = kids
         .iter()
-        .find(|(_, c)| c == "mv-producer")
-        .unwrap_or_else(|| panic!("no mv-producer child of {launcher}: {kids:?}"))
+        .find(|(_, c)| c == victim)
+        .unwrap_or_else(|| panic!("no {victim} child of {launcher}: {kids:?}"))
         .0;
     let others: Vec<(u32, String)> = kids
         .iter()
@@ -60,7 +74,7 @@ fn killed_producer_fails_the_run_and_keeps_results() {
         .unwrap();
     assert!(st.success(), "kill -9 {producer} failed");
     let killed = Instant::now();
-    println!("killed mv-producer {producer} with {rows_at_kill} rows in rotation.csv");
+    println!("killed {victim} {producer} with {rows_at_kill} rows in rotation.csv");
 
     let o = wait_with_timeout(run, Duration::from_secs(30)).unwrap_or_else(|e| panic!("{e:#}"));
     let exit_after = killed.elapsed().as_secs_f64();
@@ -71,11 +85,16 @@ fn killed_producer_fails_the_run_and_keeps_results() {
     );
     assert!(
         !o.status.success(),
-        "launcher exited 0 after its producer was killed"
+        "launcher exited 0 after {victim} was killed"
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains(&format!("{victim} failed")),
+        "the launcher's message does not name {victim}: {stderr}"
     );
     assert!(
         exit_after <= 7.0,
-        "launcher took {exit_after:.2} s to exit after the producer died"
+        "launcher took {exit_after:.2} s to exit after {victim} died"
     );
     std::thread::sleep(Duration::from_millis(200));
     let alive_now: Vec<_> = others.iter().filter(|(p, _)| alive(*p)).cloned().collect();
@@ -112,8 +131,15 @@ fn killed_producer_fails_the_run_and_keeps_results() {
         }
     }
     let last_cycle = rows.last().map(|r| r.cycle).unwrap_or(0);
+    // A killed sink may die between a cycle's last row and that cycle's harmonics: that
+    // cycle was not completed (in the output) before the crash.
+    let checked_last = if victim == "mv-sink" {
+        last_cycle.saturating_sub(1)
+    } else {
+        last_cycle
+    };
     let mut complete = Vec::new();
-    for c in 0..=last_cycle {
+    for c in 0..=checked_last {
         let n = rows
             .iter()
             .filter(|r| r.cycle == c && r.status == "ok")
@@ -142,8 +168,16 @@ fn killed_producer_fails_the_run_and_keeps_results() {
         s["end_state"], s["counts"]
     );
     let end = s["end_state"].as_str().unwrap_or_default();
-    assert!(
-        end.starts_with("failed:") && end.contains("mv-producer"),
-        "summary.json must say the run failed and name the dead process, got {end:?}"
-    );
+    match victim {
+        "mv-producer" => assert!(
+            end.starts_with("failed:") && end.contains("mv-producer"),
+            "summary.json must say the run failed and name the dead producer, got {end:?}"
+        ),
+        "mv-estimator" => assert!(
+            end == "peer_died: mv-estimator",
+            "summary.json must name the dead estimator, got {end:?}"
+        ),
+        // the sink itself died: its last periodic summary stays, and must be valid JSON
+        _ => assert!(!end.is_empty(), "summary.json has no end_state"),
+    }
 }

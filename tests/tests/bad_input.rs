@@ -1,0 +1,234 @@
+//! Bad input through the real processes: a bad frame keeps its row with an empty angle, a
+//! status and a reason naming the file or frame, the run goes on, the exit code says frames
+//! were skipped (1), and summary.json lists every skipped frame; bad setups fail (2) with a
+//! message that names the culprit, before or instead of producing results.
+
+use estimator::synth::{Format, Scenario, SynthConfig};
+use image::{ImageBuffer, Luma};
+use std::path::Path;
+use tests::*;
+
+fn small(scenario: Scenario) -> SynthConfig {
+    SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario,
+        ..SynthConfig::default()
+    }
+}
+
+fn save16(path: &Path, w: u32, h: u32, v: impl Fn(u32, u32) -> u16) {
+    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_fn(w, h, |x, y| Luma([v(x, y)]));
+    img.save(path).unwrap();
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn bad_frames_keep_their_rows_and_the_run_goes_on() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let rec = synth(&rec_dir, small(Scenario::calibration()), Format::Png);
+    let frames = rec_dir.join("frames");
+    let f = |i: usize| frames.join(format!("frame_{i:05}.png"));
+    // 3: truncated PNG; 4: a text file named like a frame; 5: another size; 6: 8-bit;
+    // 7: all zero; 8: saturated
+    let bytes = std::fs::read(f(3)).unwrap();
+    std::fs::write(f(3), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(f(4), "this is not an image\n").unwrap();
+    save16(&f(5), 160, 120, |x, y| ((x * 7 + y * 3) % 1000) as u16);
+    let orig6 = image::open(f(6)).unwrap().into_luma16();
+    let eight: ImageBuffer<Luma<u8>, Vec<u8>> = ImageBuffer::from_fn(320, 240, |x, y| {
+        Luma([(orig6.get_pixel(x, y)[0] / 4) as u8])
+    });
+    eight.save(f(6)).unwrap();
+    save16(&f(7), 320, 240, |_, _| 0);
+    save16(&f(8), 320, 240, |_, _| u16::MAX);
+
+    let mut args = run_args(&frames, &rec_dir, 1, &out);
+    args.extend(["--roi-size", "32"].map(String::from));
+    let o = run_microvision(&args);
+    println!("{}", describe(&o));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "exit code must say frames were skipped: {}",
+        describe(&o)
+    );
+
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count(), "every frame keeps its row");
+    let expect = [
+        (3usize, "bad_frame", "frame_00003.png"),
+        (4, "bad_frame", "frame_00004.png"),
+        (5, "invalid", "size"),
+        (6, "invalid", "8-bit"),
+        (7, "invalid", "blank"),
+        (8, "invalid", "saturated"),
+    ];
+    for (i, status, why) in expect {
+        let r = &rows[i];
+        println!("frame {i}: status {} reason {:?}", r.status, r.reason);
+        assert_eq!(r.status, status, "frame {i}: {r:?}");
+        assert!(r.angle_deg.is_none(), "frame {i} has an angle: {r:?}");
+        let reason = r.reason.clone().unwrap_or_default();
+        assert!(
+            reason.contains(why),
+            "frame {i}: reason {reason:?} lacks {why:?}"
+        );
+    }
+    let truth = rec.truth_rows();
+    for (i, r) in rows.iter().enumerate() {
+        if expect.iter().any(|e| e.0 == i) {
+            continue;
+        }
+        assert_eq!(r.status, "ok", "frame {i}: {r:?}");
+        let err = (r.angle_deg.unwrap() - truth[i].angle_deg).abs() * 1000.0;
+        assert!(err <= 1.5, "frame {i} error {err:.3} mdeg after bad frames");
+    }
+    let s = read_summary(&out);
+    let skipped = s["skipped"]
+        .as_array()
+        .expect("summary.json lists skipped frames");
+    let listed: Vec<u64> = skipped.iter().filter_map(|v| v["frame"].as_u64()).collect();
+    println!("summary skipped: {listed:?}");
+    for (i, _, _) in expect {
+        assert!(
+            listed.contains(&(i as u64)),
+            "frame {i} missing from summary.json skipped: {skipped:?}"
+        );
+    }
+    for v in skipped {
+        assert!(
+            v["reason"].as_str().is_some_and(|r| !r.is_empty()),
+            "skipped entry without a reason: {v}"
+        );
+    }
+}
+
+#[test]
+fn tiff_stack_with_a_cut_last_page() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut sc = Scenario::sinusoid();
+    if let Scenario::Sinusoid { phases, cycles, .. } = &mut sc {
+        *phases = 8;
+        *cycles = 3;
+    }
+    let rec = synth(&rec_dir, small(sc), Format::Tiff);
+    let stack = rec_dir.join("frames.tiff");
+    let bytes = std::fs::read(&stack).unwrap();
+    // the last page's pixels are stored last: cut into them
+    std::fs::write(&stack, &bytes[..bytes.len() - 320 * 240]).unwrap();
+    let mut args = run_args(&stack, &rec_dir, 8, &out);
+    args.extend(["--roi-size", "32"].map(String::from));
+    let o = run_microvision(&args);
+    println!("{}", describe(&o));
+    assert_eq!(o.status.code(), Some(1), "{}", describe(&o));
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count(), "the cut page keeps its row");
+    let last = rows.last().unwrap();
+    assert_eq!(last.status, "bad_frame", "{last:?}");
+    assert!(last.angle_deg.is_none());
+    assert!(rows[..rows.len() - 1].iter().all(|r| r.status == "ok"));
+    // cycles 0 and 1 are complete; cycle 2 lost its last phase
+    let h = read_harmonics(&out);
+    let cycles: std::collections::BTreeSet<u64> = h.iter().map(|r| r.cycle).collect();
+    assert_eq!(cycles.into_iter().collect::<Vec<_>>(), vec![0, 1]);
+}
+
+/// Runs a setup that must fail; returns stderr.
+fn must_fail(args: &[String], what: &str) -> String {
+    let o = run_microvision_timeout(args, std::time::Duration::from_secs(60));
+    let e = stderr(&o);
+    println!("{what}: exit {:?}: {}", o.status.code(), e.trim());
+    assert_eq!(o.status.code(), Some(2), "{what}: {}", describe(&o));
+    e
+}
+
+#[test]
+fn bad_setups_fail_with_a_message_naming_the_culprit() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    synth(&rec_dir, small(Scenario::calibration()), Format::Png);
+    let frames = rec_dir.join("frames");
+    let base = |out: &str| {
+        let mut a = run_args(&frames, &rec_dir, 1, &tmp.path().join(out));
+        a.extend(["--roi-size", "32"].map(String::from));
+        a
+    };
+    let set = |mut a: Vec<String>, flag: &str, value: &Path| {
+        let i = a.iter().position(|x| x == flag).expect("flag present");
+        a[i + 1] = value.display().to_string();
+        a
+    };
+
+    // a mask with no room for one ROI
+    let tiny = tmp.path().join("tiny_mask.png");
+    let m: ImageBuffer<Luma<u8>, Vec<u8>> = ImageBuffer::from_fn(320, 240, |x, y| {
+        Luma([if x < 20 && y < 20 { 255 } else { 0 }])
+    });
+    m.save(&tiny).unwrap();
+    let e = must_fail(&set(base("o1"), "--mask", &tiny), "mask with no room");
+    assert!(
+        e.contains("tiny_mask.png") && e.contains("no 32x32 ROI"),
+        "{e}"
+    );
+
+    // mask and background of another size
+    let big = tmp.path().join("big.png");
+    save16(&big, 400, 300, |x, _| x as u16);
+    let e = must_fail(&set(base("o2"), "--mask", &big), "mask of another size");
+    assert!(e.contains("big.png") && e.contains("400x300"), "{e}");
+    let e = must_fail(
+        &set(base("o3"), "--background", &big),
+        "background of another size",
+    );
+    assert!(e.contains("background") && e.contains("400x300"), "{e}");
+
+    // ROIs partly outside the frame
+    let rois = tmp.path().join("rois.csv");
+    std::fs::write(&rois, "x,y,w,h\n10,10,32,32\n60,10,32,32\n300,200,64,64\n").unwrap();
+    let mut a = base("o4");
+    a.extend(["--rois".into(), rois.display().to_string()]);
+    let e = must_fail(&a, "ROI outside");
+    assert!(e.contains("ROI 2") && e.contains("not inside"), "{e}");
+
+    // phases that cannot give harmonics, and a recording shorter than one cycle
+    let mut a = base("o5");
+    let i = a.iter().position(|x| x == "--phases").unwrap();
+    a[i + 1] = "2".into();
+    let e = must_fail(&a, "phases 2");
+    assert!(e.contains("at least 3"), "{e}");
+    a[i + 1] = "16".into();
+    let e = must_fail(&a, "shorter than one cycle");
+    assert!(e.contains("fewer than one cycle"), "{e}");
+
+    // empty folder, missing path
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let e = must_fail(&set(base("o6"), "--replay", &empty), "empty folder");
+    assert!(e.contains("no PNG or TIFF frames"), "{e}");
+    let missing = tmp.path().join("nope");
+    let e = must_fail(&set(base("o7"), "--replay", &missing), "missing path");
+    assert!(e.contains("nope") && e.contains("does not exist"), "{e}");
+
+    // config files with an unknown and an ill-typed key
+    let cfg = tmp.path().join("bad.toml");
+    std::fs::write(&cfg, "roi-size = 32\nwindow_cycle = 4\n").unwrap();
+    let mut a = base("o8");
+    a.extend(["--config".into(), cfg.display().to_string()]);
+    let e = must_fail(&a, "unknown key");
+    assert!(e.contains("window_cycle") && e.contains("bad.toml"), "{e}");
+    std::fs::write(&cfg, "roi-size = \"big\"\n").unwrap();
+    let e = must_fail(&a, "ill-typed key");
+    assert!(e.contains("bad.toml") && e.contains("roi-size"), "{e}");
+}

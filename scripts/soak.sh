@@ -24,8 +24,9 @@ rss() { # pid -> VmRSS in kB
 }
 kids() { # name -> pid of the launcher's child
     for p in $(cat /proc/$LAUNCHER/task/*/children 2>/dev/null); do
-        [ "$(cat /proc/$p/comm 2>/dev/null)" = "$1" ] && echo "$p"
+        if [ "$(cat /proc/$p/comm 2>/dev/null)" = "$1" ]; then echo "$p"; fi
     done
+    return 0
 }
 rows() { [ -f "$WORK/out/rotation.csv" ] && echo $(( $(wc -l <"$WORK/out/rotation.csv") - 1 )) || echo 0; }
 
@@ -42,10 +43,11 @@ wait "$LAUNCHER" || true
 ROWS=$(rows)
 LOST=$(awk -F, 'NR > 1 && $9 == "dropped"' "$WORK/out/rotation.csv" | wc -l)
 NOTOK=$(awk -F, 'NR > 1 && $9 != "ok"' "$WORK/out/rotation.csv" | wc -l)
+EST=$(grep -o 'mv-estimator: [0-9]* frames' "$WORK/launcher.log" | grep -o '[0-9]*' || echo "?")
 echo "soak: ${DURATION} s at ${FPS} frames/s requested, folder $WORK"
 for n in mv-producer mv-estimator mv-sink; do
     echo "  $n RSS: start ${START[$n]} kB, end ${END[$n]} kB, growth $(( ${END[$n]} - ${START[$n]} )) kB"
 done
-echo "  frames processed: $ROWS (measured rate $(( (ROWS1 - ROWS0) / (T1 - T0 > 0 ? T1 - T0 : 1) )) frames/s)"
+echo "  frames measured by the estimator: $EST; rows in rotation.csv: $ROWS (measured rate $(( (ROWS1 - ROWS0) / (T1 - T0 > 0 ? T1 - T0 : 1) )) frames/s)"
 echo "  frames lost in transport: $LOST; rows not ok: $NOTOK"
 echo "  end state: $(grep -o '"end_state": *"[^"]*"' "$WORK/out/summary.json")"

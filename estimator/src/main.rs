@@ -46,7 +46,11 @@ fn main() -> ExitCode {
                 "mv-estimator: {} frames ({} ok, {} not measured, {} lost in transport), {} cycles",
                 r.frames, r.ok, r.not_ok, r.dropped, r.cycles
             );
-            ExitCode::SUCCESS
+            if r.interrupted {
+                ExitCode::from(130)
+            } else {
+                ExitCode::SUCCESS
+            }
         }
         Err(e) => {
             eprintln!("mv-estimator: error: {e:#}");

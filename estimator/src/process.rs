@@ -35,6 +35,8 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// After a signal, how long the estimator keeps draining frames for the producer's end.
+const DRAIN: Duration = Duration::from_millis(1500);
 
 /// What one run did.
 #[derive(Debug, Default, Clone)]
@@ -44,6 +46,8 @@ pub struct Report {
     pub not_ok: u64,
     pub dropped: u64,
     pub cycles: u64,
+    /// Stopped by SIGINT/SIGTERM (after draining the producer's last frames).
+    pub interrupted: bool,
 }
 
 /// Builds the ROI layout of a run from the config: an explicit list, or tiles over the mask,
@@ -393,6 +397,7 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     let started = Instant::now();
     let (mut producer_seen, mut failure): (bool, Option<String>) = (false, None);
     let mut ended = false;
+    let mut interrupted: Option<Instant> = None;
     'outer: loop {
         let mut got = false;
         loop {
@@ -444,11 +449,23 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                 send_harm(m)?;
             }
         }
-        if shutdown.load(Ordering::Relaxed) {
-            break;
-        }
-        if !got && node.wait(Duration::from_micros(200)).is_err() {
-            break; // SIGINT / SIGTERM
+        // SIGINT/SIGTERM (or `shutdown`): the producer got it too and ends its stream; keep
+        // draining its last frames so no result of a frame already read is lost, for at most
+        // DRAIN after the signal.
+        match interrupted {
+            Some(t) if t.elapsed() > DRAIN => break,
+            Some(_) => {
+                if !got {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            }
+            None => {
+                if shutdown.load(Ordering::Relaxed)
+                    || (!got && node.wait(Duration::from_micros(200)).is_err())
+                {
+                    interrupted = Some(Instant::now());
+                }
+            }
         }
         if last_poll.elapsed() >= PEER_POLL {
             last_poll = Instant::now();
@@ -494,6 +511,8 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     let mut end = end;
     if let Some(f) = &failure {
         wire::set_text(&mut end.text, f);
+    } else if interrupted.is_some() {
+        wire::set_text(&mut end.text, wire::INTERRUPTED);
     }
     send_est(end)?;
     if let Some(f) = failure {
@@ -502,6 +521,7 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     if !ended {
         tracing::warn!("stopped by signal before end of stream");
     }
+    run.report.interrupted = interrupted.is_some();
     Ok(run.report)
 }
 

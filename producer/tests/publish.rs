@@ -83,7 +83,7 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
     let pipeline = unique("e2e");
     let cfg = Config {
         replay: Some(dir.path().to_path_buf()),
-        phases: 2,
+        phases: 3,
         ..Default::default()
     };
     let sub = collect(&pipeline, true);
@@ -97,9 +97,9 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
         assert_eq!(h.format_version, wire::FORMAT_VERSION);
         assert_eq!(h.run_id, 42);
         assert_eq!(h.sequence, k as u64);
-        assert_eq!(h.phases, 2);
-        assert_eq!(h.phase, (k % 2) as u32);
-        assert_eq!(h.cycle, (k / 2) as u64);
+        assert_eq!(h.phases, 3);
+        assert_eq!(h.phase, (k % 3) as u32);
+        assert_eq!(h.cycle, (k / 3) as u64);
         if k == 0 || k == 3 {
             assert!(h.is_bad());
             assert!(pixels.is_empty());

@@ -12,6 +12,10 @@ pub const FORMAT_VERSION: u32 = 1;
 /// Length of the fixed text field carried by messages (bytes, UTF-8, NUL padded).
 pub const TEXT_LEN: usize = 160;
 
+/// The text of an end-of-stream [`EstimateMsg`] when the run was interrupted by a signal
+/// (an empty text means a complete run; any other text names a failure upstream).
+pub const INTERRUPTED: &str = "interrupted";
+
 /// Maximum number of harmonics carried by one [`HarmonicsMsg`].
 pub const MAX_HARMONICS: usize = 8;
 

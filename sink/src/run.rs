@@ -33,6 +33,8 @@ use std::time::{Duration, Instant};
 pub const ROLE: &str = "mv-sink";
 /// Role of the peer whose results the sink writes.
 pub const ESTIMATOR: &str = "mv-estimator";
+/// After a signal, how long the sink keeps draining results for the estimator's end of stream.
+const DRAIN: Duration = Duration::from_millis(3000);
 
 /// Errors of [`run`]. Each names the pipeline, service, peer or file concerned. In every
 /// case the CSV rows received so far are on disk; for `PeerDied` and `PeerNeverAppeared`
@@ -264,6 +266,11 @@ pub fn run_with(
                 }
             }
             writer.end_of_stream(frames)?;
+            if reason == shared::wire::INTERRUPTED {
+                let r = writer.finish(EndState::Interrupted)?;
+                tracing::info!("mv-sink: interrupted: {} frames written", r.counts.frames);
+                return Ok(SinkReport::new(r, started));
+            }
             if !reason.is_empty() {
                 tracing::error!("mv-sink: the stream ended early: {reason}");
                 let r = writer.finish(EndState::Failed(reason.clone()))?;
@@ -284,6 +291,7 @@ pub fn run_with(
             Ok(SinkReport::new(r, started))
         };
 
+    let mut interrupted: Option<Instant> = None;
     loop {
         if shutdown.load(Ordering::Relaxed) {
             tracing::info!("mv-sink: shutdown requested");
@@ -368,10 +376,20 @@ pub fn run_with(
         } else {
             Duration::ZERO
         };
-        if node.wait(nap).is_err() {
-            tracing::info!("mv-sink: interrupted by signal");
-            let r = writer.finish(EndState::Interrupted)?;
-            return Ok(SinkReport::new(r, started));
+        // On SIGINT/SIGTERM keep draining until the estimator's end of stream (it drains the
+        // producer's last frames first), for at most DRAIN: results already computed are kept.
+        match interrupted {
+            Some(t) if t.elapsed() > DRAIN => {
+                tracing::info!("mv-sink: interrupted by signal");
+                let r = writer.finish(EndState::Interrupted)?;
+                return Ok(SinkReport::new(r, started));
+            }
+            Some(_) => std::thread::sleep(nap),
+            None => {
+                if node.wait(nap).is_err() {
+                    interrupted = Some(Instant::now());
+                }
+            }
         }
     }
 }

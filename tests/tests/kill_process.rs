@@ -181,3 +181,176 @@ fn kill_mid_run(victim: &str) {
         _ => assert!(!end.is_empty(), "summary.json has no end_state"),
     }
 }
+
+/// A stalled sink (SIGSTOP for 3 s, like a full disk or a hung writer) must not make the
+/// estimator drop results: backpressure holds the pipeline, and after SIGCONT every frame
+/// arrives, none `dropped`, and the run completes with exit 0.
+#[test]
+fn stalled_sink_loses_nothing() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut scenario = Scenario::sinusoid();
+    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
+        *cycles = 20;
+    }
+    let cfg = SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario,
+        ..SynthConfig::default()
+    };
+    let rec = synth(&rec_dir, cfg, Format::Png);
+    let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
+    args.extend(["--roi-size", "32", "--fps", "100"].map(String::from));
+    let run = spawn_microvision(&args);
+    let launcher = run.id();
+    let t0 = Instant::now();
+    while rotation_rows_so_far(&out) < PHASES as usize {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no rows after 60 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sink = children_of(launcher)
+        .into_iter()
+        .find(|(_, c)| c == "mv-sink")
+        .expect("mv-sink child")
+        .0;
+    Command::new("kill")
+        .args(["-STOP", &sink.to_string()])
+        .status()
+        .unwrap();
+    let rows_stopped = rotation_rows_so_far(&out);
+    std::thread::sleep(Duration::from_secs(3));
+    Command::new("kill")
+        .args(["-CONT", &sink.to_string()])
+        .status()
+        .unwrap();
+    println!("sink stopped for 3 s at {rows_stopped} rows");
+    let o = wait_with_timeout(run, Duration::from_secs(120)).unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(o.status.success(), "{}", describe(&o));
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count());
+    let not_ok: Vec<_> = rows.iter().filter(|r| r.status != "ok").collect();
+    assert!(
+        not_ok.is_empty(),
+        "rows lost or not ok after a stalled sink: {not_ok:?}"
+    );
+    assert_eq!(
+        read_harmonics(&out).len(),
+        20 * 3,
+        "every cycle's harmonics"
+    );
+}
+
+/// After a crashed run (every process SIGKILLed, stale shared memory left behind), a new run
+/// starts cleanly and completes.
+#[test]
+fn a_new_run_after_a_crash_starts_cleanly() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let cfg = SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario: Scenario::calibration(),
+        ..SynthConfig::default()
+    };
+    synth(&rec_dir, cfg, Format::Png);
+    let mut args = run_args(
+        &rec_dir.join("frames"),
+        &rec_dir,
+        1,
+        &tmp.path().join("crashed"),
+    );
+    args.extend(["--roi-size", "32", "--fps", "5"].map(String::from));
+    let run = spawn_microvision(&args);
+    let launcher = run.id();
+    let t0 = Instant::now();
+    while children_of(launcher).len() < 3 || rotation_rows_so_far(&tmp.path().join("crashed")) < 2 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "crashed run never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let kids = kill_children(launcher);
+    Command::new("kill")
+        .args(["-9", &launcher.to_string()])
+        .status()
+        .unwrap();
+    let _ = wait_with_timeout(run, Duration::from_secs(10));
+    println!("crashed run: killed {kids:?} and the launcher");
+    let mut args = run_args(
+        &rec_dir.join("frames"),
+        &rec_dir,
+        1,
+        &tmp.path().join("fresh"),
+    );
+    args.extend(["--roi-size", "32"].map(String::from));
+    let o = run_microvision_timeout(&args, Duration::from_secs(60));
+    assert!(o.status.success(), "run after a crash: {}", describe(&o));
+    assert_eq!(read_rotation(&tmp.path().join("fresh")).len(), 11);
+}
+
+/// Ctrl-C (SIGINT to the launcher, forwarded to its children) stops all three cleanly: exit
+/// 130, every frame the estimator measured has its row, and summary.json says interrupted.
+#[test]
+fn interrupt_stops_cleanly_with_every_result_written() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut scenario = Scenario::sinusoid();
+    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
+        *cycles = 10;
+    }
+    let cfg = SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario,
+        ..SynthConfig::default()
+    };
+    synth(&rec_dir, cfg, Format::Png);
+    let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
+    args.extend(["--roi-size", "32", "--fps", "100", "--loop"].map(String::from));
+    let run = spawn_microvision(&args);
+    let launcher = run.id();
+    let t0 = Instant::now();
+    while rotation_rows_so_far(&out) < 3 * PHASES as usize {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no rows after 60 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args(["-INT", &launcher.to_string()])
+        .status()
+        .unwrap();
+    let o = wait_with_timeout(run, Duration::from_secs(20)).unwrap_or_else(|e| panic!("{e:#}"));
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    println!("{}", describe(&o));
+    assert_eq!(o.status.code(), Some(130), "{}", describe(&o));
+    let measured: usize = err
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("mv-estimator: ")?
+                .split(' ')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no estimator count in: {err}"));
+    let rows = read_rotation(&out);
+    assert_eq!(
+        rows.len(),
+        measured,
+        "rows vs frames the estimator measured"
+    );
+    assert!(rows.iter().all(|r| r.status == "ok"));
+    assert_eq!(
+        read_summary(&out)["end_state"].as_str(),
+        Some("interrupted")
+    );
+}

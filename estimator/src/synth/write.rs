@@ -65,12 +65,17 @@ fn save_png16(path: &Path, w: usize, h: usize, data: Vec<u16>) -> Result<(), Syn
     })
 }
 
-fn write_csv<T: Serialize>(path: &Path, rows: &[T]) -> Result<(), SynthError> {
+fn write_csv<T: Serialize>(path: &Path, header: &[&str], rows: &[T]) -> Result<(), SynthError> {
     let csv_err = |source| SynthError::Csv {
         path: path.to_path_buf(),
         source,
     };
-    let mut w = csv::Writer::from_path(path).map_err(csv_err)?;
+    // the header is written by hand so that a table without rows still has it
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_path(path)
+        .map_err(csv_err)?;
+    w.write_record(header).map_err(csv_err)?;
     for row in rows {
         w.serialize(row).map_err(csv_err)?;
     }
@@ -131,8 +136,16 @@ impl Recording {
             path: mask_path.clone(),
             source,
         })?;
-        write_csv(&dir.join("truth.csv"), &self.truth_rows())?;
-        write_csv(&dir.join("truth_harmonics.csv"), &self.truth_harmonics())?;
+        write_csv(
+            &dir.join("truth.csv"),
+            &["frame", "phase", "cycle", "angle_deg", "tx_px", "ty_px"],
+            &self.truth_rows(),
+        )?;
+        write_csv(
+            &dir.join("truth_harmonics.csv"),
+            &["cycle", "harmonic", "pp_deg", "phase_deg"],
+            &self.truth_harmonics(),
+        )?;
 
         let json_path: PathBuf = dir.join("scene.json");
         let json = SceneJson {

@@ -128,7 +128,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
     let cfg = shared::Config {
         replay: Some(rec_dir.join("frames")),
         phases: 16,
-        background: Some(rec_dir.join("background.png")),
+        background: Some(rec_dir.join("background_stack.tiff")),
         mask: Some(rec_dir.join("mask.png")),
         out: results.clone(),
         force: a.force,

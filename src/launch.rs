@@ -86,9 +86,13 @@ pub struct RunArgs {
     /// Translation mode: iterative (default) or thesis.
     #[arg(long, value_parser = parse_mode)]
     pub mode: Option<shared::config::Mode>,
-    /// Divide frames by the (smoothed, normalised) background before estimating.
-    #[arg(long)]
+    /// Divide frames by the normalised background (default: automatic, on when the
+    /// background is a stack of >= 4 exposures).
+    #[arg(long, conflicts_with = "no_flat_field")]
     pub flat_field: bool,
+    /// Never divide frames by the background.
+    #[arg(long)]
+    pub no_flat_field: bool,
     /// Largest rotation the coarse search covers, degrees (default 6).
     #[arg(long)]
     pub max_angle_deg: Option<f64>,
@@ -145,7 +149,10 @@ pub fn config(a: &RunArgs) -> Result<Config> {
         c.loop_replay = true;
     }
     if a.flat_field {
-        c.flat_field = true;
+        c.flat_field = Some(true);
+    }
+    if a.no_flat_field {
+        c.flat_field = Some(false);
     }
     if a.force {
         c.force = true;

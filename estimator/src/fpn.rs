@@ -32,8 +32,16 @@ pub fn roi_variances(background: &Image, layout: &RoiLayout, floor: f64) -> Vec<
 /// The flat-field gain map: `mean(background) / background`, so that `frame * gain` removes
 /// multiplicative fixed-pattern noise (vignetting, pixel gain, dust on the optics). Pixels
 /// of the background below 5% of its mean (dead) get gain 1.
-pub fn flat_field_gain(background: &Image) -> Vec<f32> {
+pub fn flat_field_gain(background: &Image, smooth: bool) -> Vec<f32> {
     let mean = background.mean() as f32;
+    if !smooth {
+        // an averaged background (many exposures): its per-pixel gain is worth keeping
+        return background
+            .data
+            .iter()
+            .map(|&b| if b > 0.05 * mean { mean / b } else { 1.0 })
+            .collect();
+    }
     // A single mirror frame carries its own shot noise (about 1% per pixel at 8000 e-),
     // which dividing by it would imprint on every frame as a new static pattern. Smooth it
     // with the 5-tap prefilter twice (sigma ~1.2 px): vignetting and dust (blobs of 3-15 px)
@@ -120,7 +128,7 @@ mod tests {
                 bg.data[y * w + x] = (shade(x, y) * n) as f32;
             }
         }
-        let g = flat_field_gain(&bg);
+        let g = flat_field_gain(&bg, true);
         let mean = bg.mean();
         // a frame with the shading but without the background's pixel noise comes out flat
         for y in 8..h - 8 {

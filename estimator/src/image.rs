@@ -55,9 +55,87 @@ impl Image {
         self.data[y * self.width + x]
     }
 
-    /// Reads the first page of a gray 8- or 16-bit PNG or TIFF (colour images are
-    /// converted to luma).
+    /// Reads a gray 8- or 16-bit PNG or TIFF (colour images are converted to luma). A
+    /// multi-page TIFF (e.g. a stack of mirror exposures saved by ImageJ/Fiji) is averaged
+    /// over its pages, which is how a background's own shot noise is made negligible.
     pub fn load(path: &Path) -> Result<Self, ImageError> {
+        Self::load_counted(path).map(|(img, _)| img)
+    }
+
+    /// [`Image::load`], also returning how many exposures were averaged (TIFF pages; 1 for
+    /// a single image).
+    pub fn load_counted(path: &Path) -> Result<(Self, usize), ImageError> {
+        let is_tiff = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"));
+        if is_tiff {
+            return Self::load_tiff_mean(path);
+        }
+        Ok((Self::load_first_page(path)?, 1))
+    }
+
+    /// The mean of every page of a gray TIFF (all pages must have the first page's size).
+    fn load_tiff_mean(path: &Path) -> Result<(Self, usize), ImageError> {
+        use tiff::decoder::{Decoder, DecodingResult};
+        let err = |reason: String| ImageError::Read {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+        let mut dec =
+            Decoder::new(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+        let (w, h) = dec.dimensions().map_err(|e| err(e.to_string()))?;
+        let (w, h) = (w as usize, h as usize);
+        let mut sum = vec![0.0f64; w * h];
+        let mut pages = 0usize;
+        loop {
+            let dims = dec.dimensions().map_err(|e| err(e.to_string()))?;
+            if (dims.0 as usize, dims.1 as usize) != (w, h) {
+                return Err(err(format!(
+                    "page {pages} is {}x{}, page 0 is {w}x{h}",
+                    dims.0, dims.1
+                )));
+            }
+            let page = dec
+                .read_image()
+                .map_err(|e| err(format!("page {pages}: {e}")))?;
+            let add = |v: &mut [f64], vals: &mut dyn Iterator<Item = f64>| {
+                let mut n = 0;
+                for (s, x) in v.iter_mut().zip(vals) {
+                    *s += x;
+                    n += 1;
+                }
+                n
+            };
+            let n = match page {
+                DecodingResult::U8(d) => add(&mut sum, &mut d.iter().map(|&x| x as f64 * 257.0)),
+                DecodingResult::U16(d) => add(&mut sum, &mut d.iter().map(|&x| x as f64)),
+                _ => return Err(err(format!("page {pages}: not 8- or 16-bit gray"))),
+            };
+            if n != w * h {
+                return Err(err(format!(
+                    "page {pages}: not a single-channel gray image"
+                )));
+            }
+            pages += 1;
+            if !dec.more_images() {
+                break;
+            }
+            dec.next_image()
+                .map_err(|e| err(format!("page {pages}: {e}")))?;
+        }
+        Ok((
+            Self {
+                width: w,
+                height: h,
+                data: sum.iter().map(|&v| (v / pages as f64) as f32).collect(),
+            },
+            pages,
+        ))
+    }
+
+    fn load_first_page(path: &Path) -> Result<Self, ImageError> {
         let img = image::open(path).map_err(|e| ImageError::Read {
             path: path.to_path_buf(),
             reason: e.to_string(),
@@ -74,7 +152,16 @@ impl Image {
 
     /// [`Image::load`] and a check that the size is `width x height`.
     pub fn load_sized(path: &Path, width: usize, height: usize) -> Result<Self, ImageError> {
-        let img = Self::load(path)?;
+        Self::load_sized_counted(path, width, height).map(|(img, _)| img)
+    }
+
+    /// [`Image::load_counted`] and a check that the size is `width x height`.
+    pub fn load_sized_counted(
+        path: &Path,
+        width: usize,
+        height: usize,
+    ) -> Result<(Self, usize), ImageError> {
+        let (img, n) = Self::load_counted(path)?;
         if img.width != width || img.height != height {
             return Err(ImageError::Size {
                 path: path.to_path_buf(),
@@ -84,10 +171,38 @@ impl Image {
                 want_h: height,
             });
         }
-        Ok(img)
+        Ok((img, n))
     }
 
     pub fn mean(&self) -> f64 {
         self.data.iter().map(|&v| v as f64).sum::<f64>() / self.data.len().max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tiff_stack_loads_as_the_mean_of_its_pages() {
+        use tiff::encoder::{TiffEncoder, colortype};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bg.tif");
+        {
+            let f = std::fs::File::create(&path).unwrap();
+            let mut enc = TiffEncoder::new(f).unwrap();
+            for k in 0..4u16 {
+                let px: Vec<u16> = (0..12u16).map(|i| 100 * i + k).collect();
+                enc.write_image::<colortype::Gray16>(4, 3, &px).unwrap();
+            }
+        }
+        let img = Image::load(&path).unwrap();
+        assert_eq!((img.width, img.height), (4, 3));
+        for i in 0..12 {
+            assert!((img.data[i] - (100.0 * i as f32 + 1.5)).abs() < 1e-4);
+        }
+        std::fs::write(&path, b"not a tiff").unwrap();
+        let e = Image::load(&path).unwrap_err().to_string();
+        assert!(e.contains("bg.tif"), "{e}");
     }
 }

@@ -4,10 +4,11 @@
 //!
 //! Stages of one frame:
 //! 1. **Checks**: size and blank/saturated frames give [`Status::Invalid`].
-//! 2. **Flat field** (off by default, `flat_field`): frame times `mean(bg)/bg` (background
-//!    smoothed). Measured on the synthetic sinusoid (4 cycles, noise and FPN on): p-p error
-//!    0.47 mdeg with it, 0.27 mdeg without; a single mirror frame carries shot noise that
-//!    the division imprints on every frame, and the ROI weights already discount dusty ROIs.
+//! 2. **Flat field** (`flat_field`; the pipeline turns it on when the background averages
+//!    at least 4 exposures): frame times `mean(bg)/bg`. Measured on the synthetic sinusoid
+//!    (4 cycles, noise and FPN on): worst p-p error 0.33 mdeg without, 0.53 mdeg with a single
+//!    mirror exposure (its shot noise is imprinted on every frame; the gain is then smoothed,
+//!    which helps but not enough), 0.30 mdeg with a 16-exposure average (gain unsmoothed).
 //! 3. **Coarse stage**: a box pyramid (down to ~48 px) of the masked region *including its
 //!    edges*; a Gauss-Newton rigid fit (angle, translation) from the previous frame's
 //!    estimate, level by level. At the coarsest level the etch-hole grid (pitch ~13 px) is
@@ -58,6 +59,10 @@ pub struct Settings {
     /// else: removes the near-Nyquist content that the B-spline cannot interpolate without
     /// a shift-dependent error.
     pub presmooth: bool,
+    /// Exposures averaged into the background image (pages of a TIFF stack). With fewer
+    /// than 4 the flat-field gain is smoothed, since one exposure's shot noise would
+    /// otherwise be imprinted on every frame; with more the per-pixel gain is kept.
+    pub background_exposures: usize,
 }
 
 impl Default for Settings {
@@ -73,6 +78,7 @@ impl Default for Settings {
             outlier_floor_px: 0.03,
             rms_limit_px: 0.3,
             presmooth: false,
+            background_exposures: 1,
         }
     }
 }
@@ -259,7 +265,7 @@ impl FrameEstimator {
             return Err(PlanError::TooFewRois);
         }
         let gain = match (background, settings.flat_field) {
-            (Some(b), true) => Some(fpn::flat_field_gain(b)),
+            (Some(b), true) => Some(fpn::flat_field_gain(b, settings.background_exposures < 4)),
             _ => None,
         };
         let sigma_f2 = match background {

@@ -198,17 +198,20 @@ impl Run<'_> {
             .as_deref()
             .map(|p| load(p, "mask"))
             .transpose()?;
-        let background = self
-            .cfg
-            .background
-            .as_deref()
-            .map(|p| load(p, "background"))
-            .transpose()?;
+        let (background, exposures) = match self.cfg.background.as_deref() {
+            Some(p) => {
+                let (img, n) = Image::load_sized_counted(p, w, hgt)
+                    .with_context(|| format!("background {}", p.display()))?;
+                (Some(img), n)
+            }
+            None => (None, 1),
+        };
         let layout = layout_for(self.cfg, w, hgt, mask.as_ref())?;
         let settings = Settings {
             mode: self.cfg.mode,
-            flat_field: self.cfg.flat_field,
+            flat_field: self.cfg.flat_field.unwrap_or(exposures >= 4),
             max_angle_deg: self.cfg.max_angle_deg,
+            background_exposures: exposures,
             ..Settings::default()
         };
         let n_rois = layout.rois.len();

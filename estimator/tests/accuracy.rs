@@ -27,7 +27,14 @@ fn estimator_for(rec: &Recording, settings: Settings, roi: usize) -> FrameEstima
     let reference = to_image(w, h, &rec.render_frame(0));
     let mask = mask_image(rec);
     let layout = RoiLayout::from_mask(&mask, roi, std::path::Path::new("mask")).unwrap();
-    let bg = to_image(w, h, &rec.background());
+    // `background_exposures` > 1: the mean of that many mirror exposures (a TIFF stack)
+    let n = settings.background_exposures.max(1);
+    let mut bg = Image::zeros(w, h);
+    for k in 0..n {
+        for (a, v) in bg.data.iter_mut().zip(rec.background_exposure(k as u32)) {
+            *a += v as f32 / n as f32;
+        }
+    }
     FrameEstimator::new(&reference, layout, Some(&bg), Some(&mask), settings).unwrap()
 }
 
@@ -225,6 +232,59 @@ fn sinusoid_pp_and_phase_match_the_truth() {
     assert!(worst_ph <= 0.05, "phase error {worst_ph} deg");
 }
 
+/// Worst harmonic-1 p-p error (mdeg) over the cycles of a sinusoid recording.
+fn sinusoid_worst_pp(rec: &Recording, settings: Settings) -> f64 {
+    use estimator::harmonics::{Harmonic, HarmonicsPlan};
+    let phases = rec.config().scenario.phases() as usize;
+    let res = run(rec, settings, 64);
+    let truth = rec.truth_harmonics();
+    let mut plan = HarmonicsPlan::new(phases);
+    let mut out = vec![Harmonic::default(); 1];
+    let mut worst = 0.0f64;
+    for (cycle, chunk) in res.chunks(phases).enumerate() {
+        let x: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_deg).collect();
+        let se: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_se_deg).collect();
+        plan.analyze(&x, &se, &mut out);
+        let t = truth
+            .iter()
+            .find(|t| t.cycle as usize == cycle && t.harmonic == 1)
+            .unwrap();
+        worst = worst.max((out[0].pp - t.pp_deg).abs() * 1000.0);
+    }
+    worst
+}
+
+#[test]
+fn flat_field_needs_an_averaged_background() {
+    // The measurement behind the automatic flat-field default: off for one mirror exposure,
+    // on for a stack of 16.
+    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    let off = sinusoid_worst_pp(&rec, Settings::default());
+    let single = sinusoid_worst_pp(
+        &rec,
+        Settings {
+            flat_field: true,
+            ..Settings::default()
+        },
+    );
+    let stack = sinusoid_worst_pp(
+        &rec,
+        Settings {
+            flat_field: true,
+            background_exposures: 16,
+            ..Settings::default()
+        },
+    );
+    println!(
+        "sinusoid worst p-p error: flat field off {off:.3} mdeg, on with one exposure {single:.3}, on with 16 {stack:.3}"
+    );
+    assert!(stack <= 0.5 && off <= 0.5, "off {off} stack {stack}");
+    assert!(
+        stack < single,
+        "an averaged background must beat a single exposure"
+    );
+}
+
 #[test]
 fn standard_errors_are_honest_over_twenty_seeds() {
     let (mut inside, mut total) = (0usize, 0usize);
@@ -339,8 +399,9 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
 
 #[test]
 fn flat_field_default_is_chosen_by_measurement() {
-    // The default (flat field off) was picked on the sinusoid's p-p error; this keeps the
-    // measurement visible and checks that both settings stay within the calibration goal.
+    // With a single mirror exposure flat field is off by default (see
+    // `flat_field_needs_an_averaged_background`); on calibration it would help, which this
+    // keeps visible, and both settings stay within the calibration goal.
     let rec = Recording::new(cfg(Scenario::calibration(), 3, true)).unwrap();
     let on = max_err_mdeg(&run(
         &rec,
@@ -351,6 +412,8 @@ fn flat_field_default_is_chosen_by_measurement() {
         64,
     ));
     let off = max_err_mdeg(&run(&rec, Settings::default(), 64));
-    println!("calibration, flat field on: max |error| {on:.4} mdeg; off (default): {off:.4} mdeg");
+    println!(
+        "calibration, one background exposure: flat field on: max |error| {on:.4} mdeg; off: {off:.4} mdeg"
+    );
     assert!(on <= 1.0 && off <= 1.0, "on {on} off {off}");
 }

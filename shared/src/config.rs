@@ -60,8 +60,10 @@ pub struct Config {
     pub window_cycles: u32,
     /// Gradient translation mode.
     pub mode: Mode,
-    /// Divide frames by the normalised background before estimating.
-    pub flat_field: bool,
+    /// Divide frames by the normalised background before estimating. Unset = automatic:
+    /// on when the background averages at least 4 exposures (a multi-page TIFF), off for a
+    /// single exposure, whose own shot noise would become a static pattern (measured).
+    pub flat_field: Option<bool>,
     /// Largest rotation the coarse stage searches, degrees.
     pub max_angle_deg: f64,
     /// Overwrite results already in `out`.
@@ -84,7 +86,7 @@ impl Default for Config {
             loop_replay: false,
             window_cycles: 10,
             mode: Mode::Iterative,
-            flat_field: false,
+            flat_field: None,
             max_angle_deg: 6.0,
             force: false,
         }

@@ -252,13 +252,22 @@ impl Recording {
     /// The mirror background: a uniform bright scene through the same optics (same
     /// vignetting, gain, dust) with its own noise (when `noise` is on).
     pub fn background(&self) -> Vec<u16> {
+        self.background_exposure(0)
+    }
+
+    /// Exposure `k` of the mirror background: the same optics and fixed-pattern noise as
+    /// [`Recording::background`] (which is exposure 0), its own shot and read noise. Averaging
+    /// many exposures is how a user gets a background whose own noise does not matter.
+    pub fn background_exposure(&self, k: u32) -> Vec<u16> {
         let w = self.width();
         let mut out = vec![0; w * self.height()];
         let row = vec![self.cfg.camera.mirror_dn; w];
-        let mut rng = self
-            .cfg
-            .noise
-            .then(|| stream(self.cfg.seed, STREAM_BACKGROUND));
+        let id = if k == 0 {
+            STREAM_BACKGROUND
+        } else {
+            (STREAM_BACKGROUND << 16) + u64::from(k)
+        };
+        let mut rng = self.cfg.noise.then(|| stream(self.cfg.seed, id));
         for (r, o) in out.chunks_exact_mut(w).enumerate() {
             self.camera.expose_row(r, &row, rng.as_mut(), o);
         }

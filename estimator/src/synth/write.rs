@@ -3,7 +3,8 @@
 //! ```text
 //! DIR/frames/frame_00000.png ...  16-bit gray PNG per frame (10-bit values)   [Png]
 //! DIR/frames.tiff                 one multi-page 16-bit gray TIFF            [Tiff]
-//! DIR/background.png              16-bit mirror background
+//! DIR/background.png              16-bit mirror background (one exposure)
+//! DIR/background_stack.tiff       16 exposures of it, multi-page (average for flat field)
 //! DIR/mask.png                    8-bit, 255 on the plate in frame 0
 //! DIR/truth.csv                   frame,phase,cycle,angle_deg,tx_px,ty_px
 //! DIR/truth_harmonics.csv         cycle,harmonic,pp_deg,phase_deg
@@ -19,6 +20,9 @@ use serde::Serialize;
 use tiff::encoder::{TiffEncoder, colortype};
 
 use super::{Recording, SynthConfig, SynthError};
+
+/// Mirror exposures in `background_stack.tiff`.
+pub const BACKGROUND_EXPOSURES: u32 = 16;
 
 /// Which frame container [`Recording::write`] produces.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,6 +121,26 @@ impl Recording {
         out.flush().map_err(io_err(path))
     }
 
+    /// Writes `n` exposures of the mirror background as one multi-page 16-bit TIFF (what a
+    /// user records to average the background's own noise away).
+    pub fn write_background_stack(&self, path: &Path, n: u32) -> Result<(), SynthError> {
+        let tiff_err = |source| SynthError::Tiff {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(io_err(path))?;
+        let mut out = BufWriter::new(file);
+        {
+            let mut enc = TiffEncoder::new(&mut out).map_err(tiff_err)?;
+            let (w, h) = (self.width() as u32, self.height() as u32);
+            for k in 0..n {
+                enc.write_image::<colortype::Gray16>(w, h, &self.background_exposure(k))
+                    .map_err(tiff_err)?;
+            }
+        }
+        out.flush().map_err(io_err(path))
+    }
+
     /// Writes the frames (`format`), background, mask, truth tables and `scene.json` into
     /// `dir` (created if missing). See the module docs of `write.rs` for the layout.
     pub fn write(&self, dir: &Path, format: Format) -> Result<(), SynthError> {
@@ -129,6 +153,7 @@ impl Recording {
         }
         let (w, h) = (self.width(), self.height());
         save_png16(&dir.join("background.png"), w, h, self.background())?;
+        self.write_background_stack(&dir.join("background_stack.tiff"), BACKGROUND_EXPOSURES)?;
         let mask_path = dir.join("mask.png");
         let mask: ImageBuffer<Luma<u8>, Vec<u8>> =
             ImageBuffer::from_raw(w as u32, h as u32, self.mask()).expect("mask matches frame");

@@ -48,6 +48,7 @@ pub struct Spline {
     pub width: usize,
     pub height: usize,
     coef: Vec<f32>,
+    /// One row of scratch for the vertical pass.
     column: Vec<f32>,
 }
 
@@ -57,7 +58,7 @@ impl Spline {
             width,
             height,
             coef: vec![0.0; width * height],
-            column: vec![0.0; height],
+            column: vec![0.0; width],
         }
     }
 
@@ -68,13 +69,41 @@ impl Spline {
         for row in self.coef.chunks_exact_mut(self.width) {
             prefilter_line(row);
         }
-        for x in 0..self.width {
-            for y in 0..self.height {
-                self.column[y] = self.coef[y * self.width + x];
+        // Vertical pass row by row (contiguous, vectorisable) instead of column by column.
+        let (w, h) = (self.width, self.height);
+        if h >= 2 {
+            let z = POLE as f32;
+            let lambda = ((1.0 - POLE) * (1.0 - 1.0 / POLE)) as f32;
+            let acc = &mut self.column;
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            let mut zn = 1.0f32;
+            for k in 0..h.min(24) {
+                for (a, &v) in acc.iter_mut().zip(&self.coef[k * w..(k + 1) * w]) {
+                    *a += zn * v;
+                }
+                zn *= z;
             }
-            prefilter_line(&mut self.column);
-            for y in 0..self.height {
-                self.coef[y * self.width + x] = self.column[y];
+            for (c, a) in self.coef[..w].iter_mut().zip(acc.iter()) {
+                *c = a * lambda;
+            }
+            for y in 1..h {
+                let (prev, cur) = self.coef[(y - 1) * w..(y + 1) * w].split_at_mut(w);
+                for (c, p) in cur.iter_mut().zip(prev.iter()) {
+                    *c = *c * lambda + z * *p;
+                }
+            }
+            let k = z / (z * z - 1.0);
+            {
+                let (prev, last) = self.coef[(h - 2) * w..h * w].split_at_mut(w);
+                for (c, p) in last.iter_mut().zip(prev.iter()) {
+                    *c = k * (*c + z * *p);
+                }
+            }
+            for y in (0..h - 1).rev() {
+                let (cur, next) = self.coef[y * w..(y + 2) * w].split_at_mut(w);
+                for (c, n) in cur.iter_mut().zip(next.iter()) {
+                    *c = z * (*n - *c);
+                }
             }
         }
     }
@@ -83,6 +112,21 @@ impl Spline {
         let mut s = Self::new(img.width, img.height);
         s.fit(img);
         s
+    }
+
+    /// The exact gradient of the spline interpolant at pixel centre (x, y) (1 <= x < w-1,
+    /// 1 <= y < h-1): the B-spline's derivative weights (-1/2, 0, 1/2) along one axis and its
+    /// value weights (1/6, 4/6, 1/6) along the other. Using it as the reference gradient
+    /// makes the iterative method's Gauss-Newton step consistent with the resampling.
+    pub fn gradient_at_pixel(&self, x: usize, y: usize) -> [f32; 2] {
+        let c = |dx: isize, dy: isize| {
+            self.coef[(y as isize + dy) as usize * self.width + (x as isize + dx) as usize]
+        };
+        let gx =
+            ((c(1, -1) - c(-1, -1)) + 4.0 * (c(1, 0) - c(-1, 0)) + (c(1, 1) - c(-1, 1))) / 12.0;
+        let gy =
+            ((c(-1, 1) - c(-1, -1)) + 4.0 * (c(0, 1) - c(0, -1)) + (c(1, 1) - c(1, -1))) / 12.0;
+        [gx, gy]
     }
 
     /// True when (x, y) can be sampled without touching the border (one pixel margin).
@@ -94,12 +138,12 @@ impl Spline {
     /// Interpolated value at (x, y); the caller guarantees [`Spline::inside`].
     #[inline]
     pub fn sample(&self, x: f64, y: f64) -> f32 {
-        let xi = x.floor();
-        let yi = y.floor();
-        let wx = weights((x - xi) as f32);
-        let wy = weights((y - yi) as f32);
-        let x0 = xi as usize - 1;
-        let y0 = yi as usize - 1;
+        // x, y >= 1 (see `inside`): truncation is the floor, without a libm call
+        let (xi, yi) = (x as usize, y as usize);
+        let wx = weights((x - xi as f64) as f32);
+        let wy = weights((y - yi as f64) as f32);
+        let x0 = xi - 1;
+        let y0 = yi - 1;
         let mut acc = 0.0f32;
         for (j, wyj) in wy.iter().enumerate() {
             let row = &self.coef[(y0 + j) * self.width + x0..(y0 + j) * self.width + x0 + 4];
@@ -151,6 +195,24 @@ mod tests {
                     img.at(x, y)
                 );
             }
+        }
+    }
+
+    #[test]
+    fn gradient_at_pixel_matches_a_finite_difference_of_samples() {
+        let img = smooth(40, 30);
+        let s = Spline::from_image(&img);
+        for (x, y) in [(10usize, 10usize), (20, 15), (33, 22)] {
+            let g = s.gradient_at_pixel(x, y);
+            let e = 1e-3;
+            let fx = (s.sample(x as f64 + e, y as f64) - s.sample(x as f64 - e, y as f64))
+                / (2.0 * e as f32);
+            let fy = (s.sample(x as f64, y as f64 + e) - s.sample(x as f64, y as f64 - e))
+                / (2.0 * e as f32);
+            assert!(
+                (g[0] - fx).abs() < 0.05 && (g[1] - fy).abs() < 0.05,
+                "{g:?} vs ({fx}, {fy})"
+            );
         }
     }
 

@@ -116,6 +116,11 @@ struct Template {
     a: GradSums,
     /// Thesis linear bias compensation: true = bias * one-step estimate.
     bias: [[f64; 2]; 2],
+    /// Iterative mode's Newton matrix: the inverse of sum g s^T (g: the residual weights,
+    /// s: the spline gradient, i.e. the Jacobian of the resampled patch). The step
+    /// -newton * b keeps the fixed point sum g r = 0 of the weights g while converging like
+    /// Gauss-Newton on the resampling model.
+    newton: [[f64; 2]; 2],
 }
 
 /// One coarse pyramid level: box average over `f x f` pixels.
@@ -222,6 +227,9 @@ pub struct FrameEstimator {
     t: Vec<[f64; 2]>,
     sums: Vec<GradSums>,
     valid: Vec<bool>,
+    /// Fine stage: ROI converged at its last update, and the angle it was resampled at.
+    done: Vec<bool>,
+    done_angle: Vec<f64>,
     keep: Vec<bool>,
     scratch: Vec<f64>,
     prev: Pose,
@@ -285,13 +293,13 @@ impl FrameEstimator {
         if settings.presmooth {
             smooth(&mut refimg, &mut vec![0.0; w * h], &mut vec![0.0; w * h]);
         }
-        let gx = filter_separable(&refimg.data, w, h, &DERIVATIVE, &PREFILTER);
-        let gy = filter_separable(&refimg.data, w, h, &PREFILTER, &DERIVATIVE);
-        let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
         let ref_spline = Spline::from_image(&refimg);
+        let (gx, gy) = reference_gradients(&refimg);
+        let (sx, sy) = spline_gradients(&ref_spline);
+        let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
         let mut templates = Vec::with_capacity(layout.rois.len());
         for (i, r) in layout.rois.iter().enumerate() {
-            let mut t = make_template(&refimg, &gx, &gy, &pp, r);
+            let mut t = make_template(&refimg, [&gx, &gy], [&sx, &sy], &pp, r);
             if t.a.solve().is_none() {
                 return Err(PlanError::Flat(i));
             }
@@ -321,6 +329,8 @@ impl FrameEstimator {
             t: vec![[0.0; 2]; n],
             sums: vec![GradSums::default(); n],
             valid: vec![false; n],
+            done: vec![false; n],
+            done_angle: vec![0.0; n],
             keep: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
             prev: Pose::default(),
@@ -508,7 +518,14 @@ impl FrameEstimator {
             }
             Mode::Iterative => {
                 self.valid.iter_mut().for_each(|v| *v = true);
+                self.done.iter_mut().for_each(|v| *v = false);
                 let mut converged = false;
+                // the angle's effect at the ROI corners
+                let lever = self.templates[0]
+                    .offs
+                    .last()
+                    .map_or(32.0, |q| (q[0].abs() + q[1].abs()) as f64);
+                let tol = self.settings.tol_px;
                 while iterations < self.settings.max_iterations {
                     iterations += 1;
                     let mut worst = 0.0f64;
@@ -516,12 +533,20 @@ impl FrameEstimator {
                         if !self.valid[i] {
                             continue;
                         }
+                        // A ROI whose last update was below tol, resampled at an angle that
+                        // has since moved its corners by less than tol, is converged: skip.
+                        if self.done[i] && (angle - self.done_angle[i]).abs() * lever < tol {
+                            continue;
+                        }
                         match refine_step(&self.templates[i], &self.spline, angle, self.t[i]) {
                             Some((d, s)) => {
                                 self.t[i][0] += d[0];
                                 self.t[i][1] += d[1];
                                 self.sums[i] = s;
-                                worst = worst.max(d[0].abs()).max(d[1].abs());
+                                let m = d[0].abs().max(d[1].abs());
+                                worst = worst.max(m);
+                                self.done[i] = m < tol;
+                                self.done_angle[i] = angle;
                             }
                             None => self.valid[i] = false,
                         }
@@ -539,14 +564,9 @@ impl FrameEstimator {
                             "fewer than 3 ROIs inside the frame",
                         );
                     };
-                    // the angle's effect at the ROI corners
-                    let lever = self.templates[0]
-                        .offs
-                        .last()
-                        .map_or(32.0, |q| (q[0].abs() + q[1].abs()) as f64);
                     let da = (fit.angle - angle).abs() * lever;
                     angle = fit.angle;
-                    if worst < self.settings.tol_px && da < self.settings.tol_px {
+                    if worst < tol && da < tol {
                         converged = true;
                         break;
                     }
@@ -625,6 +645,34 @@ impl FrameEstimator {
     }
 }
 
+/// The reference's gradient planes used to weight the residuals: the Farid-Simoncelli pair
+/// in both modes. (The exact gradient of the spline interpolant was measured as the weight
+/// too: it converges faster but weights the near-Nyquist content, where interpolation is
+/// least accurate, and tripled the calibration error; it now only shapes the Newton step,
+/// see [`spline_gradients`].)
+fn reference_gradients(refimg: &Image) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (refimg.width, refimg.height);
+    (
+        filter_separable(&refimg.data, w, h, &DERIVATIVE, &PREFILTER),
+        filter_separable(&refimg.data, w, h, &PREFILTER, &DERIVATIVE),
+    )
+}
+
+/// The exact gradient of the reference's B-spline interpolant at every pixel: the Jacobian
+/// of the resampled frame with respect to the ROI's translation, near convergence.
+fn spline_gradients(spline: &Spline) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (spline.width, spline.height);
+    let (mut gx, mut gy) = (vec![0.0; w * h], vec![0.0; w * h]);
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let g = spline.gradient_at_pixel(x, y);
+            gx[y * w + x] = g[0];
+            gy[y * w + x] = g[1];
+        }
+    }
+    (gx, gy)
+}
+
 /// Smooths `img` in place with PREFILTER along both axes (border pixels kept), using two
 /// caller-owned scratch planes of the image's size.
 fn smooth(img: &mut Image, tmp: &mut [f32], out: &mut [f32]) {
@@ -683,7 +731,14 @@ fn refine_step(
         syt: by,
         ..tp.a
     };
-    let d = sums.solve()?;
+    if !(bx.is_finite() && by.is_finite()) || tp.newton == [[0.0; 2]; 2] {
+        return None;
+    }
+    let n = tp.newton;
+    let d = [
+        -(n[0][0] * bx + n[0][1] * by),
+        -(n[1][0] * bx + n[1][1] * by),
+    ];
     Some((rotate(angle, d), sums))
 }
 
@@ -795,7 +850,9 @@ fn build_levels(refimg: &Image, layout: &RoiLayout, mask: Option<&Image>) -> Vec
         }
     };
     let mut levels = Vec::new();
-    let mut f = 2;
+    // Start at 4x: the fine stage converges from a 4x estimate (~0.1 px), and the 2x level
+    // cost a fifth of the frame time. Tiny frames start at 2x.
+    let mut f = if w / 4 >= 24 && h / 4 >= 24 { 4 } else { 2 };
     while w / f >= 12 && h / f >= 12 {
         let (lw, lh) = (w / f, h / f);
         let mut img = vec![0.0f32; lw * lh];
@@ -872,9 +929,15 @@ fn box_down(src: &[f32], w: usize, f: usize, lw: usize, lh: usize, out: &mut [f3
     }
 }
 
+/// Each level from the one below it (levels double their factor), the first from the frame.
 fn build_frame_levels(frame: &Image, levels: &mut [Level]) {
-    for l in levels.iter_mut() {
-        box_down(&frame.data, frame.width, l.f, l.w, l.h, &mut l.frame);
+    for k in 0..levels.len() {
+        let (below, rest) = levels.split_at_mut(k);
+        let l = &mut rest[0];
+        match below.last() {
+            Some(p) => box_down(&p.frame, p.w, 2, l.w, l.h, &mut l.frame),
+            None => box_down(&frame.data, frame.width, l.f, l.w, l.h, &mut l.frame),
+        }
     }
 }
 
@@ -975,8 +1038,8 @@ fn coarse_search(levels: &[Level], o: [f64; 2], max_angle: f64, size: usize) -> 
 /// Builds the template of one ROI from a (flat-fielded) reference and its filtered planes.
 fn make_template(
     refimg: &Image,
-    gx: &[f32],
-    gy: &[f32],
+    [gx, gy]: [&[f32]; 2],
+    [sx, sy]: [&[f32]; 2],
     pp: &[f32],
     r: &crate::roi::Roi,
 ) -> Template {
@@ -992,7 +1055,9 @@ fn make_template(
         px: Vec::new(),
         a: GradSums::default(),
         bias: [[1.0, 0.0], [0.0, 1.0]],
+        newton: [[0.0; 2]; 2],
     };
+    let mut m = [[0.0f64; 2]; 2];
     for y in r.y..r.y + r.h {
         for x in r.x..r.x + r.w {
             let k = y * w + x;
@@ -1008,7 +1073,19 @@ fn make_template(
             t.a.sxy += a * b;
             t.a.syy += b * b;
             t.a.n += 1.0;
+            let (u, v) = (sx[k] as f64, sy[k] as f64);
+            m[0][0] += a * u;
+            m[0][1] += a * v;
+            m[1][0] += b * u;
+            m[1][1] += b * v;
         }
+    }
+    let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    if det.abs() > 1e-12 * (m[0][0].abs() + m[1][1].abs()).powi(2) {
+        t.newton = [
+            [m[1][1] / det, -m[0][1] / det],
+            [-m[1][0] / det, m[0][0] / det],
+        ];
     }
     t
 }
@@ -1028,10 +1105,10 @@ pub fn track_translation(
     max_iter: usize,
 ) -> Option<([f64; 2], usize)> {
     let (w, h) = (reference.width, reference.height);
-    let gx = filter_separable(&reference.data, w, h, &DERIVATIVE, &PREFILTER);
-    let gy = filter_separable(&reference.data, w, h, &PREFILTER, &DERIVATIVE);
+    let (gx, gy) = reference_gradients(reference);
+    let (sx, sy) = spline_gradients(&Spline::from_image(reference));
     let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
-    let mut tp = make_template(reference, &gx, &gy, &pp, &roi);
+    let mut tp = make_template(reference, [&gx, &gy], [&sx, &sy], &pp, &roi);
     tp.a.solve()?;
     match mode {
         Mode::Thesis => {

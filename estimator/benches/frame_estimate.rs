@@ -13,7 +13,7 @@ use estimator::roi::RoiLayout;
 use estimator::synth::{Recording, Scenario, SynthConfig};
 use std::hint::black_box;
 
-fn setup(w: u32, h: u32) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
+fn setup(w: u32, h: u32, settings: Settings) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
     let rec = Recording::new(SynthConfig {
         width: w,
         height: h,
@@ -32,14 +32,8 @@ fn setup(w: u32, h: u32) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
     };
     let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).expect("ROIs fit");
     let reference = Image::from_u16(w, h, w, &frames[0]);
-    let fe = FrameEstimator::new(
-        &reference,
-        layout.clone(),
-        None,
-        Some(&mask),
-        Settings::default(),
-    )
-    .expect("plan");
+    let fe =
+        FrameEstimator::new(&reference, layout.clone(), None, Some(&mask), settings).expect("plan");
     (fe, frames, layout)
 }
 
@@ -47,13 +41,28 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("frame");
     g.sample_size(10);
     for (w, h) in [(640u32, 480u32), (1534, 1024)] {
-        let (mut fe, frames, layout) = setup(w, h);
+        let (mut fe, frames, layout) = setup(w, h, Settings::default());
+        let (mut thesis, _, _) = setup(
+            w,
+            h,
+            Settings {
+                mode: estimator::plan::Mode::Thesis,
+                ..Settings::default()
+            },
+        );
         let width = w as usize;
         let mut k = 1;
         g.bench_function(format!("estimate_{w}x{h}_{}rois", layout.rois.len()), |b| {
             b.iter(|| {
                 k = k % 3 + 1; // frames 1, 2, 3, 1, ... (warm start from the previous one)
                 black_box(fe.estimate(&frames[k], width, 10))
+            })
+        });
+        let mut k2 = 1;
+        g.bench_function(format!("thesis_{w}x{h}"), |b| {
+            b.iter(|| {
+                k2 = k2 % 3 + 1;
+                black_box(thesis.estimate(&frames[k2], width, 10))
             })
         });
         g.bench_function(format!("plain_pass_{w}x{h}"), |b| {

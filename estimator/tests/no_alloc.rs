@@ -3,7 +3,7 @@
 //! around `FrameEstimator::estimate` (iterative mode, warm start).
 
 use estimator::image::Image;
-use estimator::plan::{FrameEstimator, Settings, Status};
+use estimator::plan::{FrameEstimator, Mode, Settings, Status};
 use estimator::roi::RoiLayout;
 use estimator::synth::{Recording, Scenario, SynthConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -28,6 +28,12 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn estimate_does_not_allocate_at_steady_state() {
+    for mode in [Mode::Iterative, Mode::Thesis] {
+        check(mode);
+    }
+}
+
+fn check(mode: Mode) {
     let rec = Recording::new(SynthConfig {
         width: 320,
         height: 240,
@@ -51,7 +57,10 @@ fn estimate_does_not_allocate_at_steady_state() {
         layout,
         Some(&bg),
         Some(&mask),
-        Settings::default(),
+        Settings {
+            mode,
+            ..Settings::default()
+        },
     )
     .unwrap();
     // warm up (first calls may size scratch buffers)
@@ -63,5 +72,5 @@ fn estimate_does_not_allocate_at_steady_state() {
         assert_eq!(fe.estimate(f, w, 10).status, Status::Ok);
     }
     let n = ALLOCS.load(Ordering::Relaxed) - before;
-    assert_eq!(n, 0, "{n} allocations in 3 steady-state frames");
+    assert_eq!(n, 0, "{mode:?}: {n} allocations in 3 steady-state frames");
 }

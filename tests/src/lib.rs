@@ -3,7 +3,7 @@
 //! (which spawns mv-sink, mv-estimator and mv-producer) with a timeout, and reads its CSVs.
 
 use anyhow::{Context, Result, bail};
-use estimator::synth::{Format, HarmonicTruth, Recording, SynthConfig};
+use estimator::synth::{Format, HarmonicTruth, Recording, Scenario, SynthConfig};
 use serde::Deserialize;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -84,6 +84,26 @@ pub fn synth(dir: &Path, cfg: SynthConfig, format: Format) -> Recording {
     rec.write(dir, format)
         .unwrap_or_else(|e| panic!("cannot write the recording into {}: {e}", dir.display()));
     rec
+}
+
+/// A small, fast recording (320x240, 2x2 supersampling) of `scenario`.
+pub fn small(scenario: Scenario) -> SynthConfig {
+    SynthConfig {
+        width: 320,
+        height: 240,
+        supersample: 2,
+        scenario,
+        ..SynthConfig::default()
+    }
+}
+
+/// The default 16-phase sinusoid with `n` cycles.
+pub fn sinusoid_cycles(n: u32) -> Scenario {
+    let mut s = Scenario::sinusoid();
+    if let Scenario::Sinusoid { cycles, .. } = &mut s {
+        *cycles = n;
+    }
+    s
 }
 
 /// The usual `run` arguments for a recording written by [`synth`].

@@ -3,20 +3,10 @@
 //! were skipped (1), and summary.json lists every skipped frame; bad setups fail (2) with a
 //! message that names the culprit, before or instead of producing results.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use estimator::synth::{Format, Scenario};
 use image::{ImageBuffer, Luma};
 use std::path::Path;
 use tests::*;
-
-fn small(scenario: Scenario) -> SynthConfig {
-    SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario,
-        ..SynthConfig::default()
-    }
-}
 
 fn save16(path: &Path, w: u32, h: u32, v: impl Fn(u32, u32) -> u16) {
     let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_fn(w, h, |x, y| Luma([v(x, y)]));

@@ -1,7 +1,7 @@
 //! SIGKILL one process (producer, estimator or sink) mid-run: the launcher fails fast naming
 //! it, its other children go, and the results written so far are complete and consistent.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use estimator::synth::{Format, Scenario};
 use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::*;
@@ -28,17 +28,7 @@ fn kill_mid_run(victim: &str) {
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     let out = tmp.path().join("out");
-    let mut scenario = Scenario::sinusoid();
-    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
-        *cycles = 40; // 640 frames: 12.8 s at 50 frames/s
-    }
-    let cfg = SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario,
-        ..SynthConfig::default()
-    };
+    let cfg = small(sinusoid_cycles(40));
     timed("synth 320x240 sinusoid x40", || {
         synth(&rec_dir, cfg, Format::Png)
     });
@@ -191,17 +181,7 @@ fn stalled_sink_loses_nothing() {
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     let out = tmp.path().join("out");
-    let mut scenario = Scenario::sinusoid();
-    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
-        *cycles = 20;
-    }
-    let cfg = SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario,
-        ..SynthConfig::default()
-    };
+    let cfg = small(sinusoid_cycles(20));
     let rec = synth(&rec_dir, cfg, Format::Png);
     let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
     args.extend(["--roi-size", "32", "--fps", "100"].map(String::from));
@@ -251,13 +231,7 @@ fn a_new_run_after_a_crash_starts_cleanly() {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    let cfg = SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario: Scenario::calibration(),
-        ..SynthConfig::default()
-    };
+    let cfg = small(Scenario::calibration());
     synth(&rec_dir, cfg, Format::Png);
     let mut args = run_args(
         &rec_dir.join("frames"),
@@ -303,17 +277,7 @@ fn interrupt_stops_cleanly_with_every_result_written() {
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     let out = tmp.path().join("out");
-    let mut scenario = Scenario::sinusoid();
-    if let Scenario::Sinusoid { cycles, .. } = &mut scenario {
-        *cycles = 10;
-    }
-    let cfg = SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario,
-        ..SynthConfig::default()
-    };
+    let cfg = small(sinusoid_cycles(10));
     synth(&rec_dir, cfg, Format::Png);
     let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
     args.extend(["--roi-size", "32", "--fps", "100", "--loop"].map(String::from));

@@ -1,6 +1,6 @@
 //! A second run into the same --out refuses and keeps the first results; --force overwrites.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use estimator::synth::{Format, Scenario};
 use tests::*;
 
 const RESULTS: [&str; 3] = ["rotation.csv", "harmonics.csv", "summary.json"];
@@ -11,13 +11,7 @@ fn second_run_refuses_without_force() {
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     let out = tmp.path().join("out");
-    let cfg = SynthConfig {
-        width: 320,
-        height: 240,
-        supersample: 2,
-        scenario: Scenario::calibration(),
-        ..SynthConfig::default()
-    };
+    let cfg = small(Scenario::calibration());
     synth(&rec_dir, cfg, Format::Png);
     let mut args = run_args(&rec_dir.join("frames"), &rec_dir, 1, &out);
     args.extend(["--roi-size".to_string(), "32".to_string()]);

@@ -438,6 +438,27 @@ impl TiffStack {
     }
 }
 
+/// Number of pages of a TIFF file whose directories can be read, without decoding pixels
+/// (a stack cut inside its last page still counts that page). Used to check that a stack
+/// holds at least one cycle and to show progress.
+pub fn count_tiff_pages(path: &Path) -> Result<usize, FrameError> {
+    let file = File::open(path).map_err(|cause| FrameError::OpenRecording {
+        path: path.to_path_buf(),
+        cause,
+    })?;
+    let Ok(mut dec) = TiffDecoder::new(BufReader::new(file)) else {
+        return Ok(0);
+    };
+    let mut n = 1;
+    while dec.more_images() {
+        if dec.next_image().is_err() {
+            break;
+        }
+        n += 1;
+    }
+    Ok(n)
+}
+
 impl FrameSource for TiffStack {
     fn read_into(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
         if self.done {

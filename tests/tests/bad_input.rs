@@ -148,7 +148,7 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    synth(&rec_dir, small(Scenario::calibration()), Format::Png);
+    synth(&rec_dir, small(Scenario::calibration()), Format::Both);
     let frames = rec_dir.join("frames");
     let base = |out: &str| {
         let mut a = run_args(&frames, &rec_dir, 1, &tmp.path().join(out));
@@ -201,6 +201,12 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
     a[i + 1] = "16".into();
     let e = must_fail(&a, "shorter than one cycle");
     assert!(e.contains("fewer than one cycle"), "{e}");
+    let a = set(a, "--replay", &rec_dir.join("frames.tiff"));
+    let e = must_fail(&a, "TIFF stack shorter than one cycle");
+    assert!(
+        e.contains("11 pages") && e.contains("fewer than one cycle"),
+        "{e}"
+    );
 
     // empty folder, missing path
     let empty = tmp.path().join("empty");

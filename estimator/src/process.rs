@@ -534,6 +534,8 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
     factory: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<services::Ipc, P, ()>,
     pipeline: &str,
 ) -> Result<()> {
+    let start = Instant::now();
+    let mut last_check = start;
     let mut tries = 0u64;
     loop {
         match send() {
@@ -545,11 +547,19 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
         if factory.dynamic_config().number_of_subscribers() == 0 {
             bail!("mv-sink of pipeline {pipeline} is gone; results could not be delivered");
         }
-        if tries.is_multiple_of(1024)
-            && services::peer_state(pipeline, "mv-sink") != PeerState::Alive
-        {
-            bail!("mv-sink of pipeline {pipeline} died; results could not be delivered");
+        // a stalled sink (full disk, stopped process) is waited for; a dead one ends the run
+        if last_check.elapsed() >= PEER_POLL {
+            last_check = Instant::now();
+            if services::peer_state(pipeline, "mv-sink") != PeerState::Alive {
+                bail!("mv-sink of pipeline {pipeline} died; results could not be delivered");
+            }
         }
-        std::thread::yield_now();
+        // spin briefly (the common case is a queue that frees within microseconds), then
+        // back off so a stalled sink does not cost a core
+        if tries < 1000 {
+            std::thread::yield_now();
+        } else {
+            std::thread::sleep(Duration::from_micros(500));
+        }
     }
 }

@@ -170,7 +170,7 @@ fn preflight(c: &Config) -> Result<()> {
         if !p.exists() {
             bail!("replay path {} does not exist", p.display());
         }
-        if !p.is_dir() && is_tiff(p) {
+        if !p.is_dir() && producer::files::is_tiff(p) {
             let n = producer::files::count_tiff_pages(p)
                 .with_context(|| format!("replay stack {}", p.display()))?;
             if n < c.phases as usize && !c.loop_replay {
@@ -208,12 +208,6 @@ fn preflight(c: &Config) -> Result<()> {
     }
     sink::writer::ResultWriter::check_out_dir(&c.out, c.force)?;
     Ok(())
-}
-
-fn is_tiff(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
 }
 
 fn sibling(name: &str) -> Result<PathBuf> {
@@ -342,7 +336,7 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
         Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p)
             .ok()
             .map(|v| v.len() as u64),
-        Some(p) if is_tiff(p) && !cfg.loop_replay => {
+        Some(p) if producer::files::is_tiff(p) && !cfg.loop_replay => {
             producer::files::count_tiff_pages(p).ok().map(|n| n as u64)
         }
         _ => None,

@@ -189,14 +189,11 @@ impl Run<'_> {
     fn init(&mut self, h: &FrameHeader, px: &[u16]) -> Result<()> {
         let (w, hgt) = (h.width as usize, h.height as usize);
         let reference = Image::from_u16(w, hgt, h.stride as usize, px);
-        let load = |p: &std::path::Path, what: &str| {
-            Image::load_sized(p, w, hgt).with_context(|| format!("{what} {}", p.display()))
-        };
         let mask = self
             .cfg
             .mask
             .as_deref()
-            .map(|p| load(p, "mask"))
+            .map(|p| Image::load_sized(p, w, hgt).with_context(|| format!("mask {}", p.display())))
             .transpose()?;
         let (background, exposures) = match self.cfg.background.as_deref() {
             Some(p) => {

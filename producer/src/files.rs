@@ -204,6 +204,11 @@ enum Kind {
     Tiff,
 }
 
+/// Whether `path` names a TIFF file (by extension, like the replay sources decide).
+pub fn is_tiff(path: &Path) -> bool {
+    kind_of(path) == Some(Kind::Tiff)
+}
+
 fn kind_of(path: &Path) -> Option<Kind> {
     let ext = path.extension()?.to_str()?.to_ascii_lowercase();
     match ext.as_str() {

@@ -101,6 +101,26 @@ impl Recording {
 
     /// Writes every frame as one page of a multi-page 16-bit gray TIFF at `path`.
     pub fn write_tiff_stack(&self, path: &Path) -> Result<(), SynthError> {
+        self.write_pages(path, self.frame_count(), |i, buf| {
+            self.render_frame_into(i, buf)
+        })
+    }
+
+    /// Writes `n` exposures of the mirror background as one multi-page 16-bit TIFF (what a
+    /// user records to average the background's own noise away).
+    pub fn write_background_stack(&self, path: &Path, n: u32) -> Result<(), SynthError> {
+        self.write_pages(path, n as usize, |k, buf| {
+            buf.copy_from_slice(&self.background_exposure(k as u32))
+        })
+    }
+
+    /// A multi-page 16-bit gray TIFF of `n` frame-sized pages, page `i` filled by `page`.
+    fn write_pages(
+        &self,
+        path: &Path,
+        n: usize,
+        mut page: impl FnMut(usize, &mut [u16]),
+    ) -> Result<(), SynthError> {
         let tiff_err = |source| SynthError::Tiff {
             path: path.to_path_buf(),
             source,
@@ -111,33 +131,13 @@ impl Recording {
             let mut enc = TiffEncoder::new(&mut out).map_err(tiff_err)?;
             let mut buf = vec![0u16; self.width() * self.height()];
             let (w, h) = (self.width() as u32, self.height() as u32);
-            for i in 0..self.frame_count() {
-                self.render_frame_into(i, &mut buf);
+            for i in 0..n {
+                page(i, &mut buf);
                 enc.write_image::<colortype::Gray16>(w, h, &buf)
                     .map_err(tiff_err)?;
             }
         }
         // Flush here so that a failed write is reported, not lost in `Drop`.
-        out.flush().map_err(io_err(path))
-    }
-
-    /// Writes `n` exposures of the mirror background as one multi-page 16-bit TIFF (what a
-    /// user records to average the background's own noise away).
-    pub fn write_background_stack(&self, path: &Path, n: u32) -> Result<(), SynthError> {
-        let tiff_err = |source| SynthError::Tiff {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = File::create(path).map_err(io_err(path))?;
-        let mut out = BufWriter::new(file);
-        {
-            let mut enc = TiffEncoder::new(&mut out).map_err(tiff_err)?;
-            let (w, h) = (self.width() as u32, self.height() as u32);
-            for k in 0..n {
-                enc.write_image::<colortype::Gray16>(w, h, &self.background_exposure(k))
-                    .map_err(tiff_err)?;
-            }
-        }
         out.flush().map_err(io_err(path))
     }
 

@@ -4,8 +4,8 @@
 use crate::launch::{self, Outcome};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use estimator::synth::{Format, Recording, Scenario, SynthConfig};
 use std::path::PathBuf;
+use synth::{Format, Recording, Scenario, SynthConfig};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum ScenarioArg {

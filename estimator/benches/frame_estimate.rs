@@ -10,8 +10,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Settings};
 use estimator::roi::RoiLayout;
-use estimator::synth::{Recording, Scenario, SynthConfig};
 use std::hint::black_box;
+use synth::{Recording, Scenario, SynthConfig};
 
 fn setup(w: u32, h: u32, settings: Settings) -> (FrameEstimator, Vec<Vec<u16>>, RoiLayout) {
     let rec = Recording::new(SynthConfig {

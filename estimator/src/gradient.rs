@@ -25,7 +25,7 @@ pub const DERIVATIVE: [f64; 5] = [
 ];
 
 /// The five gradient sums of one ROI (and its pixel count). They add and subtract, so the
-/// pipeline keeps running sums per phase over a window of frames at O(1) cost per frame.
+/// pipeline keeps running sums per phase over a window of frames at O(ROIs) cost per frame.
 ///
 /// Convention: `sxt = sum Ix * It`, `syt = sum Iy * It`, with `It = frame - reference`; the
 /// translation of the image content is `d = -A^-1 [sxt, syt]`, `A = [[sxx, sxy], [sxy, syy]]`.

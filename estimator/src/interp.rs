@@ -4,7 +4,7 @@
 //! Why a B-spline and not cubic convolution (Keys): the B-spline interpolant of a smooth,
 //! well-sampled image has a much smaller, nearly shift-invariant error, which is what the
 //! fixed point of the iterative gradient method depends on. On a rigid noise-free scene it
-//! leaves well below 0.1 millidegree (see the tests of `plan`).
+//! leaves well below 0.1 millidegree (see the tests in `plan`).
 
 use crate::image::Image;
 

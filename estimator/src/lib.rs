@@ -1,5 +1,6 @@
 //! The rotation estimation core of microvision, a pure library (no IPC, no files in the
-//! math), and the `mv-estimator` process built on it.
+//! math), and the `mv-estimator` process built on it. Its test oracle, the analytic
+//! recording generator, is the `synth` crate (a dev-dependency only).
 //!
 //! Layout, in the order of the method:
 //! - [`image`]: gray `f32` images and loading of masks and backgrounds;
@@ -12,7 +13,6 @@
 //! - [`harmonics`]: per-cycle DFT with propagated errors;
 //! - [`plan`]: the per-frame estimator that ties them together;
 //! - [`window`]: running per-phase sums over the last W cycles;
-//! - [`synth`]: analytic synthetic recordings with known truth;
 //! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
 
 pub mod fpn;
@@ -25,5 +25,4 @@ pub mod plan;
 pub mod process;
 pub mod rigid;
 pub mod roi;
-pub mod synth;
 pub mod window;

@@ -7,7 +7,7 @@
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Mode, Settings, Status, track_translation};
 use estimator::roi::{Roi, RoiLayout};
-use estimator::synth::{Pose, Recording, Scenario, SynthConfig};
+use synth::{Pose, Recording, Scenario, SynthConfig};
 
 fn to_image(w: usize, h: usize, px: &[u16]) -> Image {
     Image::from_u16(w, h, w, px)

@@ -5,9 +5,9 @@
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Mode, Settings, Status};
 use estimator::roi::RoiLayout;
-use estimator::synth::{Recording, Scenario, SynthConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
+use synth::{Recording, Scenario, SynthConfig};
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);

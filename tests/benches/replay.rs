@@ -6,10 +6,10 @@
 //!
 //! Options by environment: MV_BENCH_SIZE=WxH (default 640x480), MV_BENCH_CYCLES (default 8).
 
-use estimator::synth::{Format, Scenario, SynthConfig};
 use producer::source::{Frame, Read};
 use std::path::Path;
 use std::time::Instant;
+use synth::{Format, Scenario, SynthConfig};
 use tests::*;
 
 fn decode_all(path: &Path) -> (usize, f64) {

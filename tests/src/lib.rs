@@ -1,17 +1,16 @@
 //! End-to-end test harness: builds the workspace binaries once per test binary, writes
-//! synthetic recordings through the estimator library, runs the real `microvision` launcher
+//! synthetic recordings through the synth crate, runs the real `microvision` launcher
 //! (which spawns mv-sink, mv-estimator and mv-producer) with a timeout, and reads its CSVs.
 
 use anyhow::{Context, Result, bail};
-use estimator::synth::{Format, HarmonicTruth, Recording, Scenario, SynthConfig};
 use serde::Deserialize;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+use synth::{Format, HarmonicTruth, Recording, Scenario, SynthConfig};
 
-pub use estimator::synth;
 
 /// Default time limit of one `microvision` run.
 pub const RUN_TIMEOUT: Duration = Duration::from_secs(240);

@@ -3,9 +3,9 @@
 //! were skipped (1), and summary.json lists every skipped frame; bad setups fail (2) with a
 //! message that names the culprit, before or instead of producing results.
 
-use estimator::synth::{Format, Scenario};
 use image::{ImageBuffer, Luma};
 use std::path::Path;
+use synth::{Format, Scenario};
 use tests::*;
 
 fn save16(path: &Path, w: u32, h: u32, v: impl Fn(u32, u32) -> u16) {

@@ -1,6 +1,6 @@
 //! Calibration series as a PNG folder: every frame measured within 1 millidegree.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use synth::{Format, Scenario, SynthConfig};
 use tests::*;
 
 #[test]

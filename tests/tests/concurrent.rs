@@ -1,7 +1,7 @@
 //! Two pipelines at the same time on different recordings: no crosstalk.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
 use std::time::Instant;
+use synth::{Format, Scenario, SynthConfig};
 use tests::*;
 
 #[test]

@@ -1,9 +1,9 @@
 //! SIGKILL one process (producer, estimator or sink) mid-run: the launcher fails fast naming
 //! it, its other children go, and the results written so far are complete and consistent.
 
-use estimator::synth::{Format, Scenario};
 use std::process::Command;
 use std::time::{Duration, Instant};
+use synth::{Format, Scenario};
 use tests::*;
 
 const PHASES: u64 = 16;

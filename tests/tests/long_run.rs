@@ -3,7 +3,7 @@
 //! 8 phases keep it near 30 s; at 320x240 with 32 px ROIs the core shows a drift-correlated
 //! p-p bias of about -1.1 mdeg mid-run (up to -2 mdeg in single cycles).
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use synth::{Format, Scenario, SynthConfig};
 use tests::*;
 
 const PHASES: u32 = 8;

@@ -1,6 +1,6 @@
 //! A second run into the same --out refuses and keeps the first results; --force overwrites.
 
-use estimator::synth::{Format, Scenario};
+use synth::{Format, Scenario};
 use tests::*;
 
 const RESULTS: [&str; 3] = ["rotation.csv", "harmonics.csv", "summary.json"];

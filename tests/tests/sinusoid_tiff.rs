@@ -1,6 +1,6 @@
 //! Sinusoid as a multi-page TIFF stack: harmonics of every cycle, p-p within 0.5 mdeg.
 
-use estimator::synth::{Format, Scenario, SynthConfig};
+use synth::{Format, Scenario, SynthConfig};
 use tests::*;
 
 #[test]

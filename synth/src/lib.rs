@@ -17,7 +17,7 @@
 //! `write.rs` (PNG / TIFF / CSV / JSON output), `rng.rs` (seeded streams).
 //!
 //! ```no_run
-//! use estimator::synth::{Format, Recording, Scenario, SynthConfig};
+//! use synth::{Format, Recording, Scenario, SynthConfig};
 //! let cfg = SynthConfig { scenario: Scenario::calibration(), ..SynthConfig::default() };
 //! let rec = Recording::new(cfg).unwrap();
 //! let frame0: Vec<u16> = rec.render_frame(0);

@@ -1,4 +1,4 @@
-//! Tests of the synthetic recordings (`cargo test --release -p estimator synth`).
+//! Tests of the synthetic recordings (`cargo test --release -p synth`).
 
 use std::time::Instant;
 
@@ -351,7 +351,7 @@ fn synth_rejects_bad_config() {
     ));
 }
 
-/// Timing, not a check: `cargo test --release -p estimator synth_render_speed -- --ignored --nocapture`.
+/// Timing, not a check: `cargo test --release -p synth synth_render_speed -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn synth_render_speed() {

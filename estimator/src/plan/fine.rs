@@ -1,0 +1,245 @@
+//! The fine stage, the gradient method per ROI: iterative sweeps (B-spline resampling at the
+//! ROI's translation and the global rotation, Newton steps) or the thesis's one step with
+//! its linear bias compensation.
+
+use super::template::Template;
+use super::{FrameEstimate, FrameEstimator, Mode, Pose, Status};
+use crate::gradient::GradSums;
+use crate::image::Image;
+use crate::interp::Spline;
+use crate::rigid::rotate;
+
+impl FrameEstimator {
+    /// The fine stage from a coarse pose.
+    pub(super) fn fine(&mut self, pose: Pose) -> FrameEstimate {
+        let n = self.templates.len();
+        let mut angle = pose.angle;
+        for i in 0..n {
+            let c = self.templates[i].centre;
+            let r = rotate(angle, [c[0] - self.o[0], c[1] - self.o[1]]);
+            self.t[i] = [
+                r[0] + self.o[0] + pose.t[0] - c[0],
+                r[1] + self.o[1] + pose.t[1] - c[1],
+            ];
+        }
+        let mut iterations = 0;
+        match self.settings.mode {
+            Mode::Thesis => {
+                for i in 0..n {
+                    let t0 = [self.t[i][0].round(), self.t[i][1].round()];
+                    match thesis_step(&self.templates[i], &self.framep, t0) {
+                        Some((d, s)) => {
+                            self.t[i] = [t0[0] + d[0], t0[1] + d[1]];
+                            self.sums[i] = s.with_offset(t0);
+                            self.valid[i] = true;
+                        }
+                        None => self.valid[i] = false,
+                    }
+                }
+                iterations = 1;
+            }
+            Mode::Iterative => {
+                self.valid.iter_mut().for_each(|v| *v = true);
+                self.done.iter_mut().for_each(|v| *v = false);
+                let mut converged = false;
+                // the angle's effect at the ROI corners
+                let lever = self.templates[0]
+                    .offs
+                    .last()
+                    .map_or(32.0, |q| (q[0].abs() + q[1].abs()) as f64);
+                let tol = self.settings.tol_px;
+                while iterations < self.settings.max_iterations {
+                    iterations += 1;
+                    let mut worst = 0.0f64;
+                    for i in 0..n {
+                        if !self.valid[i] {
+                            continue;
+                        }
+                        // A ROI whose last update was below tol, resampled at an angle that
+                        // has since moved its corners by less than tol, is converged: skip.
+                        if self.done[i] && (angle - self.done_angle[i]).abs() * lever < tol {
+                            continue;
+                        }
+                        match refine_step(&self.templates[i], &self.spline, angle, self.t[i]) {
+                            Some((d, s)) => {
+                                self.t[i][0] += d[0];
+                                self.t[i][1] += d[1];
+                                self.sums[i] = s;
+                                let m = d[0].abs().max(d[1].abs());
+                                worst = worst.max(m);
+                                self.done[i] = m < tol;
+                                self.done_angle[i] = angle;
+                            }
+                            None => self.valid[i] = false,
+                        }
+                    }
+                    // refit the global angle that shapes each ROI's resampling grid
+                    let Some(fit) = crate::rigid::fit_rigid_subset(
+                        &self.centres,
+                        &self.t,
+                        &self.weights,
+                        &self.valid,
+                        self.o,
+                    ) else {
+                        return FrameEstimate::failed(
+                            Status::Untrusted,
+                            "fewer than 3 ROIs inside the frame",
+                        );
+                    };
+                    let da = (fit.angle - angle).abs() * lever;
+                    angle = fit.angle;
+                    if worst < tol && da < tol {
+                        converged = true;
+                        break;
+                    }
+                }
+                for i in 0..n {
+                    self.sums[i] = self.sums[i].with_offset(self.t[i]);
+                }
+                if !converged {
+                    let mut e = self.finish(iterations);
+                    if e.status == Status::Ok {
+                        e.status = Status::NotConverged;
+                        e.reason = "fine stage did not converge to 1e-4 px";
+                    }
+                    return e;
+                }
+            }
+        }
+        self.finish(iterations)
+    }
+}
+
+/// One Gauss-Newton step of the iterative gradient method for one ROI: the frame resampled
+/// at `centre + t + R(angle) q` against the reference. Returns the update of t and the sums
+/// (linearised at t), or None if the ROI left the frame.
+pub(super) fn refine_step(
+    tp: &Template,
+    spline: &Spline,
+    angle: f64,
+    t: [f64; 2],
+) -> Option<([f64; 2], GradSums)> {
+    let (s, c) = angle.sin_cos();
+    let bx0 = tp.centre[0] + t[0];
+    let by0 = tp.centre[1] + t[1];
+    let (mut bx, mut by) = (0.0f64, 0.0f64);
+    for k in 0..tp.offs.len() {
+        let q = tp.offs[k];
+        let (qx, qy) = (q[0] as f64, q[1] as f64);
+        let x = bx0 + c * qx + s * qy;
+        let y = by0 - s * qx + c * qy;
+        if !spline.inside(x, y) {
+            return None;
+        }
+        let r = (spline.sample(x, y) - tp.refv[k]) as f64;
+        bx += tp.gx[k] as f64 * r;
+        by += tp.gy[k] as f64 * r;
+    }
+    let sums = GradSums {
+        sxt: bx,
+        syt: by,
+        ..tp.a
+    };
+    if !(bx.is_finite() && by.is_finite()) || tp.newton == [[0.0; 2]; 2] {
+        return None;
+    }
+    let n = tp.newton;
+    let d = [
+        -(n[0][0] * bx + n[0][1] * by),
+        -(n[1][0] * bx + n[1][1] * by),
+    ];
+    Some((rotate(angle, d), sums))
+}
+
+/// Thesis mode: one linear step at integer offset `t0` on the prefiltered frame, with the
+/// ROI's linear bias compensation.
+pub(super) fn thesis_step(
+    tp: &Template,
+    framep: &Image,
+    t0: [f64; 2],
+) -> Option<([f64; 2], GradSums)> {
+    let (ox, oy) = (t0[0] as i64, t0[1] as i64);
+    let (w, h) = (framep.width as i64, framep.height as i64);
+    let (mut bx, mut by) = (0.0f64, 0.0f64);
+    for k in 0..tp.px.len() {
+        let x = tp.px[k][0] as i64 + ox;
+        let y = tp.px[k][1] as i64 + oy;
+        if x < 2 || y < 2 || x >= w - 2 || y >= h - 2 {
+            return None;
+        }
+        let r = (framep.data[(y * w + x) as usize] - tp.refp[k]) as f64;
+        bx += tp.gx[k] as f64 * r;
+        by += tp.gy[k] as f64 * r;
+    }
+    let sums = GradSums {
+        sxt: bx,
+        syt: by,
+        ..tp.a
+    };
+    let d = sums.solve()?;
+    let m = tp.bias;
+    Some((
+        [
+            m[0][0] * d[0] + m[0][1] * d[1],
+            m[1][0] * d[0] + m[1][1] * d[1],
+        ],
+        sums,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::scene::Blobs;
+    use super::super::template::{make_template, reference_gradients, spline_gradients};
+    use super::*;
+    use crate::gradient::{PREFILTER, filter_separable};
+    use crate::roi::Roi;
+
+    /// Newton steps of one ROI converge on a translated scene from a start 0.4 px off.
+    #[test]
+    fn refine_steps_converge_to_the_translation() {
+        let (w, h) = (160, 160);
+        let o = [79.5, 79.5];
+        let scene = Blobs::new(w, h, 300, 5);
+        let reference = scene.render(w, h, o, Pose::default());
+        let truth = [0.37, -1.21];
+        let frame = scene.render(
+            w,
+            h,
+            o,
+            Pose {
+                angle: 0.0,
+                t: truth,
+            },
+        );
+        let (gx, gy) = reference_gradients(&reference);
+        let ref_spline = Spline::from_image(&reference);
+        let (sx, sy) = spline_gradients(&ref_spline);
+        let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
+        let roi = Roi {
+            x: 48,
+            y: 48,
+            w: 64,
+            h: 64,
+        };
+        let tp = make_template(&reference, [&gx, &gy], [&sx, &sy], &pp, &roi);
+        let spline = Spline::from_image(&frame);
+        let mut t = [truth[0] - 0.4, truth[1] + 0.4];
+        let mut steps = 0;
+        loop {
+            let (d, _) = refine_step(&tp, &spline, 0.0, t).expect("inside the frame");
+            t = [t[0] + d[0], t[1] + d[1]];
+            steps += 1;
+            if d[0].abs().max(d[1].abs()) < 1e-5 || steps == 20 {
+                break;
+            }
+        }
+        assert!(steps < 10, "{steps} steps");
+        assert!(
+            (t[0] - truth[0]).abs() < 2e-3 && (t[1] - truth[1]).abs() < 2e-3,
+            "{t:?} vs {truth:?}"
+        );
+        // a ROI pushed out of the frame is refused, not extrapolated
+        assert!(refine_step(&tp, &spline, 0.0, [100.0, 0.0]).is_none());
+    }
+}

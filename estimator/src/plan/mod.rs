@@ -1,0 +1,510 @@
+//! The per-frame estimator: a plan built once from the reference frame (frame 0), the ROI
+//! layout and the optional background and mask; [`FrameEstimator::estimate`] then measures
+//! each frame against the reference without allocating.
+//!
+//! Stages of one frame:
+//! 1. **Checks**: size and blank/saturated frames give [`Status::Invalid`].
+//! 2. **Flat field** (`flat_field`; the pipeline turns it on when the background averages
+//!    at least 4 exposures): frame times `mean(bg)/bg`. Measured on the synthetic sinusoid
+//!    (4 cycles, noise and FPN on): worst p-p error 0.33 mdeg without, 0.53 mdeg with a single
+//!    mirror exposure (its shot noise is imprinted on every frame; the gain is then smoothed,
+//!    which helps but not enough), 0.30 mdeg with a 16-exposure average (gain unsmoothed).
+//! 3. **Coarse stage**: a box pyramid (down to ~48 px) of the masked region *including its
+//!    edges*; a Gauss-Newton rigid fit (angle, translation) from the previous frame's
+//!    estimate, level by level. At the coarsest level the etch-hole grid (pitch ~13 px) is
+//!    averaged away, so the fit locks onto aperiodic cues (the plate's outline, the comb,
+//!    specks) and no ROI starts more than a fraction of a pitch from the truth. If the fine
+//!    stage then fails, an exhaustive search over angle and translation at the coarsest level
+//!    restarts it.
+//! 4. **Fine stage** per ROI, the gradient method:
+//!    - `iterative`: the ROI's pixels are resampled (cubic B-spline) at the current estimate
+//!      (the ROI's translation plus the current global rotation, so the rotation inside a
+//!      64-px ROI, 1.1 px at 1 degree, does not bias its translation) and the 2x2 normal
+//!      equations with the reference's gradients give the update; the global angle is refit
+//!      after each sweep; repeat until every update is below `tol_px` (1e-4 px).
+//!    - `thesis`: one linear step at the integer-rounded coarse estimate with the linear
+//!      bias compensation of the thesis, calibrated per ROI on the reference frame itself
+//!      (the reference resampled at known shifts of 0.5 px in x and y gives the 2x2 matrix
+//!      that maps the one-step estimate to the true shift).
+//! 5. **Rotation**: exact weighted rigid fit with outlier rejection (primary), plus the
+//!    thesis's LSQ/WLSQ and the ROI-pairs means on the same ROI translations.
+//!
+//! Layout, one file per stage (each with its unit tests): `template.rs` (per-ROI data from
+//! the reference, the thesis bias calibration), `coarse.rs` (the box pyramid, its
+//! Gauss-Newton fit and the exhaustive search), `fine.rs` (the gradient-method sweeps),
+//! `fit.rs` (the rigid fits on the ROI translations), `track.rs` (one ROI's translation on
+//! its own, for tests and calibration tools); this file holds the settings and the driver.
+
+use crate::fpn;
+use crate::gradient::{GradSums, PREFILTER, filter_separable, filter_separable_into};
+use crate::image::Image;
+use crate::interp::Spline;
+use crate::roi::RoiLayout;
+use coarse::{Level, build_frame_levels, build_levels, coarse_refine, coarse_search};
+use template::{Template, calibrate_bias, make_template, reference_gradients, spline_gradients};
+
+pub use crate::pairs::PairsEstimate;
+pub use shared::config::Mode;
+pub use shared::wire::Status;
+pub use track::track_translation;
+
+mod coarse;
+mod fine;
+mod fit;
+#[cfg(test)]
+mod scene;
+mod template;
+mod track;
+
+/// Settings of the estimator (defaults chosen by measurement; see the tests).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    pub mode: Mode,
+    pub flat_field: bool,
+    pub max_angle_deg: f64,
+    pub tol_px: f64,
+    pub max_iterations: usize,
+    /// Point whose translation is reported; None = image centre ((W-1)/2, (H-1)/2).
+    pub reference_point: Option<[f64; 2]>,
+    /// A ROI whose rigid-fit residual exceeds this many times the median is an outlier.
+    pub outlier_k: f64,
+    /// ... and exceeds this many pixels.
+    pub outlier_floor_px: f64,
+    /// A fit whose rms residual exceeds this is not trusted.
+    pub rms_limit_px: f64,
+    /// Smooth reference and frames with the 5-tap prefilter (both axes) before everything
+    /// else: removes the near-Nyquist content that the B-spline cannot interpolate without
+    /// a shift-dependent error.
+    pub presmooth: bool,
+    /// Exposures averaged into the background image (pages of a TIFF stack). With fewer
+    /// than 4 the flat-field gain is smoothed, since one exposure's shot noise would
+    /// otherwise be imprinted on every frame; with more the per-pixel gain is kept.
+    pub background_exposures: usize,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Iterative,
+            flat_field: false,
+            max_angle_deg: 6.0,
+            tol_px: 1e-4,
+            max_iterations: 40,
+            reference_point: None,
+            outlier_k: 5.0,
+            outlier_floor_px: 0.03,
+            rms_limit_px: 0.3,
+            presmooth: false,
+            background_exposures: 1,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    #[error("{what} is {got_w}x{got_h}, frames are {want_w}x{want_h}")]
+    Size {
+        what: &'static str,
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
+    #[error(
+        "ROI {0} has no texture in some direction (singular gradient matrix); choose other ROIs"
+    )]
+    Flat(usize),
+    #[error("fewer than 3 ROIs")]
+    TooFewRois,
+}
+
+/// A rigid pose: p -> R(angle)(p - o) + o + t.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose {
+    pub angle: f64,
+    pub t: [f64; 2],
+}
+
+/// The estimate of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameEstimate {
+    pub status: Status,
+    /// Why the status is not ok ("" when ok).
+    pub reason: &'static str,
+    pub angle_deg: f64,
+    pub angle_se_deg: f64,
+    pub tx_px: f64,
+    pub ty_px: f64,
+    pub t_se_px: f64,
+    pub rms_px: f64,
+    pub lsq_deg: f64,
+    pub wlsq_deg: f64,
+    pub pairs: Option<PairsEstimate>,
+    pub pairs_weighted: Option<PairsEstimate>,
+    pub rois_used: usize,
+    pub rois_rejected: usize,
+    pub iterations: usize,
+    /// Starts tried (1 = the warm start sufficed).
+    pub attempts: usize,
+}
+
+impl FrameEstimate {
+    fn failed(status: Status, reason: &'static str) -> Self {
+        Self {
+            status,
+            reason,
+            angle_deg: f64::NAN,
+            angle_se_deg: f64::NAN,
+            tx_px: f64::NAN,
+            ty_px: f64::NAN,
+            t_se_px: f64::NAN,
+            rms_px: f64::NAN,
+            lsq_deg: f64::NAN,
+            wlsq_deg: f64::NAN,
+            pairs: None,
+            pairs_weighted: None,
+            rois_used: 0,
+            rois_rejected: 0,
+            iterations: 0,
+            attempts: 0,
+        }
+    }
+}
+
+/// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
+pub struct FrameEstimator {
+    width: usize,
+    height: usize,
+    settings: Settings,
+    layout: RoiLayout,
+    templates: Vec<Template>,
+    centres: Vec<[f64; 2]>,
+    /// sigma_f^2 per ROI (1 without background).
+    sigma_f2: Vec<f64>,
+    weights: Vec<f64>,
+    gain: Option<Vec<f32>>,
+    o: [f64; 2],
+    levels: Vec<Level>,
+    // per-frame scratch (allocated once)
+    frame: Image,
+    framep: Image,
+    ftmp: Vec<f32>,
+    spline: Spline,
+    t: Vec<[f64; 2]>,
+    sums: Vec<GradSums>,
+    valid: Vec<bool>,
+    /// Fine stage: ROI converged at its last update, and the angle it was resampled at.
+    done: Vec<bool>,
+    done_angle: Vec<f64>,
+    keep: Vec<bool>,
+    scratch: Vec<f64>,
+    /// Per-ROI weights of the thesis subset fits.
+    wbuf: Vec<f64>,
+    prev: Pose,
+}
+
+impl FrameEstimator {
+    /// Builds the plan from the reference frame (raw, as read), the ROIs, and optionally the
+    /// background (mirror) image and the mask of the moving part.
+    pub fn new(
+        reference: &Image,
+        layout: RoiLayout,
+        background: Option<&Image>,
+        mask: Option<&Image>,
+        settings: Settings,
+    ) -> Result<Self, PlanError> {
+        let (w, h) = (reference.width, reference.height);
+        let check = |what, img: &Image| {
+            if img.width != w || img.height != h {
+                Err(PlanError::Size {
+                    what,
+                    got_w: img.width,
+                    got_h: img.height,
+                    want_w: w,
+                    want_h: h,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        check(
+            "the ROI layout's frame",
+            &Image::zeros(layout.width, layout.height),
+        )?;
+        if let Some(b) = background {
+            check("the background image", b)?;
+        }
+        if let Some(m) = mask {
+            check("the mask image", m)?;
+        }
+        if layout.rois.len() < 3 {
+            return Err(PlanError::TooFewRois);
+        }
+        let gain = match (background, settings.flat_field) {
+            (Some(b), true) => Some(fpn::flat_field_gain(b, settings.background_exposures < 4)),
+            _ => None,
+        };
+        let sigma_f2 = match background {
+            Some(b) => fpn::roi_variances(b, &layout, 1e-8),
+            None => vec![1.0; layout.rois.len()],
+        };
+        let weights: Vec<f64> = {
+            let mean = sigma_f2.iter().sum::<f64>() / sigma_f2.len() as f64;
+            sigma_f2.iter().map(|s| mean / s).collect()
+        };
+        let mut refimg = reference.clone();
+        if let Some(g) = &gain {
+            for (v, g) in refimg.data.iter_mut().zip(g) {
+                *v *= g;
+            }
+        }
+        if settings.presmooth {
+            smooth(&mut refimg, &mut vec![0.0; w * h], &mut vec![0.0; w * h]);
+        }
+        let ref_spline = Spline::from_image(&refimg);
+        let (gx, gy) = reference_gradients(&refimg);
+        let (sx, sy) = spline_gradients(&ref_spline);
+        let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
+        let mut templates = Vec::with_capacity(layout.rois.len());
+        for (i, r) in layout.rois.iter().enumerate() {
+            let mut t = make_template(&refimg, [&gx, &gy], [&sx, &sy], &pp, r);
+            if t.a.solve().is_none() {
+                return Err(PlanError::Flat(i));
+            }
+            t.bias = calibrate_bias(&t, &ref_spline);
+            templates.push(t);
+        }
+        let o = settings
+            .reference_point
+            .unwrap_or([(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0]);
+        let levels = build_levels(&refimg, &layout, mask);
+        let n = layout.rois.len();
+        Ok(Self {
+            width: w,
+            height: h,
+            centres: layout.centres(),
+            layout,
+            templates,
+            sigma_f2,
+            weights,
+            gain,
+            o,
+            levels,
+            frame: Image::zeros(w, h),
+            framep: Image::zeros(w, h),
+            ftmp: vec![0.0; w * h],
+            spline: Spline::new(w, h),
+            t: vec![[0.0; 2]; n],
+            sums: vec![GradSums::default(); n],
+            valid: vec![false; n],
+            done: vec![false; n],
+            done_angle: vec![0.0; n],
+            keep: Vec::with_capacity(n),
+            scratch: Vec::with_capacity(n),
+            wbuf: Vec::with_capacity(n),
+            prev: Pose::default(),
+            settings,
+        })
+    }
+
+    pub fn layout(&self) -> &RoiLayout {
+        &self.layout
+    }
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+    /// ROI centres (x, y).
+    pub fn centres(&self) -> &[[f64; 2]] {
+        &self.centres
+    }
+    /// sigma_f^2 per ROI from the background (all 1 without one).
+    pub fn sigma_f2(&self) -> &[f64] {
+        &self.sigma_f2
+    }
+    /// Relative WLSQ weights (mean sigma_f^2 / sigma_f^2).
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+    /// The reference point whose translation is reported.
+    pub fn reference_point(&self) -> [f64; 2] {
+        self.o
+    }
+    /// Translation of each ROI centre in the last frame, px.
+    pub fn roi_translations(&self) -> &[[f64; 2]] {
+        &self.t
+    }
+    /// Whether each ROI was measurable in the last frame.
+    pub fn roi_valid(&self) -> &[bool] {
+        &self.valid
+    }
+    /// Whether each ROI was used by the last rigid fit (not an outlier).
+    pub fn roi_used(&self) -> &[bool] {
+        &self.keep
+    }
+    /// Gradient sums of each ROI in the last frame, re-linearised so that `solve()` gives
+    /// the ROI's total translation: these add over frames into running sums.
+    pub fn roi_sums(&self) -> &[GradSums] {
+        &self.sums
+    }
+    /// Forget the warm start (the next frame starts from the identity).
+    pub fn reset_warm_start(&mut self) {
+        self.prev = Pose::default();
+    }
+
+    /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
+    pub fn estimate(&mut self, px: &[u16], stride: usize, bit_depth: u32) -> FrameEstimate {
+        if px.len() < stride * (self.height - 1) + self.width || stride < self.width {
+            return FrameEstimate::failed(Status::Invalid, "frame buffer smaller than the frame");
+        }
+        // blank / saturated
+        let top = if bit_depth >= 16 {
+            u16::MAX
+        } else {
+            ((1u32 << bit_depth) - 1) as u16
+        };
+        let (mut lo, mut hi, mut sat) = (u16::MAX, 0u16, 0usize);
+        for r in 0..self.height {
+            for &v in &px[r * stride..r * stride + self.width] {
+                lo = lo.min(v);
+                hi = hi.max(v);
+                sat += (v >= top) as usize;
+            }
+        }
+        if hi > top {
+            return FrameEstimate::failed(
+                Status::Invalid,
+                "pixel values above the frame's declared bit depth",
+            );
+        }
+        if sat * 2 > self.width * self.height {
+            return FrameEstimate::failed(
+                Status::Invalid,
+                "saturated frame (over half the pixels at full scale)",
+            );
+        }
+        if hi == lo {
+            return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
+        }
+        self.frame.copy_from_u16(stride, px);
+        if let Some(g) = &self.gain {
+            for (v, g) in self.frame.data.iter_mut().zip(g) {
+                *v *= g;
+            }
+        }
+        self.estimate_prepared()
+    }
+
+    /// Measures a frame already held as an [`Image`] (raw values).
+    pub fn estimate_image(&mut self, img: &Image) -> FrameEstimate {
+        assert_eq!((img.width, img.height), (self.width, self.height));
+        self.frame.data.copy_from_slice(&img.data);
+        if let Some(g) = &self.gain {
+            for (v, g) in self.frame.data.iter_mut().zip(g) {
+                *v *= g;
+            }
+        }
+        self.estimate_prepared()
+    }
+
+    fn estimate_prepared(&mut self) -> FrameEstimate {
+        let (w, h) = (self.width, self.height);
+        if self.settings.presmooth {
+            smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
+        }
+        match self.settings.mode {
+            Mode::Iterative => self.spline.fit(&self.frame),
+            Mode::Thesis => filter_separable_into(
+                &self.frame.data,
+                w,
+                h,
+                &PREFILTER,
+                &PREFILTER,
+                &mut self.ftmp,
+                &mut self.framep.data,
+            ),
+        }
+        build_frame_levels(&self.frame, &mut self.levels);
+        let mut attempts = 0;
+        let mut last = FrameEstimate::failed(Status::NotConverged, "coarse stage found no start");
+        for start in 0..2 {
+            attempts += 1;
+            let pose = if start == 0 {
+                coarse_refine(&self.levels, self.o, self.prev, self.levels.len())
+            } else {
+                match coarse_search(
+                    &self.levels,
+                    self.o,
+                    self.settings.max_angle_deg.to_radians(),
+                    self.width.max(self.height),
+                ) {
+                    Some(p) => coarse_refine(&self.levels, self.o, p, self.levels.len()),
+                    None => None,
+                }
+            };
+            let Some(pose) = pose else { continue };
+            let mut est = self.fine(pose);
+            est.attempts = attempts;
+            if est.status == Status::Ok {
+                self.prev = Pose {
+                    angle: est.angle_deg.to_radians(),
+                    t: [est.tx_px, est.ty_px],
+                };
+                return est;
+            }
+            last = est;
+        }
+        last.attempts = attempts;
+        last
+    }
+}
+
+/// Smooths `img` in place with PREFILTER along both axes (border pixels kept), using two
+/// caller-owned scratch planes of the image's size.
+fn smooth(img: &mut Image, tmp: &mut [f32], out: &mut [f32]) {
+    let (w, h) = (img.width, img.height);
+    out.copy_from_slice(&img.data); // keeps the 2-pixel border
+    filter_separable_into(&img.data, w, h, &PREFILTER, &PREFILTER, tmp, out);
+    img.data.copy_from_slice(out);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::scene::Blobs;
+    use super::*;
+
+    /// The whole plan on a rigid, noise-free scene: the claim of `interp` (the B-spline's
+    /// error leaves well below 0.1 millidegree) and the driver's warm start, end to end.
+    #[test]
+    fn a_rigid_noise_free_scene_is_measured_well_below_a_tenth_of_a_millidegree() {
+        let (w, h) = (320, 240);
+        let o = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+        let scene = Blobs::new(w, h, 900, 3);
+        let reference = scene.render(w, h, o, Pose::default());
+        let layout = RoiLayout::rectangle(
+            w,
+            h,
+            crate::roi::Roi {
+                x: 16,
+                y: 16,
+                w: w - 32,
+                h: h - 32,
+            },
+            48,
+        )
+        .unwrap();
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, None, Settings::default()).unwrap();
+        for (k, deg) in [0.0, 0.3, -0.7, 1.0, 2.5].into_iter().enumerate() {
+            let t = [0.4 * k as f64, -0.9 * k as f64];
+            let pose = Pose {
+                angle: f64::to_radians(deg),
+                t,
+            };
+            let est = fe.estimate_image(&scene.render(w, h, o, pose));
+            assert_eq!(est.status, Status::Ok, "{deg} deg: {est:?}");
+            let err_mdeg = (est.angle_deg - deg).abs() * 1e3;
+            assert!(err_mdeg < 0.1, "{deg} deg: error {err_mdeg} mdeg");
+            assert!((est.tx_px - t[0]).abs() < 2e-3 && (est.ty_px - t[1]).abs() < 2e-3);
+        }
+    }
+}

@@ -1,0 +1,270 @@
+//! Per-ROI data fixed at plan time: the reference's values and gradient weights, the
+//! Newton matrix of the iterative mode, and the thesis's linear bias compensation.
+
+use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable};
+use crate::image::Image;
+use crate::interp::Spline;
+
+/// Per-ROI data fixed at plan time.
+pub(super) struct Template {
+    pub(super) centre: [f64; 2],
+    /// Pixel offsets from the centre.
+    pub(super) offs: Vec<[f32; 2]>,
+    pub(super) refv: Vec<f32>,
+    pub(super) gx: Vec<f32>,
+    pub(super) gy: Vec<f32>,
+    /// Prefiltered reference (thesis mode).
+    pub(super) refp: Vec<f32>,
+    /// Integer pixel positions of the ROI (thesis mode).
+    pub(super) px: Vec<[u32; 2]>,
+    pub(super) a: GradSums,
+    /// Thesis linear bias compensation: true = bias * one-step estimate.
+    pub(super) bias: [[f64; 2]; 2],
+    /// Iterative mode's Newton matrix: the inverse of sum g s^T (g: the residual weights,
+    /// s: the spline gradient, i.e. the Jacobian of the resampled patch). The step
+    /// -newton * b keeps the fixed point sum g r = 0 of the weights g while converging like
+    /// Gauss-Newton on the resampling model.
+    pub(super) newton: [[f64; 2]; 2],
+}
+
+/// The reference's gradient planes used to weight the residuals: the Farid-Simoncelli pair
+/// in both modes. (The exact gradient of the spline interpolant was measured as the weight
+/// too: it converges faster but weights the near-Nyquist content, where interpolation is
+/// least accurate, and tripled the calibration error; it now only shapes the Newton step,
+/// see [`spline_gradients`].)
+pub(super) fn reference_gradients(refimg: &Image) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (refimg.width, refimg.height);
+    (
+        filter_separable(&refimg.data, w, h, &DERIVATIVE, &PREFILTER),
+        filter_separable(&refimg.data, w, h, &PREFILTER, &DERIVATIVE),
+    )
+}
+
+/// The exact gradient of the reference's B-spline interpolant at every pixel: the Jacobian
+/// of the resampled frame with respect to the ROI's translation, near convergence.
+pub(super) fn spline_gradients(spline: &Spline) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (spline.width, spline.height);
+    let (mut gx, mut gy) = (vec![0.0; w * h], vec![0.0; w * h]);
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let g = spline.gradient_at_pixel(x, y);
+            gx[y * w + x] = g[0];
+            gy[y * w + x] = g[1];
+        }
+    }
+    (gx, gy)
+}
+
+/// Builds the template of one ROI from a (flat-fielded) reference and its filtered planes.
+pub(super) fn make_template(
+    refimg: &Image,
+    [gx, gy]: [&[f32]; 2],
+    [sx, sy]: [&[f32]; 2],
+    pp: &[f32],
+    r: &crate::roi::Roi,
+) -> Template {
+    let w = refimg.width;
+    let c = r.centre();
+    let mut t = Template {
+        centre: c,
+        offs: Vec::new(),
+        refv: Vec::new(),
+        gx: Vec::new(),
+        gy: Vec::new(),
+        refp: Vec::new(),
+        px: Vec::new(),
+        a: GradSums::default(),
+        bias: [[1.0, 0.0], [0.0, 1.0]],
+        newton: [[0.0; 2]; 2],
+    };
+    let mut m = [[0.0f64; 2]; 2];
+    for y in r.y..r.y + r.h {
+        for x in r.x..r.x + r.w {
+            let k = y * w + x;
+            t.offs
+                .push([(x as f64 - c[0]) as f32, (y as f64 - c[1]) as f32]);
+            t.refv.push(refimg.data[k]);
+            t.gx.push(gx[k]);
+            t.gy.push(gy[k]);
+            t.refp.push(pp[k]);
+            t.px.push([x as u32, y as u32]);
+            let (a, b) = (gx[k] as f64, gy[k] as f64);
+            t.a.sxx += a * a;
+            t.a.sxy += a * b;
+            t.a.syy += b * b;
+            t.a.n += 1.0;
+            let (u, v) = (sx[k] as f64, sy[k] as f64);
+            m[0][0] += a * u;
+            m[0][1] += a * v;
+            m[1][0] += b * u;
+            m[1][1] += b * v;
+        }
+    }
+    let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    if det.abs() > 1e-12 * (m[0][0].abs() + m[1][1].abs()).powi(2) {
+        t.newton = [
+            [m[1][1] / det, -m[0][1] / det],
+            [-m[1][0] / det, m[0][0] / det],
+        ];
+    }
+    t
+}
+
+/// The thesis's linear bias compensation for one ROI: the reference resampled at known
+/// shifts s1 = (0.5, 0), s2 = (0, 0.5) gives one-step estimates e1, e2; the compensation
+/// M = [s1 s2] [e1 e2]^-1 maps a one-step estimate to the true shift.
+pub(super) fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2] {
+    let shift = 0.5;
+    let mut est = [[0.0; 2]; 2];
+    for (col, s) in [[shift, 0.0], [0.0, shift]].iter().enumerate() {
+        // content moved by +s: F(x) = Ref(x - s); prefilter F on the ROI window
+        let (x0, y0) = (tp.px[0][0] as i64, tp.px[0][1] as i64);
+        let (x1, y1) = (
+            tp.px.last().unwrap()[0] as i64,
+            tp.px.last().unwrap()[1] as i64,
+        );
+        let (ww, wh) = ((x1 - x0 + 5) as usize, (y1 - y0 + 5) as usize);
+        let mut win = vec![0.0f32; ww * wh];
+        let mut ok = true;
+        for j in 0..wh {
+            for i in 0..ww {
+                let x = (x0 - 2 + i as i64) as f64 - s[0];
+                let y = (y0 - 2 + j as i64) as f64 - s[1];
+                if !ref_spline.inside(x, y) {
+                    ok = false;
+                    continue;
+                }
+                win[j * ww + i] = ref_spline.sample(x, y);
+            }
+        }
+        if !ok {
+            return [[1.0, 0.0], [0.0, 1.0]];
+        }
+        let p = filter_separable(&win, ww, wh, &PREFILTER, &PREFILTER);
+        let (mut bx, mut by) = (0.0, 0.0);
+        for k in 0..tp.px.len() {
+            let i = (tp.px[k][0] as i64 - x0 + 2) as usize;
+            let j = (tp.px[k][1] as i64 - y0 + 2) as usize;
+            let r = (p[j * ww + i] - tp.refp[k]) as f64;
+            bx += tp.gx[k] as f64 * r;
+            by += tp.gy[k] as f64 * r;
+        }
+        let Some(d) = (GradSums {
+            sxt: bx,
+            syt: by,
+            ..tp.a
+        })
+        .solve() else {
+            return [[1.0, 0.0], [0.0, 1.0]];
+        };
+        est[0][col] = d[0];
+        est[1][col] = d[1];
+    }
+    // M = S E^-1 with S = shift * I
+    let det = est[0][0] * est[1][1] - est[0][1] * est[1][0];
+    if det.abs() < 1e-12 {
+        return [[1.0, 0.0], [0.0, 1.0]];
+    }
+    let k = shift / det;
+    [
+        [k * est[1][1], -k * est[0][1]],
+        [-k * est[1][0], k * est[0][0]],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::Pose;
+    use super::super::fine::thesis_step;
+    use super::super::scene::Blobs;
+    use super::*;
+    use crate::roi::Roi;
+
+    fn template_of(reference: &Image, roi: Roi) -> (Template, Spline) {
+        let (w, h) = (reference.width, reference.height);
+        let (gx, gy) = reference_gradients(reference);
+        let spline = Spline::from_image(reference);
+        let (sx, sy) = spline_gradients(&spline);
+        let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
+        (
+            make_template(reference, [&gx, &gy], [&sx, &sy], &pp, &roi),
+            spline,
+        )
+    }
+
+    #[test]
+    fn template_sums_cover_the_roi_and_the_newton_matrix_inverts_g_s() {
+        let (w, h) = (128, 128);
+        let reference = Blobs::new(w, h, 200, 2).render(w, h, [63.5, 63.5], Pose::default());
+        let roi = Roi {
+            x: 32,
+            y: 40,
+            w: 48,
+            h: 32,
+        };
+        let (tp, _) = template_of(&reference, roi);
+        assert_eq!(tp.a.n, (48 * 32) as f64);
+        assert_eq!(tp.offs.len(), 48 * 32);
+        assert_eq!(tp.centre, roi.centre());
+        // newton = (sum g s^T)^-1: check newton * m = I with m rebuilt from the planes
+        let (gx, gy) = reference_gradients(&reference);
+        let (sx, sy) = spline_gradients(&Spline::from_image(&reference));
+        let mut m = [[0.0f64; 2]; 2];
+        for p in &tp.px {
+            let k = p[1] as usize * w + p[0] as usize;
+            let (a, b, u, v) = (gx[k] as f64, gy[k] as f64, sx[k] as f64, sy[k] as f64);
+            m[0][0] += a * u;
+            m[0][1] += a * v;
+            m[1][0] += b * u;
+            m[1][1] += b * v;
+        }
+        let n = tp.newton;
+        for i in 0..2 {
+            for j in 0..2 {
+                let v = n[i][0] * m[0][j] + n[i][1] * m[1][j];
+                assert!(
+                    (v - (i == j) as u8 as f64).abs() < 1e-6,
+                    "N M [{i}][{j}] = {v}"
+                );
+            }
+        }
+    }
+
+    /// The thesis compensation is calibrated on half-pixel shifts: applied to the one-step
+    /// estimate of exactly such a shift, it gives the shift back.
+    #[test]
+    fn bias_compensation_returns_the_calibration_shifts() {
+        let (w, h) = (128, 128);
+        let o = [63.5, 63.5];
+        let scene = Blobs::new(w, h, 200, 9);
+        let reference = scene.render(w, h, o, Pose::default());
+        let roi = Roi {
+            x: 40,
+            y: 40,
+            w: 48,
+            h: 48,
+        };
+        let (mut tp, spline) = template_of(&reference, roi);
+        tp.bias = calibrate_bias(&tp, &spline);
+        assert_ne!(tp.bias, [[1.0, 0.0], [0.0, 1.0]], "a calibration was made");
+        for s in [[0.5, 0.0], [0.0, 0.5]] {
+            // the calibration's own frame: the reference's spline resampled at -s
+            let mut f = Image::zeros(w, h);
+            for y in 2..h - 2 {
+                for x in 2..w - 2 {
+                    f.data[y * w + x] = spline.sample(x as f64 - s[0], y as f64 - s[1]);
+                }
+            }
+            let fp = Image {
+                width: w,
+                height: h,
+                data: filter_separable(&f.data, w, h, &PREFILTER, &PREFILTER),
+            };
+            let (d, _) = thesis_step(&tp, &fp, [0.0, 0.0]).unwrap();
+            assert!(
+                (d[0] - s[0]).abs() < 1e-3 && (d[1] - s[1]).abs() < 1e-3,
+                "{d:?} vs {s:?}"
+            );
+        }
+    }
+}

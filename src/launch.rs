@@ -12,6 +12,8 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use shared::Config;
+use shared::services::{self, Ipc};
+use shared::wire::{self, HeartbeatMsg};
 use std::io::{IsTerminal, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
@@ -99,6 +101,10 @@ pub struct RunArgs {
     /// Overwrite results already in --out.
     #[arg(long)]
     pub force: bool,
+    /// Seconds a process may make no progress (no heartbeat) before the run is stopped
+    /// as stuck, naming it (default 10; longer than the slowest frame).
+    #[arg(long)]
+    pub stall_timeout: Option<f64>,
 }
 
 fn parse_mode(s: &str) -> Result<shared::config::Mode, String> {
@@ -134,7 +140,8 @@ pub fn config(a: &RunArgs) -> Result<Config> {
         fps,
         window_cycles,
         mode,
-        max_angle_deg
+        max_angle_deg,
+        stall_timeout
     );
     if a.background.is_some() {
         c.background = a.background.clone();
@@ -235,17 +242,245 @@ fn unique_pipeline() -> (String, u64) {
     )
 }
 
+/// A child process of the run.
 struct Proc {
     name: &'static str,
     child: Child,
     status: Option<std::process::ExitStatus>,
+    /// Last heartbeat (or the spawn time, before the first).
+    last_beat: Instant,
 }
 
-fn signal(child: &Child, sig: &str) {
-    let _ = Command::new("kill")
-        .arg(sig)
-        .arg(child.id().to_string())
-        .status();
+/// Sends `sig` to a child (never to anything else: the pid is the child's own).
+fn signal(child: &Child, sig: rustix::process::Signal) {
+    let _ = rustix::process::kill_process(rustix::process::Pid::from_child(child), sig);
+}
+
+/// The run's config file for the children; removed when the run ends, however it ends.
+struct ChildConfig {
+    path: PathBuf,
+}
+
+impl ChildConfig {
+    fn write(pipeline: &str, cfg: &Config) -> Result<Self> {
+        let path = std::env::temp_dir().join(format!("microvision-{pipeline}.toml"));
+        std::fs::write(&path, cfg.to_toml())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(Self { path })
+    }
+}
+
+impl Drop for ChildConfig {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Frames a replay will produce (for the progress ETA); None for a camera or a loop.
+fn frames_in(cfg: &Config) -> Option<u64> {
+    match &cfg.replay {
+        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p)
+            .ok()
+            .map(|v| v.len() as u64),
+        Some(p) if producer::files::is_tiff(p) && !cfg.loop_replay => {
+            producer::files::count_tiff_pages(p).ok().map(|n| n as u64)
+        }
+        _ => None,
+    }
+}
+
+/// Starts sink, estimator and producer in that order; if one cannot start, stops the ones
+/// already running.
+fn spawn_all(pipeline: &str, run_id: u64, cfg_path: &Path) -> Result<Vec<Proc>> {
+    let spawn = |name: &'static str| -> Result<Proc> {
+        let child = Command::new(sibling(name)?)
+            .arg("--pipeline")
+            .arg(pipeline)
+            .arg("--run-id")
+            .arg(run_id.to_string())
+            .arg("--config")
+            .arg(cfg_path)
+            .spawn()
+            .with_context(|| format!("cannot start {name}"))?;
+        Ok(Proc {
+            name,
+            child,
+            status: None,
+            last_beat: Instant::now(),
+        })
+    };
+    let mut started: Vec<Proc> = Vec::with_capacity(3);
+    for name in ["mv-sink", "mv-estimator", "mv-producer"] {
+        match spawn(name) {
+            Ok(p) => started.push(p),
+            Err(e) => {
+                for p in &mut started {
+                    let _ = p.child.kill();
+                    let _ = p.child.wait();
+                }
+                return Err(e);
+            }
+        }
+    }
+    Ok(started)
+}
+
+/// After the first failure, how long the other processes get to notice it and exit on
+/// their own (they flush their results), before they are sent SIGTERM ...
+const STOP_GRACE: Duration = Duration::from_millis(1000);
+/// ... and then SIGKILL: every run ends within 2 s of a peer's death.
+const KILL_AFTER: Duration = Duration::from_millis(1800);
+/// Poll period of the supervision loop.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Watches the children: exits, heartbeats (a stuck child), the user's signal.
+struct Supervisor {
+    procs: Vec<Proc>,
+    beats: iceoryx2::port::subscriber::Subscriber<Ipc, HeartbeatMsg, ()>,
+    // keeps the launcher's node (and so its subscription) alive for the run
+    _node: iceoryx2::node::Node<Ipc>,
+    run_id: u64,
+    stall_timeout: Duration,
+    interrupted: Arc<AtomicBool>,
+    forwarded: bool,
+    failure: Option<(String, Instant)>,
+    terminated: bool,
+}
+
+impl Supervisor {
+    /// Subscribes to the pipeline's heartbeats; call before the children start, so that no
+    /// beat is missed.
+    fn new(
+        pipeline: &str,
+        run_id: u64,
+        stall_timeout: f64,
+        interrupted: Arc<AtomicBool>,
+    ) -> Result<Self> {
+        let node = services::create_node("microvision", pipeline)?;
+        let beats = services::open_heartbeat(&node, pipeline)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to the heartbeats: {e:?}"))?;
+        Ok(Self {
+            procs: Vec::new(),
+            beats,
+            _node: node,
+            run_id,
+            stall_timeout: Duration::from_secs_f64(stall_timeout),
+            interrupted,
+            forwarded: false,
+            failure: None,
+            terminated: false,
+        })
+    }
+
+    fn interrupted(&self) -> bool {
+        self.interrupted.load(Ordering::SeqCst)
+    }
+
+    fn fail(&mut self, msg: String) {
+        if self.failure.is_none() && !self.interrupted() {
+            self.failure = Some((msg, Instant::now()));
+        }
+    }
+
+    /// Collects the exit of every child that ended; a non-zero exit is the run's failure.
+    fn reap(&mut self) {
+        let mut failed = None;
+        for p in self.procs.iter_mut().filter(|p| p.status.is_none()) {
+            if let Ok(Some(st)) = p.child.try_wait() {
+                p.status = Some(st);
+                if !st.success() && failed.is_none() {
+                    failed = Some(format!("{} failed ({st})", p.name));
+                }
+            }
+        }
+        if let Some(f) = failed {
+            self.fail(f);
+        }
+    }
+
+    /// A SIGTERM sent to the launcher alone is forwarded once, so the children flush and
+    /// exit (children in the terminal's process group got a Ctrl-C themselves).
+    fn forward_signal(&mut self) {
+        if self.interrupted() && !self.forwarded {
+            self.forwarded = true;
+            for p in self.procs.iter().filter(|p| p.status.is_none()) {
+                signal(&p.child, rustix::process::Signal::TERM);
+            }
+        }
+    }
+
+    /// Reads the heartbeats; a running child whose last beat is older than the stall
+    /// timeout is stuck: it is killed (so its peers see a dead process, flush and exit) and
+    /// named as the run's failure. The oldest silence is the cause: a process blocked
+    /// behind a stuck peer still beats while it waits.
+    fn watch_heartbeats(&mut self) {
+        while let Ok(Some(b)) = self.beats.receive() {
+            let b = *b;
+            if b.format_version != wire::FORMAT_VERSION || b.run_id != self.run_id {
+                continue;
+            }
+            let name = wire::role::name(b.role);
+            if let Some(p) = self.procs.iter_mut().find(|p| p.name == name) {
+                p.last_beat = Instant::now();
+            }
+        }
+        if self.failure.is_some() || self.interrupted() {
+            return;
+        }
+        let stuck = self
+            .procs
+            .iter()
+            .filter(|p| p.status.is_none() && p.last_beat.elapsed() > self.stall_timeout)
+            .max_by_key(|p| p.last_beat.elapsed());
+        if let Some(p) = stuck {
+            let msg = format!(
+                "{} is stuck: no progress for {:.1} s (stopped or hung; --stall-timeout {} s)",
+                p.name,
+                p.last_beat.elapsed().as_secs_f64(),
+                self.stall_timeout.as_secs_f64()
+            );
+            eprintln!("microvision: {msg}; stopping the run");
+            signal(&p.child, rustix::process::Signal::KILL);
+            self.fail(msg);
+        }
+    }
+
+    /// After a failure, the others get STOP_GRACE to exit on their own, then SIGTERM, then
+    /// at KILL_AFTER SIGKILL; no sleeping here (the loop keeps polling).
+    fn stop_stragglers(&mut self) {
+        let Some((_, since)) = &self.failure else {
+            return;
+        };
+        let since = since.elapsed();
+        if since > KILL_AFTER {
+            for p in self.procs.iter_mut().filter(|p| p.status.is_none()) {
+                let _ = p.child.kill();
+            }
+        } else if since > STOP_GRACE && !self.terminated {
+            self.terminated = true;
+            for p in self.procs.iter().filter(|p| p.status.is_none()) {
+                signal(&p.child, rustix::process::Signal::TERM);
+            }
+        }
+    }
+
+    /// Supervises until every child has exited; returns the first failure.
+    fn run(&mut self, progress: &mut Progress) -> Option<String> {
+        loop {
+            self.reap();
+            if self.procs.iter().all(|p| p.status.is_some()) {
+                break;
+            }
+            self.forward_signal();
+            self.watch_heartbeats();
+            self.stop_stragglers();
+            progress.poll();
+            std::thread::sleep(POLL);
+        }
+        self.failure.take().map(|(m, _)| m)
+    }
 }
 
 /// Counts the rows the sink has flushed to rotation.csv (reads only the new bytes).
@@ -329,98 +564,33 @@ impl Progress {
 pub fn run_config(cfg: &Config) -> Result<Outcome> {
     preflight(cfg)?;
     let (pipeline, run_id) = unique_pipeline();
-    let cfg_path = std::env::temp_dir().join(format!("microvision-{pipeline}.toml"));
-    std::fs::write(&cfg_path, cfg.to_toml())
-        .with_context(|| format!("cannot write {}", cfg_path.display()))?;
-    let total = match &cfg.replay {
-        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p)
-            .ok()
-            .map(|v| v.len() as u64),
-        Some(p) if producer::files::is_tiff(p) && !cfg.loop_replay => {
-            producer::files::count_tiff_pages(p).ok().map(|n| n as u64)
-        }
-        _ => None,
-    };
+    let child_cfg = ChildConfig::write(&pipeline, cfg)?;
     let interrupted = Arc::new(AtomicBool::new(false));
     {
         let flag = interrupted.clone();
         let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
     }
-    let spawn = |name: &'static str| -> Result<Proc> {
-        let child = Command::new(sibling(name)?)
-            .arg("--pipeline")
-            .arg(&pipeline)
-            .arg("--run-id")
-            .arg(run_id.to_string())
-            .arg("--config")
-            .arg(&cfg_path)
-            .spawn()
-            .with_context(|| format!("cannot start {name}"))?;
-        Ok(Proc {
-            name,
-            child,
-            status: None,
-        })
-    };
-    // Start in order; if one cannot start, stop the ones already running.
-    let mut started: Vec<Proc> = Vec::with_capacity(3);
-    for name in ["mv-sink", "mv-estimator", "mv-producer"] {
-        match spawn(name) {
-            Ok(p) => started.push(p),
-            Err(e) => {
-                for p in &mut started {
-                    let _ = p.child.kill();
-                    let _ = p.child.wait();
-                }
-                let _ = std::fs::remove_file(&cfg_path);
-                return Err(e);
-            }
-        }
-    }
-    let mut procs = started;
-    let mut progress = Progress::new(&cfg.out, total);
-    let mut first_failure: Option<(String, Instant)> = None;
-    let mut forwarded = false;
-    loop {
-        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-            if let Ok(Some(st)) = p.child.try_wait() {
-                p.status = Some(st);
-                if !st.success() && first_failure.is_none() && !interrupted.load(Ordering::SeqCst) {
-                    first_failure = Some((format!("{} failed ({st})", p.name), Instant::now()));
-                }
-            }
-        }
-        if procs.iter().all(|p| p.status.is_some()) {
-            break;
-        }
-        if interrupted.load(Ordering::SeqCst) && !forwarded {
-            // children in our process group got the terminal's SIGINT too; a SIGTERM sent to
-            // the launcher alone is forwarded so the children flush and exit
-            forwarded = true;
-            for p in procs.iter().filter(|p| p.status.is_none()) {
-                signal(&p.child, "-TERM");
-            }
-        }
-        if let Some((_, since)) = &first_failure {
-            // peers notice a dead process within 2 s; after 5 s stop whatever still runs
-            if since.elapsed() > Duration::from_secs(5) {
-                for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-                    signal(&p.child, "-TERM");
-                    std::thread::sleep(Duration::from_millis(500));
-                    let _ = p.child.kill();
-                }
-            }
-        }
-        progress.poll();
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut sup = Supervisor::new(&pipeline, run_id, cfg.stall_timeout, interrupted.clone())?;
+    sup.procs = spawn_all(&pipeline, run_id, &child_cfg.path)?;
+    let mut progress = Progress::new(&cfg.out, frames_in(cfg));
+    let failure = sup.run(&mut progress);
     progress.poll();
     progress.finish();
-    let _ = std::fs::remove_file(&cfg_path);
-    if let Some((msg, _)) = first_failure {
+    drop(child_cfg);
+    outcome(
+        cfg,
+        failure,
+        interrupted.load(Ordering::SeqCst),
+        progress.rows,
+    )
+}
+
+/// The run's outcome from how it ended, with the user's last line.
+fn outcome(cfg: &Config, failure: Option<String>, interrupted: bool, rows: u64) -> Result<Outcome> {
+    if let Some(msg) = failure {
         bail!("{msg}; results written so far are in {}", cfg.out.display());
     }
-    if interrupted.load(Ordering::SeqCst) {
+    if interrupted {
         eprintln!(
             "microvision: interrupted; results so far are in {}",
             cfg.out.display()
@@ -429,9 +599,7 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
     }
     let skipped = count_not_ok(&cfg.out.join("rotation.csv"))?;
     eprintln!(
-        "microvision: {} frames, {} not measured; results in {}",
-        progress.rows,
-        skipped,
+        "microvision: {rows} frames, {skipped} not measured; results in {}",
         cfg.out.display()
     );
     Ok(if skipped > 0 {

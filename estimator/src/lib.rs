@@ -12,9 +12,11 @@
 //! - [`pairs`]: the ROI-pairs estimator;
 //! - [`harmonics`]: per-cycle DFT with propagated errors;
 //! - [`plan`]: the per-frame estimator that ties them together;
+//! - [`cycle`]: per-cycle bookkeeping (cycle closing, per-cycle harmonics), pure;
 //! - [`window`]: running per-phase sums over the last W cycles;
 //! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
 
+pub mod cycle;
 pub mod fpn;
 pub mod gradient;
 pub mod harmonics;

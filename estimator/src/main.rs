@@ -38,7 +38,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber_init();
+    shared::logging::init();
     let args = Args::parse();
     match run(args) {
         Ok(r) => {
@@ -58,8 +58,6 @@ fn main() -> ExitCode {
         }
     }
 }
-
-fn tracing_subscriber_init() {}
 
 fn run(a: Args) -> anyhow::Result<estimator::process::Report> {
     let mut cfg = match &a.config {

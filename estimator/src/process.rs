@@ -14,15 +14,19 @@
 //!   the estimator then publishes what it has, ends the stream and exits with an error that
 //!   names the dead process.
 
-use crate::harmonics::{self, Harmonic, HarmonicsPlan};
+use crate::cycle::CycleTracker;
+use crate::harmonics::Harmonic;
 use crate::image::Image;
 use crate::plan::{FrameEstimate, FrameEstimator, Settings};
 use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use shared::Config;
-use shared::services::{self, PeerState};
+use shared::services::{self, Heartbeat, Ipc, PeerState};
 use shared::wire::{
     self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, Status, estimate_kind,
     harmonics_kind,
@@ -35,6 +39,8 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// How long the estimator waits for the sink to subscribe.
+const SINK_TIMEOUT: Duration = Duration::from_secs(30);
 /// After a signal, how long the estimator keeps draining frames for the producer's end.
 const DRAIN: Duration = Duration::from_millis(1500);
 
@@ -78,42 +84,14 @@ pub fn layout_for(
     )?)
 }
 
-/// Per-cycle accumulation of the phase angles.
-struct Cycle {
-    cycle: u64,
-    angles: Vec<f64>,
-    ses: Vec<f64>,
-    ok: Vec<bool>,
-}
-
-impl Cycle {
-    fn new(phases: usize) -> Self {
-        Self {
-            cycle: 0,
-            angles: vec![f64::NAN; phases],
-            ses: vec![f64::NAN; phases],
-            ok: vec![false; phases],
-        }
-    }
-    fn reset(&mut self, cycle: u64) {
-        self.cycle = cycle;
-        self.ok.iter_mut().for_each(|v| *v = false);
-    }
-    fn complete(&self) -> bool {
-        self.ok.iter().all(|&v| v)
-    }
-}
-
 struct Run<'a> {
     cfg: &'a Config,
     run_id: u64,
     phases: usize,
     plan: Option<FrameEstimator>,
     ref_bits: u32,
-    cycle: Cycle,
+    cycles: CycleTracker,
     window: Option<Window>,
-    hplan: Option<HarmonicsPlan>,
-    hbuf: Vec<Harmonic>,
     report: Report,
     expected: u64,
 }
@@ -127,6 +105,27 @@ fn estimate_msg(run_id: u64, h: &FrameHeader) -> EstimateMsg {
         phases: h.phases,
         ..Default::default()
     }
+}
+
+/// "frame 5 (frames/frame_00005.png)": the frame's index and, for frames read from files,
+/// where it came from (the producer puts the file, and the page of a TIFF stack, in a good
+/// frame's header text).
+fn frame_label(h: &FrameHeader) -> String {
+    let at = wire::text(&h.text);
+    if at.is_empty() {
+        format!("frame {}", h.sequence)
+    } else {
+        format!("frame {} ({at})", h.sequence)
+    }
+}
+
+/// Marks `msg` invalid with `reason` prefixed by the frame's label, and says so on stderr
+/// (as the producer does for bad frames).
+fn set_invalid(msg: &mut EstimateMsg, h: &FrameHeader, reason: &str) {
+    let text = format!("{}: {reason}", frame_label(h));
+    eprintln!("mv-estimator: invalid {text}");
+    msg.status = Status::Invalid as u32;
+    wire::set_text(&mut msg.text, &text);
 }
 
 fn fill(msg: &mut EstimateMsg, e: &FrameEstimate) {
@@ -184,7 +183,22 @@ fn harmonics_msg(
     m
 }
 
-impl Run<'_> {
+impl<'a> Run<'a> {
+    fn new(cfg: &'a Config, run_id: u64) -> Self {
+        let phases = cfg.phases.max(1) as usize;
+        Self {
+            cfg,
+            run_id,
+            phases,
+            plan: None,
+            ref_bits: 16,
+            cycles: CycleTracker::new(phases, HARMONICS),
+            window: None,
+            report: Report::default(),
+            expected: 0,
+        }
+    }
+
     /// Builds the plan from the reference frame.
     fn init(&mut self, h: &FrameHeader, px: &[u16]) -> Result<()> {
         let (w, hgt) = (h.width as usize, h.height as usize);
@@ -234,15 +248,20 @@ impl Run<'_> {
         Ok(())
     }
 
-    /// Measures one frame; returns its message.
-    fn frame(&mut self, h: &FrameHeader, px: &[u16]) -> Result<EstimateMsg> {
-        let mut msg = estimate_msg(self.run_id, h);
+    /// Counts the frames lost in transport before `h` and `h` itself.
+    fn count(&mut self, msg: &mut EstimateMsg, h: &FrameHeader) {
         if h.sequence > self.expected {
             msg.dropped_before = h.sequence - self.expected;
             self.report.dropped += msg.dropped_before;
         }
         self.expected = h.sequence + 1;
         self.report.frames += 1;
+    }
+
+    /// Measures one frame; returns its message.
+    fn frame(&mut self, h: &FrameHeader, px: &[u16]) -> Result<EstimateMsg> {
+        let mut msg = estimate_msg(self.run_id, h);
+        self.count(&mut msg, h);
         let t0 = Instant::now();
         if h.is_bad() {
             if self.plan.is_none() {
@@ -254,6 +273,9 @@ impl Run<'_> {
             }
             msg.status = Status::BadFrame as u32;
             msg.text = h.text;
+        } else if px.len() < h.pixel_count() {
+            // a short payload is a bad frame, not a crash
+            set_invalid(&mut msg, h, "payload shorter than its header says");
         } else {
             if self.plan.is_none() {
                 self.init(h, px)?;
@@ -261,31 +283,25 @@ impl Run<'_> {
             let plan = self.plan.as_mut().expect("initialised above");
             let (w, hh) = (plan.layout().width, plan.layout().height);
             if h.width as usize != w || h.height as usize != hh {
-                msg.status = Status::Invalid as u32;
-                wire::set_text(
-                    &mut msg.text,
-                    &format!(
-                        "frame {}: size {}x{} differs from frame 0 ({w}x{hh})",
-                        h.sequence, h.width, h.height
-                    ),
+                let why = format!(
+                    "size {}x{} differs from frame 0 ({w}x{hh})",
+                    h.width, h.height
                 );
+                set_invalid(&mut msg, h, &why);
             } else if h.bit_depth != self.ref_bits {
-                msg.status = Status::Invalid as u32;
-                wire::set_text(
-                    &mut msg.text,
-                    &format!(
-                        "frame {}: {}-bit frame in a {}-bit run",
-                        h.sequence, h.bit_depth, self.ref_bits
-                    ),
-                );
+                let why = format!("{}-bit frame in a {}-bit run", h.bit_depth, self.ref_bits);
+                set_invalid(&mut msg, h, &why);
             } else {
                 let e = plan.estimate(px, h.stride as usize, h.bit_depth);
-                fill(&mut msg, &e);
+                if e.status == Status::Invalid {
+                    set_invalid(&mut msg, h, e.reason);
+                } else {
+                    fill(&mut msg, &e);
+                }
             }
         }
         msg.compute_us = t0.elapsed().as_secs_f64() * 1e6;
-        let ok = msg.status == Status::Ok as u32;
-        if ok {
+        if msg.status == Status::Ok as u32 {
             self.report.ok += 1;
         } else {
             self.report.not_ok += 1;
@@ -293,167 +309,207 @@ impl Run<'_> {
         Ok(msg)
     }
 
-    /// Updates the cycle and the window with a frame's result; returns the harmonics
-    /// messages of a cycle that just completed.
+    /// Updates the cycle and the window with a frame's result; appends the harmonics
+    /// messages of a cycle that just closed (the cycle's own, then the window's).
     fn account(&mut self, msg: &EstimateMsg, out: &mut Vec<HarmonicsMsg>) {
         let phase = msg.phase as usize % self.phases;
-        if msg.cycle != self.cycle.cycle {
-            self.cycle.reset(msg.cycle);
-        }
         let ok = msg.status == Status::Ok as u32;
-        self.cycle.angles[phase] = msg.angle_deg;
-        self.cycle.ses[phase] = msg.angle_se_deg;
-        self.cycle.ok[phase] = ok;
         if let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref()) {
             win.push(phase, ok.then(|| (plan.roi_sums(), plan.roi_used())));
         }
-        if phase + 1 == self.phases {
-            self.report.cycles += 1;
-            let nh = harmonics::reportable(self.phases, HARMONICS);
-            if nh > 0 && self.cycle.complete() {
-                let hp = self.hplan.as_mut().expect("planned for N >= 3");
-                let hs = &mut self.hbuf[..nh];
-                let mean = hp.analyze(&self.cycle.angles, &self.cycle.ses, hs);
-                out.push(harmonics_msg(
-                    self.run_id,
-                    harmonics_kind::CYCLE,
-                    msg.cycle,
-                    1,
-                    self.phases,
-                    hs,
-                    mean,
-                ));
-            }
-            if nh > 0
-                && let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref())
-                && let Some(r) =
-                    win.result(plan.centres(), plan.weights(), plan.reference_point(), nh)
-            {
-                out.push(harmonics_msg(
-                    self.run_id,
-                    harmonics_kind::WINDOW,
-                    msg.cycle,
-                    r.cycles as u32,
-                    self.phases,
-                    &r.harmonics,
-                    r.mean_deg,
-                ));
-            }
+        let measured = ok.then_some((msg.angle_deg, msg.angle_se_deg));
+        let Some(closed) = self.cycles.push(msg.cycle, phase, measured) else {
+            return;
+        };
+        self.report.cycles += 1;
+        if let Some((hs, mean)) = closed.harmonics {
+            out.push(harmonics_msg(
+                self.run_id,
+                harmonics_kind::CYCLE,
+                closed.cycle,
+                1,
+                self.phases,
+                hs,
+                mean,
+            ));
+        }
+        let nh = self.cycles.reportable();
+        if nh > 0
+            && let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref())
+            && let Some(r) = win.result(plan.centres(), plan.weights(), plan.reference_point(), nh)
+        {
+            out.push(harmonics_msg(
+                self.run_id,
+                harmonics_kind::WINDOW,
+                msg.cycle,
+                r.cycles as u32,
+                self.phases,
+                &r.harmonics,
+                r.mean_deg,
+            ));
         }
     }
 }
 
-/// Runs the estimator of `pipeline` until end of stream, a signal, `shutdown`, or a dead peer.
-pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> Result<Report> {
-    cfg.validate()?;
-    let node = services::create_node(ROLE, pipeline)?;
-    let frames = services::open_frames(&node, pipeline, cfg.camera.is_none())?;
-    let estimates = services::open_estimates(&node, pipeline)?;
-    let harmonics_f = services::open_harmonics(&node, pipeline)?;
-    let subscriber = frames.subscriber_builder().create().map_err(|e| {
-        anyhow::anyhow!(
-            "cannot subscribe to {}: {e:?}",
-            services::frames_service(pipeline)
-        )
-    })?;
-    let est_pub = estimates
-        .publisher_builder()
-        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot publish estimates: {e:?}"))?;
-    let harm_pub = harmonics_f
-        .publisher_builder()
-        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot publish harmonics: {e:?}"))?;
-    if !services::wait_for_subscribers(&estimates, 1, Duration::from_secs(30))
-        || !services::wait_for_subscribers(&harmonics_f, 1, Duration::from_secs(30))
-    {
-        bail!("mv-sink of pipeline {pipeline} did not subscribe within 30 s");
+/// The estimator's iceoryx2 ports: frames in, estimates and harmonics out, heartbeats.
+struct Ports<'p> {
+    pipeline: &'p str,
+    node: Node<Ipc>,
+    frames: Subscriber<Ipc, [u16], FrameHeader>,
+    estimates: PubSub<Ipc, EstimateMsg, ()>,
+    harmonics: PubSub<Ipc, HarmonicsMsg, ()>,
+    est_pub: Publisher<Ipc, EstimateMsg, ()>,
+    harm_pub: Publisher<Ipc, HarmonicsMsg, ()>,
+    heartbeat: Heartbeat,
+}
+
+impl<'p> Ports<'p> {
+    /// Creates the node and every port; waits for the sink to subscribe.
+    fn open(cfg: &Config, pipeline: &'p str, run_id: u64) -> Result<Self> {
+        let node = services::create_node(ROLE, pipeline)?;
+        let heartbeat = Heartbeat::new(&node, pipeline, wire::role::ESTIMATOR, run_id)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let frames_f = services::open_frames(&node, pipeline, cfg.camera.is_none())?;
+        let estimates = services::open_estimates(&node, pipeline)?;
+        let harmonics = services::open_harmonics(&node, pipeline)?;
+        let frames = frames_f.subscriber_builder().create().map_err(|e| {
+            anyhow::anyhow!(
+                "cannot subscribe to {}: {e:?}",
+                services::frames_service(pipeline)
+            )
+        })?;
+        let est_pub = estimates
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot publish estimates: {e:?}"))?;
+        let harm_pub = harmonics
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot publish harmonics: {e:?}"))?;
+        let mut ports = Self {
+            pipeline,
+            node,
+            frames,
+            estimates,
+            harmonics,
+            est_pub,
+            harm_pub,
+            heartbeat,
+        };
+        ports.wait_for_sink()?;
+        Ok(ports)
     }
-    let phases = cfg.phases.max(1) as usize;
-    let mut run = Run {
-        cfg,
-        run_id,
-        phases,
-        plan: None,
-        ref_bits: 16,
-        cycle: Cycle::new(phases),
-        window: None,
-        hplan: (phases >= 3).then(|| HarmonicsPlan::new(phases)),
-        hbuf: vec![Harmonic::default(); HARMONICS],
-        report: Report::default(),
-        expected: 0,
-    };
+
+    /// Waits (beating) until the sink subscribed to both result services.
+    fn wait_for_sink(&mut self) -> Result<()> {
+        let deadline = Instant::now() + SINK_TIMEOUT;
+        while self.estimates.dynamic_config().number_of_subscribers() == 0
+            || self.harmonics.dynamic_config().number_of_subscribers() == 0
+        {
+            self.heartbeat.beat();
+            if Instant::now() >= deadline {
+                bail!(
+                    "mv-sink of pipeline {} did not subscribe within {} s",
+                    self.pipeline,
+                    SINK_TIMEOUT.as_secs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+
     // iceoryx2 0.10 can return Ok(0) (not delivered) from a send even with backpressure
     // when the sink's queue is full: send again while the sink is still subscribed.
-    let send_est =
-        |m: EstimateMsg| -> Result<()> { deliver(|| est_pub.send_copy(m), &estimates, pipeline) };
-    let send_harm = |m: HarmonicsMsg| -> Result<()> {
-        deliver(|| harm_pub.send_copy(m), &harmonics_f, pipeline)
-    };
-    let mut hout = Vec::with_capacity(4);
-    let mut last_poll = Instant::now();
-    let started = Instant::now();
-    let (mut producer_seen, mut failure): (bool, Option<String>) = (false, None);
-    let mut ended = false;
-    let mut interrupted: Option<Instant> = None;
-    'outer: loop {
-        let mut got = false;
-        loop {
-            let sample = match subscriber.receive() {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(e) => {
-                    failure = Some(format!("receiving frames failed: {e:?}"));
-                    break 'outer;
-                }
-            };
-            got = true;
-            producer_seen = true;
-            let h = *sample.user_header();
-            if h.format_version != wire::FORMAT_VERSION || h.run_id != run_id {
-                continue;
+    fn send_estimate(&mut self, m: EstimateMsg) -> Result<()> {
+        let publisher = &self.est_pub;
+        deliver(
+            || publisher.send_copy(m),
+            &self.estimates,
+            self.pipeline,
+            &mut self.heartbeat,
+        )
+    }
+
+    fn send_harmonics(&mut self, m: HarmonicsMsg) -> Result<()> {
+        let publisher = &self.harm_pub;
+        deliver(
+            || publisher.send_copy(m),
+            &self.harmonics,
+            self.pipeline,
+            &mut self.heartbeat,
+        )
+    }
+}
+
+/// Why the frame loop stopped.
+enum Stop {
+    /// The producer's end of stream arrived.
+    Ended,
+    /// A signal (or `shutdown`), after draining.
+    Interrupted,
+    /// A failure upstream (dead producer, unreadable reference, transport error).
+    Failed(String),
+}
+
+/// The loop's view of the producer and of the signal.
+struct Watch {
+    started: Instant,
+    last_poll: Instant,
+    producer_seen: bool,
+    interrupted: Option<Instant>,
+}
+
+/// Receives and measures every frame queued now; `Ok(Some(stop))` when the stream ended
+/// or failed, `Ok(None)` when the queue is empty (`got` says whether any frame came).
+fn drain_queue(
+    ports: &mut Ports,
+    run: &mut Run,
+    hout: &mut Vec<HarmonicsMsg>,
+    got: &mut bool,
+) -> Result<Option<Stop>> {
+    loop {
+        ports.heartbeat.beat();
+        let sample = match ports.frames.receive() {
+            Ok(Some(s)) => s,
+            Ok(None) => return Ok(None),
+            Err(e) => {
+                return Ok(Some(Stop::Failed(format!(
+                    "receiving frames failed: {e:?}"
+                ))));
             }
-            if h.is_end() {
-                ended = true;
-                break 'outer;
-            }
-            let px: &[u16] = sample.payload();
-            if !h.is_bad() && px.len() < h.pixel_count() {
-                // a short payload is a bad frame, not a crash
-                let mut msg = estimate_msg(run_id, &h);
-                msg.status = Status::Invalid as u32;
-                wire::set_text(
-                    &mut msg.text,
-                    &format!("frame {}: payload shorter than its header says", h.sequence),
-                );
-                run.report.frames += 1;
-                run.report.not_ok += 1;
-                run.expected = h.sequence + 1;
-                send_est(msg)?;
-                continue;
-            }
-            let msg = match run.frame(&h, px) {
-                Ok(m) => m,
-                Err(e) => {
-                    failure = Some(format!("{e:#}"));
-                    break 'outer;
-                }
-            };
-            drop(sample);
-            send_est(msg)?;
-            hout.clear();
-            run.account(&msg, &mut hout);
-            for m in hout.drain(..) {
-                send_harm(m)?;
-            }
+        };
+        *got = true;
+        let h = *sample.user_header();
+        if h.format_version != wire::FORMAT_VERSION || h.run_id != run.run_id {
+            continue;
         }
-        // SIGINT/SIGTERM (or `shutdown`): the producer got it too and ends its stream; keep
-        // draining its last frames so no result of a frame already read is lost, for at most
-        // DRAIN after the signal.
-        match interrupted {
-            Some(t) if t.elapsed() > DRAIN => break,
+        if h.is_end() {
+            return Ok(Some(Stop::Ended));
+        }
+        let msg = match run.frame(&h, sample.payload()) {
+            Ok(m) => m,
+            Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
+        };
+        drop(sample);
+        ports.send_estimate(msg)?;
+        hout.clear();
+        run.account(&msg, hout);
+        for m in hout.drain(..) {
+            ports.send_harmonics(m)?;
+        }
+    }
+}
+
+impl Watch {
+    /// After SIGINT/SIGTERM (or `shutdown`) the producer got it too and ends its stream;
+    /// the loop keeps draining its last frames, so no result of a frame already read is
+    /// lost, for at most DRAIN. Returns true when the drain time is over.
+    fn signal(&mut self, node: &Node<Ipc>, shutdown: &AtomicBool, got: bool) -> bool {
+        match self.interrupted {
+            Some(t) if t.elapsed() > DRAIN => return true,
             Some(_) => {
                 if !got {
                     std::thread::sleep(Duration::from_micros(200));
@@ -463,73 +519,116 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
                 if shutdown.load(Ordering::Relaxed)
                     || (!got && node.wait(Duration::from_micros(200)).is_err())
                 {
-                    interrupted = Some(Instant::now());
+                    self.interrupted = Some(Instant::now());
                 }
             }
         }
-        if last_poll.elapsed() >= PEER_POLL {
-            last_poll = Instant::now();
-            match services::peer_state(pipeline, "mv-producer") {
-                PeerState::Alive => producer_seen = true,
-                PeerState::Dead => {
-                    failure = Some("mv-producer died (no end of stream)".into());
-                    break;
-                }
-                PeerState::Absent if producer_seen => {
-                    // it may have exited right after its end-of-stream: drain once more
-                    if let Ok(Some(s)) = subscriber.receive()
-                        && s.user_header().is_end()
-                    {
-                        ended = true;
-                        break;
-                    }
-                    failure = Some("mv-producer exited without end of stream".into());
-                    break;
-                }
-                PeerState::Absent => {
-                    if started.elapsed() > STARTUP_TIMEOUT {
-                        failure = Some(format!(
-                            "mv-producer of pipeline {pipeline} did not appear within {} s",
-                            STARTUP_TIMEOUT.as_secs()
-                        ));
-                        break;
-                    }
-                }
-            }
-            if services::peer_state(pipeline, "mv-sink") == PeerState::Dead {
-                bail!("mv-sink died; estimator of pipeline {pipeline} stops");
-            }
-        }
+        false
     }
-    // end of stream for the sink, in every case, so it flushes and exits
-    let end = EstimateMsg {
-        run_id,
+
+    /// Every PEER_POLL: is the producer alive, gone after its end, or never seen? Is the
+    /// sink dead? Returns why the loop must stop, if it must.
+    fn peers(&mut self, ports: &mut Ports) -> Result<Option<Stop>> {
+        if self.last_poll.elapsed() < PEER_POLL {
+            return Ok(None);
+        }
+        self.last_poll = Instant::now();
+        let pipeline = ports.pipeline;
+        let stop = match services::peer_state(pipeline, "mv-producer") {
+            PeerState::Alive => {
+                self.producer_seen = true;
+                None
+            }
+            PeerState::Dead => Some(Stop::Failed("mv-producer died (no end of stream)".into())),
+            PeerState::Absent if self.producer_seen => {
+                // it may have exited right after its end-of-stream: drain once more
+                match ports.frames.receive() {
+                    Ok(Some(s)) if s.user_header().is_end() => Some(Stop::Ended),
+                    _ => Some(Stop::Failed(
+                        "mv-producer exited without end of stream".into(),
+                    )),
+                }
+            }
+            PeerState::Absent if self.started.elapsed() > STARTUP_TIMEOUT => {
+                Some(Stop::Failed(format!(
+                    "mv-producer of pipeline {pipeline} did not appear within {} s",
+                    STARTUP_TIMEOUT.as_secs()
+                )))
+            }
+            PeerState::Absent => None,
+        };
+        if stop.is_none() && services::peer_state(pipeline, "mv-sink") == PeerState::Dead {
+            bail!("mv-sink died; estimator of pipeline {pipeline} stops");
+        }
+        Ok(stop)
+    }
+}
+
+/// Sends the end of stream to the sink in every case, so that it flushes and exits; its
+/// text says why a run that did not end cleanly ended.
+fn send_end(ports: &mut Ports, run: &Run, stop: &Stop) -> Result<()> {
+    let mut end = EstimateMsg {
+        run_id: run.run_id,
         kind: estimate_kind::END_OF_STREAM,
         sequence: run.expected,
         ..Default::default()
     };
-    let mut end = end;
-    if let Some(f) = &failure {
-        wire::set_text(&mut end.text, f);
-    } else if interrupted.is_some() {
-        wire::set_text(&mut end.text, wire::INTERRUPTED);
+    match stop {
+        Stop::Failed(f) => wire::set_text(&mut end.text, f),
+        Stop::Interrupted => wire::set_text(&mut end.text, wire::INTERRUPTED),
+        Stop::Ended => {}
     }
-    send_est(end)?;
-    if let Some(f) = failure {
-        bail!("{f}");
+    ports.send_estimate(end)
+}
+
+/// Runs the estimator of `pipeline` until end of stream, a signal, `shutdown`, or a dead peer.
+pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> Result<Report> {
+    cfg.validate()?;
+    let mut ports = Ports::open(cfg, pipeline, run_id)?;
+    let mut run = Run::new(cfg, run_id);
+    let mut hout = Vec::with_capacity(4);
+    let mut watch = Watch {
+        started: Instant::now(),
+        last_poll: Instant::now(),
+        producer_seen: false,
+        interrupted: None,
+    };
+    let stop = loop {
+        let mut got = false;
+        if let Some(stop) = drain_queue(&mut ports, &mut run, &mut hout, &mut got)? {
+            break stop;
+        }
+        watch.producer_seen |= got;
+        if watch.signal(&ports.node, shutdown, got) {
+            break Stop::Interrupted;
+        }
+        if let Some(stop) = watch.peers(&mut ports)? {
+            break stop;
+        }
+    };
+    // a signal that arrived while the stream ended still counts as an interruption
+    let stop = match stop {
+        Stop::Ended if watch.interrupted.is_some() => Stop::Interrupted,
+        s => s,
+    };
+    send_end(&mut ports, &run, &stop)?;
+    match stop {
+        Stop::Failed(f) => bail!("{f}"),
+        Stop::Interrupted => {
+            tracing::warn!("stopped by signal");
+            run.report.interrupted = true;
+        }
+        Stop::Ended => {}
     }
-    if !ended {
-        tracing::warn!("stopped by signal before end of stream");
-    }
-    run.report.interrupted = interrupted.is_some();
     Ok(run.report)
 }
 
 /// Sends until a subscriber received the message; gives up (error) once the sink is gone.
 fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
     mut send: impl FnMut() -> Result<usize, E>,
-    factory: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<services::Ipc, P, ()>,
+    factory: &PubSub<Ipc, P, ()>,
     pipeline: &str,
+    heartbeat: &mut Heartbeat,
 ) -> Result<()> {
     let start = Instant::now();
     let mut last_check = start;
@@ -541,6 +640,7 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
             Err(e) => bail!("sending results failed: {e:?}"),
         }
         tries += 1;
+        heartbeat.beat();
         if factory.dynamic_config().number_of_subscribers() == 0 {
             bail!("mv-sink of pipeline {pipeline} is gone; results could not be delivered");
         }

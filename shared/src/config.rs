@@ -68,6 +68,9 @@ pub struct Config {
     pub max_angle_deg: f64,
     /// Overwrite results already in `out`.
     pub force: bool,
+    /// Seconds a process may go without a heartbeat (stuck, e.g. stopped with SIGSTOP)
+    /// before the launcher ends the run naming it; longer than the slowest frame.
+    pub stall_timeout: f64,
 }
 
 impl Default for Config {
@@ -89,6 +92,7 @@ impl Default for Config {
             flat_field: None,
             max_angle_deg: 6.0,
             force: false,
+            stall_timeout: 10.0,
         }
     }
 }
@@ -134,6 +138,12 @@ impl Config {
 
     /// Checks the values that do not depend on the recording.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.stall_timeout.is_finite() && self.stall_timeout >= 0.5) {
+            return Err(ConfigError::Invalid(format!(
+                "stall-timeout = {} (must be at least 0.5 s)",
+                self.stall_timeout
+            )));
+        }
         if self.phases == 0 || self.phases > 64 {
             return Err(ConfigError::Invalid(format!(
                 "phases = {} (must be 1..=64)",

@@ -5,12 +5,14 @@
 //!   per-cycle harmonics) and their flags and status codes;
 //! - [`services`]: service names derived from a pipeline name, and the helpers that open
 //!   each service with identical settings on both sides;
-//! - [`config`]: the configuration type (TOML file, same key names as the command-line flags).
+//! - [`config`]: the configuration type (TOML file, same key names as the command-line flags);
+//! - [`logging`]: the one log set-up of every process.
 //!
 //! Frames travel as `[u16]` slices with a [`wire::FrameHeader`] user header, written straight
 //! into the loaned shared-memory sample by the producer: nothing is copied between processes.
 
 pub mod config;
+pub mod logging;
 pub mod services;
 pub mod wire;
 

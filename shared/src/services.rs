@@ -20,7 +20,7 @@
 //! Transport does not guarantee delivery even with backpressure (see FACTS.md: `send()` can
 //! return `Ok(0)` under load): subscribers must count gaps in `FrameHeader::sequence`.
 
-use crate::wire::{EstimateMsg, FrameHeader, HarmonicsMsg};
+use crate::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, HeartbeatMsg};
 use core::fmt::Debug;
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, NodeName, ServiceName, ZeroCopySend};
@@ -107,6 +107,11 @@ pub fn estimates_service(pipeline: &str) -> String {
 /// Name of the per-cycle harmonics service of `pipeline`.
 pub fn harmonics_service(pipeline: &str) -> String {
     format!("microvision/{pipeline}/harmonics")
+}
+
+/// Name of the heartbeat service of `pipeline` (see [`Heartbeat`]).
+pub fn heartbeat_service(pipeline: &str) -> String {
+    format!("microvision/{pipeline}/heartbeat")
 }
 
 /// The node name of `role` in `pipeline`: `<role>/<pipeline>`.
@@ -250,6 +255,71 @@ pub fn open_harmonics(
         .max_publishers(MAX_PUBLISHERS)
         .open_or_create()
         .map_err(|e| open_error(service, e))
+}
+
+/// Opens (or creates) the heartbeat service of `pipeline`. Unlike the result services it
+/// drops the oldest beat when a subscriber falls behind (safe overflow): a beat is news
+/// only while it is fresh, and a stalled watcher must never block a process.
+pub fn open_heartbeat(
+    node: &Node<Ipc>,
+    pipeline: &str,
+) -> Result<PortFactory<Ipc, HeartbeatMsg, ()>, ServiceError> {
+    let service = heartbeat_service(pipeline);
+    node.service_builder(&service_name(&service)?)
+        .publish_subscribe::<HeartbeatMsg>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .subscriber_max_borrowed_samples(1)
+        .max_subscribers(2)
+        // one per role, plus a spare for a restarted process whose stale port is not yet
+        // cleaned up
+        .max_publishers(wire::role::COUNT + 1)
+        .open_or_create()
+        .map_err(|e| open_error(service, e))
+}
+
+/// Shortest interval between two beats of one process.
+pub const HEARTBEAT_EVERY: Duration = Duration::from_millis(100);
+
+/// A process's heartbeat publisher: call [`Heartbeat::beat`] from every loop (work and
+/// waits alike); it sends at most every [`HEARTBEAT_EVERY`], costs one clock read otherwise,
+/// never blocks and never fails the caller (a missing watcher is not an error).
+pub struct Heartbeat {
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, HeartbeatMsg, ()>,
+    msg: HeartbeatMsg,
+    last: Option<Instant>,
+}
+
+impl Heartbeat {
+    /// Opens the heartbeat service of `pipeline` on `node` for the process of `role`.
+    pub fn new(node: &Node<Ipc>, pipeline: &str, role: u32, run_id: u64) -> Result<Self, String> {
+        let factory = open_heartbeat(node, pipeline).map_err(|e| e.to_string())?;
+        let publisher = factory
+            .publisher_builder()
+            .create()
+            .map_err(|e| format!("cannot publish heartbeats: {e:?}"))?;
+        Ok(Self {
+            publisher,
+            msg: HeartbeatMsg {
+                format_version: wire::FORMAT_VERSION,
+                role,
+                run_id,
+                beats: 0,
+            },
+            last: None,
+        })
+    }
+
+    /// Sends a beat unless one went out less than [`HEARTBEAT_EVERY`] ago.
+    pub fn beat(&mut self) {
+        if self.last.is_some_and(|t| t.elapsed() < HEARTBEAT_EVERY) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        self.msg.beats += 1;
+        let _ = self.publisher.send_copy(self.msg);
+    }
 }
 
 /// Liveness of the process with `role` (e.g. `"mv-estimator"`) in `pipeline`, from the

@@ -276,6 +276,39 @@ impl Default for HarmonicsMsg {
     }
 }
 
+/// Roles of the processes of a pipeline, as carried by [`HeartbeatMsg::role`].
+pub mod role {
+    pub const PRODUCER: u32 = 0;
+    pub const ESTIMATOR: u32 = 1;
+    pub const SINK: u32 = 2;
+    /// Number of roles (array size for per-role bookkeeping).
+    pub const COUNT: usize = 3;
+    /// The process name of a role.
+    pub fn name(role: u32) -> &'static str {
+        match role {
+            PRODUCER => "mv-producer",
+            ESTIMATOR => "mv-estimator",
+            SINK => "mv-sink",
+            _ => "unknown process",
+        }
+    }
+}
+
+/// "This process's loop is still turning": sent by every process of a pipeline from each of
+/// its loops, waits included, at most every [`crate::services::HEARTBEAT_EVERY`]. A process
+/// that stops beating while it runs is stuck (stopped, deadlocked, spinning in one frame).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("MvHeartbeatMsg")]
+#[repr(C)]
+pub struct HeartbeatMsg {
+    pub format_version: u32,
+    /// One of [`role`].
+    pub role: u32,
+    pub run_id: u64,
+    /// Beats sent so far by this process.
+    pub beats: u64,
+}
+
 /// Writes `s` into a fixed text field, truncated at a character boundary, NUL padded.
 pub fn set_text(field: &mut [u8; TEXT_LEN], s: &str) {
     field.fill(0);

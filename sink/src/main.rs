@@ -4,7 +4,6 @@
 use clap::Parser;
 use shared::Config;
 use sink::EndState;
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -46,14 +45,7 @@ fn config(args: &Args) -> anyhow::Result<Config> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    shared::logging::init();
     let args = Args::parse();
     // SIGINT/SIGTERM reach the loop through the iceoryx2 node; nothing sets this flag here.
     static SHUTDOWN: AtomicBool = AtomicBool::new(false);

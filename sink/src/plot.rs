@@ -7,11 +7,100 @@
 //! - `pp_per_cycle.svg`: peak-to-peak amplitude of harmonic 1 per cycle with error bars.
 //!
 //! Error bars are drawn as plain path elements, so no extra plotters feature is needed.
+//!
+//! The input is [`PlotData`], which the writer fills while the run goes on; this module
+//! depends on nothing else of the crate.
 
-use crate::writer::PlotData;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use std::collections::BTreeMap;
 use std::path::Path;
+
+/// Data kept in memory for the plots, bounded for long runs.
+#[derive(Debug, Default)]
+pub(crate) struct PlotData {
+    pub phases: u32,
+    /// Per phase: mean over cycles (Welford) and the sum of squared per-frame SEs.
+    pub per_phase: Vec<PhaseAcc>,
+    /// Per-cycle traces (angle, se) by phase, for the first [`PlotData::MAX_TRACES`] cycles.
+    pub traces: BTreeMap<u64, Vec<(u32, f64, f64)>>,
+    /// phases = 1: (frame, angle, se) up to [`PlotData::MAX_POINTS`].
+    pub points: Vec<(u64, f64, f64)>,
+    /// (cycle, p-p of harmonic 1, its SE) up to [`PlotData::MAX_POINTS`].
+    pub pp: Vec<(u64, f64, f64)>,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct PhaseAcc {
+    pub n: u64,
+    pub mean: f64,
+    pub m2: f64,
+    pub se2_sum: f64,
+}
+
+impl PhaseAcc {
+    fn add(&mut self, x: f64, se: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+        if se.is_finite() {
+            self.se2_sum += se * se;
+        }
+    }
+
+    /// Standard error of the mean over cycles; with one cycle, the frame's own SE.
+    pub fn se(&self) -> f64 {
+        match self.n {
+            0 => f64::NAN,
+            1 => self.se2_sum.sqrt(),
+            n => (self.m2 / (n - 1) as f64 / n as f64).sqrt(),
+        }
+    }
+}
+
+impl PlotData {
+    pub const MAX_TRACES: usize = 12;
+    pub const MAX_POINTS: usize = 200_000;
+
+    /// Empty plot data for a run of `phases` phases (one accumulator per phase).
+    pub fn new(phases: u32) -> Self {
+        Self {
+            phases,
+            per_phase: vec![PhaseAcc::default(); phases.max(1) as usize],
+            ..Default::default()
+        }
+    }
+
+    /// Adds an ok frame's angle and SE (a non-finite angle is skipped).
+    pub fn add_frame(&mut self, seq: u64, phase: u32, cycle: u64, angle: f64, se: f64) {
+        if !angle.is_finite() {
+            return;
+        }
+        if self.phases <= 1 {
+            if self.points.len() < Self::MAX_POINTS {
+                self.points.push((seq, angle, se));
+            }
+            return;
+        }
+        if let Some(acc) = self.per_phase.get_mut(phase as usize) {
+            acc.add(angle, se);
+        }
+        if self.traces.len() < Self::MAX_TRACES || self.traces.contains_key(&cycle) {
+            self.traces
+                .entry(cycle)
+                .or_default()
+                .push((phase, angle, se));
+        }
+    }
+
+    /// Adds a cycle's p-p of harmonic 1 and its SE (a non-finite p-p is skipped).
+    pub fn add_pp(&mut self, cycle: u64, pp: f64, se: f64) {
+        if pp.is_finite() && self.pp.len() < Self::MAX_POINTS {
+            self.pp.push((cycle, pp, se));
+        }
+    }
+}
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 

@@ -7,26 +7,29 @@
 //! rename) every [`SUMMARY_EVERY_CYCLES`] cycles or [`SUMMARY_EVERY`], so a crashed run still
 //! leaves a valid summary with end state `running`.
 //!
-//! Files are created with mode 0644 (owner read-write, others read; the user's umask still
-//! applies): results are meant to be shared and hold no secrets. A folder that `create`
-//! makes gets the default mode (0777 minus umask).
+//! Files are created with mode 0600 (read-write for the owner only; the umask can only take
+//! bits away): results are the owner's. A folder that `create` makes gets mode 0700. The SVG
+//! plots, which plotters creates with the umask's mode, are set to 0600 once drawn. An
+//! existing folder, and a CSV overwritten with `force`, keep their mode.
 //!
 //! Cells: a NaN or infinite value is written as an empty cell. A frame whose status is not
 //! `ok` keeps its row; its measurement cells (angles, translations, rms) are empty whatever
 //! the estimator sent, while the diagnostic counters (`rois_used`, `rois_rejected`,
 //! `iterations`, `compute_us`) are kept because they help explain why it failed.
 
-use crate::plot;
+use crate::plot::{self, PlotData};
+use crate::rows::{self, HarmonicRow, RotationRow, WindowRow};
 use serde::{Deserialize, Serialize};
 use shared::Config;
-use shared::wire::{EstimateMsg, HarmonicsMsg, MAX_HARMONICS, Status, harmonics_kind, text};
+use shared::wire::{EstimateMsg, HarmonicsMsg, Status, harmonics_kind, text};
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-/// Columns of `rotation.csv`, in order.
+/// Columns of `rotation.csv`, in order. The file's header is made from the fields of
+/// `rows::RotationRow`; a unit test keeps this list equal to it.
 pub const ROTATION_HEADER: [&str; 20] = [
     "frame",
     "phase",
@@ -50,7 +53,8 @@ pub const ROTATION_HEADER: [&str; 20] = [
     "reason",
 ];
 
-/// Columns of `harmonics.csv`, in order.
+/// Columns of `harmonics.csv`, in order (the fields of `rows::HarmonicRow`, checked by a unit
+/// test).
 pub const HARMONICS_HEADER: [&str; 7] = [
     "cycle",
     "harmonic",
@@ -62,7 +66,8 @@ pub const HARMONICS_HEADER: [&str; 7] = [
 ];
 
 /// Columns of `harmonics_window.csv`: those of `harmonics.csv` plus `window_cycles`
-/// (`cycle` is the last cycle in the window).
+/// (`cycle` is the last cycle in the window); the fields of `rows::WindowRow`, checked by a unit
+/// test.
 pub const WINDOW_HEADER: [&str; 8] = [
     "cycle",
     "harmonic",
@@ -318,75 +323,6 @@ impl LogHistogram {
     }
 }
 
-/// Data kept in memory for the plots, bounded for long runs.
-#[derive(Debug, Default)]
-pub(crate) struct PlotData {
-    pub phases: u32,
-    /// Per phase: mean over cycles (Welford) and the sum of squared per-frame SEs.
-    pub per_phase: Vec<PhaseAcc>,
-    /// Per-cycle traces (angle, se) by phase, for the first [`PlotData::MAX_TRACES`] cycles.
-    pub traces: BTreeMap<u64, Vec<(u32, f64, f64)>>,
-    /// phases = 1: (frame, angle, se) up to [`PlotData::MAX_POINTS`].
-    pub points: Vec<(u64, f64, f64)>,
-    /// (cycle, p-p of harmonic 1, its SE) up to [`PlotData::MAX_POINTS`].
-    pub pp: Vec<(u64, f64, f64)>,
-}
-
-#[derive(Debug, Default, Clone, Copy)]
-pub(crate) struct PhaseAcc {
-    pub n: u64,
-    pub mean: f64,
-    pub m2: f64,
-    pub se2_sum: f64,
-}
-
-impl PhaseAcc {
-    fn add(&mut self, x: f64, se: f64) {
-        self.n += 1;
-        let d = x - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (x - self.mean);
-        if se.is_finite() {
-            self.se2_sum += se * se;
-        }
-    }
-
-    /// Standard error of the mean over cycles; with one cycle, the frame's own SE.
-    pub fn se(&self) -> f64 {
-        match self.n {
-            0 => f64::NAN,
-            1 => self.se2_sum.sqrt(),
-            n => (self.m2 / (n - 1) as f64 / n as f64).sqrt(),
-        }
-    }
-}
-
-impl PlotData {
-    pub const MAX_TRACES: usize = 12;
-    pub const MAX_POINTS: usize = 200_000;
-
-    fn add_frame(&mut self, seq: u64, phase: u32, cycle: u64, angle: f64, se: f64) {
-        if !angle.is_finite() {
-            return;
-        }
-        if self.phases <= 1 {
-            if self.points.len() < Self::MAX_POINTS {
-                self.points.push((seq, angle, se));
-            }
-            return;
-        }
-        if let Some(acc) = self.per_phase.get_mut(phase as usize) {
-            acc.add(angle, se);
-        }
-        if self.traces.len() < Self::MAX_TRACES || self.traces.contains_key(&cycle) {
-            self.traces
-                .entry(cycle)
-                .or_default()
-                .push((phase, angle, se));
-        }
-    }
-}
-
 /// Writes the results of one run into one folder. See the module docs for the policies.
 pub struct ResultWriter {
     dir: PathBuf,
@@ -425,22 +361,27 @@ fn open_new(path: &Path) -> Result<File, WriterError> {
     })
 }
 
-/// A number cell: empty for NaN/inf, else with `digits` decimals.
-fn num(x: f64, digits: usize) -> String {
-    if x.is_finite() {
-        format!("{x:.digits$}")
-    } else {
-        String::new()
-    }
+/// Opens `dir/name` for rows of type `T` and writes its header (made from `T`'s fields).
+/// Rows are written with `serialize`; `has_headers(false)` because the header is already
+/// there, even for a file that never gets a row.
+fn csv_file<T: Serialize + Default>(
+    dir: &Path,
+    name: &str,
+) -> Result<csv::Writer<File>, WriterError> {
+    let path = dir.join(name);
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(open_new(&path)?);
+    rows::header::<T>()
+        .and_then(|h| w.write_record(&h))
+        .and_then(|_| w.flush().map_err(csv::Error::from))
+        .map_err(|source| WriterError::Csv { path, source })?;
+    Ok(w)
 }
 
 fn opt(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
-
-/// Decimals per unit: angles to 1e-7 degree, pixels to 1e-5 px.
-const DEG: usize = 7;
-const PX: usize = 5;
 
 impl ResultWriter {
     /// Creates (or checks) `out_dir`, refuses one that already holds results unless
@@ -469,17 +410,9 @@ impl ResultWriter {
             })?;
         }
 
-        let csv_writer = |name: &str, header: &[&str]| -> Result<csv::Writer<File>, WriterError> {
-            let path = dir.join(name);
-            let mut w = csv::WriterBuilder::new().from_writer(open_new(&path)?);
-            w.write_record(header)
-                .and_then(|_| w.flush().map_err(csv::Error::from))
-                .map_err(|source| WriterError::Csv { path, source })?;
-            Ok(w)
-        };
-        let rotation = csv_writer(ROTATION_CSV, &ROTATION_HEADER)?;
-        let harmonics = csv_writer(HARMONICS_CSV, &HARMONICS_HEADER)?;
-        let window_csv = csv_writer(WINDOW_CSV, &WINDOW_HEADER)?;
+        let rotation = csv_file::<RotationRow<'static>>(&dir, ROTATION_CSV)?;
+        let harmonics = csv_file::<HarmonicRow>(&dir, HARMONICS_CSV)?;
+        let window_csv = csv_file::<WindowRow>(&dir, WINDOW_CSV)?;
 
         let now = Instant::now();
         let mut w = Self {
@@ -495,11 +428,7 @@ impl ResultWriter {
             skipped: Vec::new(),
             window: None,
             compute: LogHistogram::default(),
-            plot: PlotData {
-                phases: cfg.phases,
-                per_phase: vec![PhaseAcc::default(); cfg.phases.max(1) as usize],
-                ..Default::default()
-            },
+            plot: PlotData::new(cfg.phases),
             started: now,
             started_unix_s: SystemTime::now()
                 .duration_since(UNIX_EPOCH)
@@ -559,10 +488,10 @@ impl ResultWriter {
         }
     }
 
-    fn write_rotation_row(&mut self, row: &[String]) -> Result<(), WriterError> {
+    fn write_rotation_row(&mut self, row: &RotationRow<'_>) -> Result<(), WriterError> {
         let r = self
             .rotation
-            .write_record(row)
+            .serialize(row)
             .and_then(|_| self.rotation.flush().map_err(csv::Error::from));
         r.map_err(|e| self.rot_err(e))
     }
@@ -599,26 +528,15 @@ impl ResultWriter {
         let phases = self.cfg.phases.max(1) as u64;
         while self.next_seq < upto {
             let seq = self.next_seq;
-            let (phase, cycle) = match anchor.or(self.last_frame) {
-                Some((s, p, c)) => {
-                    let g = (c * phases + p as u64) as i128 + seq as i128 - s as i128;
-                    if g >= 0 {
-                        let g = g as u64;
-                        ((g % phases).to_string(), (g / phases).to_string())
-                    } else {
-                        (String::new(), String::new())
-                    }
-                }
-                None => (String::new(), String::new()),
-            };
+            let phase_cycle = anchor.or(self.last_frame).and_then(|(s, p, c)| {
+                let g = (c * phases + p as u64) as i128 + seq as i128 - s as i128;
+                (g >= 0).then(|| {
+                    let g = g as u64;
+                    (g % phases, g / phases)
+                })
+            });
             let reason = format!("lost in transport (sequence gap at frame {seq})");
-            let mut row = vec![String::new(); ROTATION_HEADER.len()];
-            row[0] = seq.to_string();
-            row[1] = phase;
-            row[2] = cycle;
-            row[8] = Status::Dropped.as_str().to_string();
-            row[19] = reason.clone();
-            self.write_rotation_row(&row)?;
+            self.write_rotation_row(&RotationRow::dropped(seq, phase_cycle, &reason))?;
             self.count_row(seq, Status::Dropped, &reason);
             self.counts.dropped_seen_by_sink += 1;
             self.next_seq += 1;
@@ -644,38 +562,11 @@ impl ResultWriter {
 
         let status = Status::from_code(m.status);
         let ok = status == Status::Ok;
-        let meas = |x: f64, d: usize| if ok { num(x, d) } else { String::new() };
         let mut reason = text(&m.text);
         if reason.is_empty() && status == Status::Dropped {
             reason = "lost before the estimator".into();
         }
-        let row = [
-            m.sequence.to_string(),
-            m.phase.to_string(),
-            m.cycle.to_string(),
-            meas(m.angle_deg, DEG),
-            meas(m.angle_se_deg, DEG),
-            meas(m.tx_px, PX),
-            meas(m.ty_px, PX),
-            meas(m.rms_px, PX),
-            status.as_str().to_string(),
-            m.rois_used.to_string(),
-            m.rois_rejected.to_string(),
-            m.iterations.to_string(),
-            meas(m.angle_lsq_deg, DEG),
-            meas(m.angle_wlsq_deg, DEG),
-            meas(m.angle_pairs_deg, DEG),
-            meas(m.angle_pairs_se_deg, DEG),
-            meas(m.angle_pairs_w_deg, DEG),
-            meas(m.angle_pairs_w_se_deg, DEG),
-            if status == Status::Dropped {
-                String::new()
-            } else {
-                num(m.compute_us, 1)
-            },
-            reason.clone(),
-        ];
-        self.write_rotation_row(&row)?;
+        self.write_rotation_row(&RotationRow::estimate(m, status, &reason))?;
         self.count_row(m.sequence, status, &reason);
         if status != Status::Dropped {
             self.compute.add(m.compute_us);
@@ -695,21 +586,6 @@ impl ResultWriter {
         self.fill_gap(frames, None)
     }
 
-    fn harmonic_rows(m: &HarmonicsMsg) -> impl Iterator<Item = [String; 7]> + '_ {
-        let n = (m.count as usize).min(MAX_HARMONICS);
-        (0..n).map(move |k| {
-            [
-                m.cycle.to_string(),
-                (k + 1).to_string(),
-                num(m.pp_deg[k], DEG),
-                num(m.pp_se_deg[k], DEG),
-                num(m.phase_deg[k], 4),
-                num(m.phase_se_deg[k], 4),
-                num(m.mean_deg, DEG),
-            ]
-        })
-    }
-
     /// Writes one harmonics result: a CYCLE result into `harmonics.csv` (one row per
     /// harmonic), a WINDOW result into `harmonics_window.csv` and the summary's `window`.
     pub fn write_harmonics(&mut self, m: &HarmonicsMsg) -> Result<(), WriterError> {
@@ -720,16 +596,10 @@ impl ResultWriter {
             (&mut self.harmonics, HARMONICS_CSV)
         };
         let r: Result<(), csv::Error> = (|| {
-            for row in Self::harmonic_rows(m) {
-                if is_window {
-                    w.write_record(
-                        row.iter()
-                            .map(String::as_str)
-                            .chain([m.window_cycles.to_string().as_str()]),
-                    )?;
-                } else {
-                    w.write_record(&row)?;
-                }
+            if is_window {
+                WindowRow::rows(m).try_for_each(|row| w.serialize(row))?;
+            } else {
+                HarmonicRow::rows(m).try_for_each(|row| w.serialize(row))?;
             }
             w.flush()?;
             Ok(())
@@ -741,7 +611,7 @@ impl ResultWriter {
 
         if is_window {
             self.counts.window_results += 1;
-            let n = (m.count as usize).min(MAX_HARMONICS);
+            let n = rows::harmonic_count(m);
             self.window = Some(WindowHarmonics {
                 cycle: m.cycle,
                 window_cycles: m.window_cycles,
@@ -758,8 +628,8 @@ impl ResultWriter {
             });
         } else {
             self.counts.cycles += 1;
-            if m.count > 0 && m.pp_deg[0].is_finite() && self.plot.pp.len() < PlotData::MAX_POINTS {
-                self.plot.pp.push((m.cycle, m.pp_deg[0], m.pp_se_deg[0]));
+            if m.count > 0 {
+                self.plot.add_pp(m.cycle, m.pp_deg[0], m.pp_se_deg[0]);
             }
         }
         self.maybe_summary()

@@ -11,7 +11,6 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 use synth::{Format, HarmonicTruth, Recording, Scenario, SynthConfig};
 
-
 /// Default time limit of one `microvision` run.
 pub const RUN_TIMEOUT: Duration = Duration::from_secs(240);
 

@@ -1,0 +1,164 @@
+//! Per-cycle bookkeeping of a periodic recording, as a pure state machine: frames arrive
+//! with their (cycle, phase) and their angle (or none, when not measured); when the last
+//! phase of a cycle arrives the cycle closes, and a cycle whose N phases were all measured
+//! gives its harmonics (per-cycle DFT with propagated errors, [`crate::harmonics`]).
+//!
+//! Policy: a cycle closes at its last phase (N - 1). A frame of another cycle than the open
+//! one starts that cycle afresh, so a cycle with a lost or unmeasured phase gives no
+//! harmonics (its row in rotation.csv still says why), and never mixes phases of two cycles.
+
+use crate::harmonics::{self, Harmonic, HarmonicsPlan};
+
+/// What a closed cycle gives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClosedCycle<'a> {
+    pub cycle: u64,
+    /// The harmonics 1..=k and the mean angle, when every phase was measured and N >= 3.
+    pub harmonics: Option<(&'a [Harmonic], f64)>,
+}
+
+/// The open cycle's angles and the harmonic plan.
+pub struct CycleTracker {
+    phases: usize,
+    cycle: u64,
+    angles: Vec<f64>,
+    ses: Vec<f64>,
+    measured: Vec<bool>,
+    /// Harmonics reported per cycle (0 when N < 3).
+    reportable: usize,
+    plan: Option<HarmonicsPlan>,
+    out: Vec<Harmonic>,
+    closed: u64,
+}
+
+impl CycleTracker {
+    /// A tracker for `phases` phases per cycle, reporting up to `harmonics` harmonics.
+    pub fn new(phases: usize, harmonics: usize) -> Self {
+        let phases = phases.max(1);
+        let reportable = harmonics::reportable(phases, harmonics);
+        Self {
+            phases,
+            cycle: 0,
+            angles: vec![f64::NAN; phases],
+            ses: vec![f64::NAN; phases],
+            measured: vec![false; phases],
+            reportable,
+            plan: (reportable > 0).then(|| HarmonicsPlan::new(phases)),
+            out: vec![Harmonic::default(); reportable],
+            closed: 0,
+        }
+    }
+
+    /// Harmonics each complete cycle reports (0 when N < 3).
+    pub fn reportable(&self) -> usize {
+        self.reportable
+    }
+
+    /// Cycles closed so far (complete or not).
+    pub fn closed(&self) -> u64 {
+        self.closed
+    }
+
+    /// Takes one frame's result: `measured` = (angle, standard error), degrees, or None.
+    /// Returns the cycle this frame closed, if it was the last phase.
+    pub fn push(
+        &mut self,
+        cycle: u64,
+        phase: usize,
+        measured: Option<(f64, f64)>,
+    ) -> Option<ClosedCycle<'_>> {
+        let phase = phase % self.phases;
+        if cycle != self.cycle {
+            self.cycle = cycle;
+            self.measured.iter_mut().for_each(|m| *m = false);
+        }
+        match measured {
+            Some((a, se)) => {
+                self.angles[phase] = a;
+                self.ses[phase] = se;
+                self.measured[phase] = true;
+            }
+            None => self.measured[phase] = false,
+        }
+        if phase + 1 != self.phases {
+            return None;
+        }
+        self.closed += 1;
+        let complete = self.measured.iter().all(|&m| m);
+        let harmonics = match (&mut self.plan, complete) {
+            (Some(plan), true) => {
+                let mean = plan.analyze(&self.angles, &self.ses, &mut self.out);
+                Some((&self.out[..], mean))
+            }
+            _ => None,
+        };
+        Some(ClosedCycle { cycle, harmonics })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sine(n: usize, pp: f64, phase: f64) -> Vec<f64> {
+        (0..n)
+            .map(|k| 0.5 * pp * (std::f64::consts::TAU * k as f64 / n as f64 + phase).cos())
+            .collect()
+    }
+
+    #[test]
+    fn a_complete_cycle_gives_its_harmonics_at_the_last_phase() {
+        let n = 8;
+        let mut t = CycleTracker::new(n, 3);
+        assert_eq!(t.reportable(), 3);
+        let a = sine(n, 0.4, 0.3);
+        for (k, &v) in a.iter().enumerate().take(n - 1) {
+            assert!(t.push(5, k, Some((v, 1e-3))).is_none());
+        }
+        let c = t.push(5, n - 1, Some((a[n - 1], 1e-3))).expect("closes");
+        assert_eq!(c.cycle, 5);
+        let (h, mean) = c.harmonics.expect("complete");
+        assert!((h[0].pp - 0.4).abs() < 1e-12, "pp {}", h[0].pp);
+        assert!((h[0].phase - 0.3).abs() < 1e-12, "phase {}", h[0].phase);
+        assert!(mean.abs() < 1e-12);
+        assert_eq!(t.closed(), 1);
+    }
+
+    #[test]
+    fn an_unmeasured_phase_closes_the_cycle_without_harmonics() {
+        let n = 4;
+        let mut t = CycleTracker::new(n, 3);
+        t.push(0, 0, Some((0.1, 1e-3)));
+        t.push(0, 1, None);
+        t.push(0, 2, Some((0.1, 1e-3)));
+        let c = t.push(0, 3, Some((0.1, 1e-3))).unwrap();
+        assert_eq!(c.harmonics, None);
+        // the next cycle is complete again: the gap does not carry over
+        for k in 0..3 {
+            t.push(1, k, Some((0.0, 1e-3)));
+        }
+        assert!(t.push(1, 3, Some((0.0, 1e-3))).unwrap().harmonics.is_some());
+    }
+
+    #[test]
+    fn phases_of_two_cycles_never_mix() {
+        // cycle 2 loses its last phase; cycle 3 starts: cycle 2's phases must not count
+        let n = 3;
+        let mut t = CycleTracker::new(n, 3);
+        t.push(2, 0, Some((1.0, 1e-3)));
+        t.push(2, 1, Some((1.0, 1e-3)));
+        let c = t
+            .push(3, 2, Some((1.0, 1e-3)))
+            .expect("phase 2 closes cycle 3");
+        assert_eq!((c.cycle, c.harmonics), (3, None));
+        assert_eq!(t.closed(), 1);
+    }
+
+    #[test]
+    fn fewer_than_three_phases_close_cycles_without_harmonics() {
+        let mut t = CycleTracker::new(1, 3);
+        assert_eq!(t.reportable(), 0);
+        let c = t.push(0, 0, Some((0.2, 1e-3))).unwrap();
+        assert_eq!(c.harmonics, None);
+    }
+}

@@ -71,6 +71,24 @@ fn bad_frames_keep_their_rows_and_the_run_goes_on() {
             reason.contains(why),
             "frame {i}: reason {reason:?} lacks {why:?}"
         );
+        // every skipped frame names its file, invalid ones as "frame N (path): why"
+        let file = format!("frame_{i:05}.png");
+        assert!(
+            reason.contains(&file),
+            "frame {i}: reason {reason:?} does not name {file}"
+        );
+        if status == "invalid" {
+            assert!(
+                reason.starts_with(&format!("frame {i} (")),
+                "frame {i}: reason {reason:?}"
+            );
+            // and the estimator says so on stderr, as the producer does for bad frames
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            assert!(
+                stderr.contains(&format!("mv-estimator: invalid frame {i} (")),
+                "no stderr line for invalid frame {i}: {stderr}"
+            );
+        }
     }
     let truth = rec.truth_rows();
     for (i, r) in rows.iter().enumerate() {

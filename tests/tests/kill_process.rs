@@ -82,8 +82,9 @@ fn kill_mid_run(victim: &str) {
         stderr.contains(&format!("{victim} failed")),
         "the launcher's message does not name {victim}: {stderr}"
     );
+    // the README's promise: every peer's death ends the run within 2 s (plus the poll)
     assert!(
-        exit_after <= 7.0,
+        exit_after <= 2.5,
         "launcher took {exit_after:.2} s to exit after {victim} died"
     );
     std::thread::sleep(Duration::from_millis(200));
@@ -317,4 +318,86 @@ fn interrupt_stops_cleanly_with_every_result_written() {
         read_summary(&out)["end_state"].as_str(),
         Some("interrupted")
     );
+}
+
+/// A peer that hangs without dying (SIGSTOP) is noticed by the launcher's heartbeat watchdog:
+/// the run ends with exit 2 within the stall timeout plus the 2 s stop, naming the stuck
+/// process, and rotation.csv stays a valid prefix of the run.
+#[test]
+fn stopped_estimator_is_named_as_stuck() {
+    stop_mid_run("mv-estimator");
+}
+
+#[test]
+fn stopped_sink_is_named_as_stuck() {
+    stop_mid_run("mv-sink");
+}
+
+#[test]
+fn stopped_producer_is_named_as_stuck() {
+    stop_mid_run("mv-producer");
+}
+
+fn stop_mid_run(victim: &str) {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    synth(&rec_dir, small(sinusoid_cycles(40)), Format::Png);
+    let mut args = run_args(&rec_dir.join("frames"), &rec_dir, PHASES as u32, &out);
+    args.extend(["--roi-size", "32", "--fps", "50", "--stall-timeout", "2"].map(String::from));
+    let run = spawn_microvision(&args);
+    let launcher = run.id();
+    let t0 = Instant::now();
+    while rotation_rows_so_far(&out) <= PHASES as usize {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no rows after 60 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let kids = children_of(launcher);
+    let pid = kids
+        .iter()
+        .find(|(_, c)| c == victim)
+        .unwrap_or_else(|| panic!("no {victim} child: {kids:?}"))
+        .0;
+    let st = Command::new("kill")
+        .args(["-STOP", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let stopped = Instant::now();
+    let o = wait_with_timeout(run, Duration::from_secs(30));
+    // never leave a stopped process behind, whatever happened
+    let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+    let o = o.unwrap_or_else(|e| panic!("{e:#}"));
+    let after = stopped.elapsed().as_secs_f64();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    println!("launcher exited {:?} {after:.2} s after SIGSTOP of {victim}\n{stderr}", o.status.code());
+    assert_eq!(o.status.code(), Some(2), "{}", describe(&o));
+    assert!(
+        stderr.contains(&format!("{victim} is stuck")),
+        "the launcher must name the stuck {victim}: {stderr}"
+    );
+    for other in ["mv-producer", "mv-estimator", "mv-sink"] {
+        if other != victim {
+            assert!(
+                !stderr.contains(&format!("{other} is stuck")),
+                "{other} blamed for {victim}'s stall: {stderr}"
+            );
+        }
+    }
+    assert!(
+        after <= 2.0 + 2.0 + 1.0,
+        "{after:.2} s from SIGSTOP to exit (timeout 2 s + stop 2 s)"
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    let left: Vec<_> = kids.iter().filter(|(p, _)| alive(*p)).cloned().collect();
+    for (p, _) in &left {
+        let _ = Command::new("kill").args(["-9", &p.to_string()]).status();
+    }
+    assert!(left.is_empty(), "still running: {left:?}");
+    let rows = read_rotation(&out);
+    assert!(rows.len() > PHASES as usize, "rows written before the stall are kept");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r.frame, i as u64, "rotation.csv row {i} is frame {}", r.frame);
+    }
 }

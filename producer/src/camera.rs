@@ -94,6 +94,17 @@ impl CameraError {
     }
 }
 
+/// A camera failure as a frame-source failure: same message, same fatality (the source
+/// abstraction knows nothing of V4L2).
+impl From<CameraError> for FrameError {
+    fn from(e: CameraError) -> Self {
+        FrameError::Device {
+            reason: e.to_string(),
+            fatal: e.is_fatal(),
+        }
+    }
+}
+
 fn fourcc_name(f: &[u8; 4]) -> String {
     String::from_utf8_lossy(f).trim_end().to_string()
 }
@@ -306,6 +317,7 @@ impl FrameSource for CameraSource {
         };
         self.last_sequence = Some(sequence);
         frame.name = format!("{} #{sequence}", self.device.display());
+        frame.location = None;
         let depth = convert_buffer(
             self.fourcc,
             self.width,

@@ -382,17 +382,14 @@ impl FrameSource for DirSource {
         };
         let index = self.next as u64;
         self.next += 1;
+        let at = Location {
+            file: path.clone(),
+            page: None,
+        };
         frame.timestamp_ns = now_ns();
-        frame.name = path.display().to_string();
-        decode_file(path, frame, &mut self.scratch).map_err(|f| {
-            f.at(
-                index,
-                Location {
-                    file: path.clone(),
-                    page: None,
-                },
-            )
-        })?;
+        frame.name = at.to_string();
+        frame.location = Some(at.clone());
+        decode_file(path, frame, &mut self.scratch).map_err(|f| f.at(index, at))?;
         Ok(Read::Frame)
     }
 
@@ -471,7 +468,9 @@ impl FrameSource for TiffStack {
         }
         let page = self.page;
         frame.timestamp_ns = now_ns();
-        frame.name = format!("{}, page {page}", self.path.display());
+        let at = self.at(page);
+        frame.name = at.to_string();
+        frame.location = Some(at);
         // Move to this page. A page whose directory cannot be read ends the stack: the chain
         // of pages is broken there (typically a file cut in its last page).
         let positioned: Result<(), Fault> = match self.decoder.as_mut() {

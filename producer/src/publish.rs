@@ -7,7 +7,9 @@
 //! first samples can vanish, iceoryx2 #923), then one sample per frame:
 //! loan `stride * height` pixels, fill the [`FrameHeader`], copy the decoded pixels in once
 //! (`write_from_slice`; writing into the loan in place would need `unsafe`
-//! `assume_init`, which the workspace denies), send. A frame that cannot be read is sent as
+//! `assume_init`, which the workspace denies), send. A good frame read from a file carries
+//! its location (`file` or `file, page N`) in the header's `text`; a camera frame's `text`
+//! is empty. A frame that cannot be read is sent as
 //! a header with [`flags::BAD_FRAME`], an empty slice and the error text. The last sample
 //! is [`flags::END_OF_STREAM`] with `sequence` = number of frames, also after SIGINT/SIGTERM
 //! or the shutdown flag.
@@ -17,14 +19,23 @@
 //! [`peer_state`] of the estimator every 200 ms. A blocked `send()` (backpressure, the
 //! estimator is slow) is released through the publisher's backpressure handler when the
 //! estimator is gone, so the producer exits within about 0.5 s with an error naming it.
+//!
+//! Heartbeat: right after the node, the run opens its [`Heartbeat`] (role
+//! [`wire::role::PRODUCER`]) and beats from every loop of the publishing thread: reading
+//! ahead, the wait for subscribers, the settle pause, pacing (in sleeps of at most 20 ms),
+//! the frame loop, every send and the backpressure handler of a blocked send. So a
+//! producer that legitimately waits keeps beating, and one that is stopped or stuck does
+//! not. The watchdog thread never beats (it would hide a stuck loop).
 
 use crate::source::{Frame, FrameError, FrameSource, Read};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use shared::Config;
-use shared::services::{self, Ipc, PeerState, ServiceError};
+use shared::services::{self, Heartbeat, Ipc, PeerState, ServiceError};
 use shared::wire::{self, FrameHeader, flags};
+use std::cell::RefCell;
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::{Duration, Instant};
@@ -96,6 +107,8 @@ pub enum RunError {
     Service(#[from] ServiceError),
     #[error(transparent)]
     Source(FrameError),
+    #[error("cannot start the heartbeat of pipeline {pipeline:?}: {reason}")]
+    Heartbeat { pipeline: String, reason: String },
     #[error("cannot create the publisher of {service}: {reason}")]
     Publisher { service: String, reason: String },
     #[error(
@@ -220,6 +233,15 @@ pub fn run_with(
         .map_err(|e| RunError::Config(e.to_string()))?;
     let mut source = open_source(cfg)?;
     let node = services::create_node(ROLE, pipeline)?;
+    let heartbeat =
+        Heartbeat::new(&node, pipeline, wire::role::PRODUCER, run_id).map_err(|reason| {
+            RunError::Heartbeat {
+                pipeline: pipeline.to_string(),
+                reason,
+            }
+        })?;
+    // declared after the node, so an early return drops the heartbeat first
+    let beating = Beating::install(heartbeat);
     let backpressure = !source.is_live();
     let factory = services::open_frames(&node, pipeline, backpressure)?;
     let sup = Arc::new(Supervision::default());
@@ -244,8 +266,10 @@ pub fn run_with(
             service: services::frames_service(pipeline),
         }
         .run(&mut *source, &factory);
+        drop(beating);
         sup.done.store(true, Ordering::Relaxed);
-        // the node outlives the publisher (dropped inside `run`) and the factory
+        // the node outlives the publishers (frames: dropped inside `run`; heartbeat: with
+        // `beating`) and the factory
         let node = watch.join().expect("the watchdog does not panic");
         drop(factory);
         drop(node);
@@ -257,10 +281,91 @@ type FramesFactory =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u16], FrameHeader>;
 type FramesPublisher = iceoryx2::port::publisher::Publisher<Ipc, [u16], FrameHeader>;
 
+/// Longest sleep between two heartbeats in a wait (pacing, settling); well below
+/// [`services::HEARTBEAT_EVERY`], so a waiting producer never misses a beat.
+const SLEEP_SLICE: Duration = Duration::from_millis(20);
+
+thread_local! {
+    /// The heartbeat of the run on this thread. It lives here, not in [`Publishing`],
+    /// because the frames publisher's backpressure handler, which must beat while a send
+    /// is blocked, has to be `Send + 'static` and so cannot hold the (single-threaded)
+    /// heartbeat publisher; it runs on the sending thread, which is the run's thread.
+    static HEARTBEAT: RefCell<Option<Heartbeat>> = const { RefCell::new(None) };
+}
+
+/// Beats this thread's heartbeat, if a run installed one (cheap; sends at most every
+/// [`services::HEARTBEAT_EVERY`]).
+fn beat() {
+    HEARTBEAT.with(|cell| {
+        if let Ok(mut heartbeat) = cell.try_borrow_mut()
+            && let Some(heartbeat) = heartbeat.as_mut()
+        {
+            heartbeat.beat();
+        }
+    });
+}
+
+/// Sleeps `d` in slices of at most [`SLEEP_SLICE`], beating between them.
+fn sleep_beating(d: Duration) {
+    let until = Instant::now() + d;
+    loop {
+        beat();
+        let now = Instant::now();
+        if now >= until {
+            return;
+        }
+        std::thread::sleep((until - now).min(SLEEP_SLICE));
+    }
+}
+
+/// Keeps a heartbeat installed as this thread's (see [`HEARTBEAT`]); dropping the guard
+/// drops the heartbeat and its publisher (do so before the node).
+struct Beating;
+
+impl Beating {
+    /// Installs `heartbeat` as this thread's until the guard is dropped.
+    fn install(heartbeat: Heartbeat) -> Self {
+        HEARTBEAT.with(|cell| *cell.borrow_mut() = Some(heartbeat));
+        Beating
+    }
+}
+
+impl Drop for Beating {
+    fn drop(&mut self) {
+        let heartbeat = HEARTBEAT.with(|cell| cell.borrow_mut().take());
+        drop(heartbeat);
+    }
+}
+
 /// An item read from the source, kept while reading ahead to the first good frame.
 enum Item {
     Frame,
     Bad(String),
+}
+
+/// Where reading the source stands: the frame buffer, items read ahead and not yet sent.
+#[derive(Default)]
+struct Reader {
+    /// The last frame read (the buffer is reused).
+    frame: Frame,
+    /// Items read while sizing the publisher, sent first, in order.
+    pending: VecDeque<Item>,
+    /// The recording ended while reading ahead.
+    ended: bool,
+    /// Items read in the current pass; `--loop` rewinds only after a pass that read some.
+    items_this_pass: u64,
+}
+
+/// What the frame loop does next.
+enum Next {
+    /// Send this item.
+    Item(Item),
+    /// Nothing to send yet (camera poll timeout, or the recording was just rewound).
+    Again,
+    /// The recording is over.
+    End,
+    /// The source cannot go on; end the stream, then report this.
+    Fatal(FrameError),
 }
 
 struct Publishing<'a> {
@@ -274,6 +379,7 @@ struct Publishing<'a> {
 }
 
 impl Publishing<'_> {
+    /// The error that ends the run when the estimator `how` ("died", "exited").
     fn peer_error(&self, how: &'static str, frames: u64) -> RunError {
         RunError::PeerGone {
             role: self.opts.peer_role.clone(),
@@ -283,6 +389,7 @@ impl Publishing<'_> {
         }
     }
 
+    /// Creates the frames publisher, sized for `max_len` pixels, with the give-up handler.
     fn create_publisher(
         &self,
         factory: &FramesFactory,
@@ -292,8 +399,9 @@ impl Publishing<'_> {
         let grace = self.opts.shutdown_grace;
         // `Retry` (not FollowBackpressureStrategy, after which iceoryx2 stops asking) keeps
         // this handler in the loop of a blocked send, so it can give up when the estimator
-        // is gone or a shutdown has waited long enough.
+        // is gone or a shutdown has waited long enough, and beat while it waits.
         let handler = move |info: &BackpressureInfo| {
+            beat();
             if sup.peer_gone().is_some()
                 || (sup.stop.load(Ordering::Relaxed) && info.elapsed_time > grace)
             {
@@ -320,6 +428,7 @@ impl Publishing<'_> {
             })
     }
 
+    /// The header fields every sample of frame `sequence` shares: run, sequence, phase.
     fn header(&self, sequence: u64) -> FrameHeader {
         let phases = u64::from(self.cfg.phases.max(1));
         // replay: the phase is the index in the recording; camera: shifted by the phase of
@@ -348,6 +457,7 @@ impl Publishing<'_> {
         pixels: &[u16],
         frames: u64,
     ) -> Result<bool, RunError> {
+        beat();
         let send_err = |reason: String| RunError::Send {
             service: self.service.clone(),
             sequence: header.sequence,
@@ -360,8 +470,10 @@ impl Publishing<'_> {
         let sample = sample.write_from_slice(pixels);
         match sample.send() {
             Ok(0) => {
-                // Delivered to nobody: possibly an orphaned connection (iceoryx2 #923/#1641,
-                // FACTS.md); re-attach for the next frame. The receiver counts the gap.
+                // Delivered to nobody. iceoryx2 0.10's send() can return Ok(0) under load
+                // even with backpressure, from an orphaned connection (upstream iceoryx2
+                // issues #923 and #1641); re-attach for the next frame. The receiver counts
+                // the gap.
                 let _ = publisher.update_connections();
                 Ok(false)
             }
@@ -382,17 +494,20 @@ impl Publishing<'_> {
         }
         let due = start + Duration::from_secs_f64(sequence as f64 / self.cfg.fps);
         loop {
+            beat();
             let now = Instant::now();
             if now >= due || self.sup.stop.load(Ordering::Relaxed) {
                 return;
             }
-            std::thread::sleep((due - now).min(Duration::from_millis(20)));
+            std::thread::sleep((due - now).min(SLEEP_SLICE));
         }
     }
 
+    /// Waits for the subscribers; `Ok(false)` when a stop was requested meanwhile.
     fn wait_for_subscribers(&self, factory: &FramesFactory) -> Result<bool, RunError> {
         let start = Instant::now();
         loop {
+            beat();
             if services::wait_for_subscribers(
                 factory,
                 self.opts.subscribers,
@@ -417,37 +532,15 @@ impl Publishing<'_> {
         }
     }
 
+    /// Publishes the recording: size, wait for the estimator, every frame, END_OF_STREAM.
     fn run(
         &self,
         source: &mut dyn FrameSource,
         factory: &FramesFactory,
     ) -> Result<RunStats, RunError> {
-        let mut frame = Frame::default();
+        let mut reader = Reader::default();
         let mut stats = RunStats::default();
-        let mut pending: std::collections::VecDeque<Item> = Default::default();
-        let mut fatal: Option<FrameError> = None;
-        let mut ended = false;
-
-        // Size the publisher: from the camera format, or by reading ahead to the first good
-        // frame (bad frames before it are kept and sent first, in order).
-        let max_len = match source.size_hint() {
-            Some((w, h)) => w as usize * h as usize,
-            None => loop {
-                match source.read_into(&mut frame) {
-                    Ok(Read::Frame) => {
-                        pending.push_back(Item::Frame);
-                        break frame.pixels.len();
-                    }
-                    Ok(Read::Pending) => continue,
-                    Ok(Read::End) => {
-                        ended = true;
-                        break 1;
-                    }
-                    Err(e) if e.is_fatal() => return Err(RunError::Source(e)),
-                    Err(e) => pending.push_back(Item::Bad(e.to_string())),
-                }
-            },
-        };
+        let max_len = self.read_ahead(source, &mut reader)?;
         let publisher = self.create_publisher(factory, max_len)?;
         eprintln!(
             "mv-producer: {}: waiting for {} on {}",
@@ -460,100 +553,9 @@ impl Publishing<'_> {
             self.send_end(&publisher, &mut stats)?;
             return Ok(stats);
         }
-
-        // The subscriber count says a subscriber registered, not that it has attached to this
-        // (new) publisher: a subscriber created before the publisher attaches in its next
-        // `receive()`, and samples sent before that are lost (iceoryx2 #923). Connect
-        // explicitly and give subscribers a moment to poll once.
-        let _ = publisher.update_connections();
-        std::thread::sleep(self.opts.connect_settle);
-        let _ = publisher.update_connections();
+        self.connect(&publisher);
         let start = Instant::now();
-        let mut seq: u64 = 0;
-        let mut items_this_pass = pending.len() as u64;
-        loop {
-            if self.sup.stop.load(Ordering::Relaxed) {
-                stats.interrupted = true;
-                break;
-            }
-            if let Some(how) = self.sup.peer_gone() {
-                return Err(self.peer_error(how, seq));
-            }
-            let item = match pending.pop_front() {
-                Some(item) => item,
-                None if ended => break,
-                None => match source.read_into(&mut frame) {
-                    Ok(Read::Frame) => {
-                        items_this_pass += 1;
-                        Item::Frame
-                    }
-                    Ok(Read::Pending) => continue,
-                    Ok(Read::End) => {
-                        stats.passes += 1;
-                        if self.cfg.loop_replay && items_this_pass > 0 {
-                            items_this_pass = 0;
-                            if let Err(e) = source.rewind() {
-                                fatal = Some(e);
-                                break;
-                            }
-                            continue;
-                        }
-                        break;
-                    }
-                    Err(e) if e.is_fatal() => {
-                        fatal = Some(e);
-                        break;
-                    }
-                    Err(e) => {
-                        items_this_pass += 1;
-                        Item::Bad(e.to_string())
-                    }
-                },
-            };
-            match item {
-                Item::Frame => {
-                    seq += frame.skipped;
-                    stats.skipped += frame.skipped;
-                    let mut h = self.header(seq);
-                    if frame.skipped > 0 {
-                        h.flags |= flags::GAP;
-                        h.dropped = frame.skipped;
-                    }
-                    h.width = frame.width;
-                    h.height = frame.height;
-                    h.stride = frame.width;
-                    h.bit_depth = frame.bit_depth;
-                    h.timestamp_ns = frame.timestamp_ns;
-                    self.pace(start, seq);
-                    if !self.send(&publisher, h, &frame.pixels, seq)? {
-                        stats.undelivered += 1;
-                    }
-                }
-                Item::Bad(text) => {
-                    let mut h = self.header(seq);
-                    h.flags |= flags::BAD_FRAME;
-                    wire::set_text(&mut h.text, &text);
-                    if stats.passes == 0 {
-                        // once per recording, not once per --loop pass
-                        eprintln!("mv-producer: bad frame {seq}: {text}");
-                    }
-                    stats.bad_frames += 1;
-                    self.pace(start, seq);
-                    if !self.send(&publisher, h, &[], seq)? {
-                        stats.undelivered += 1;
-                    }
-                }
-            }
-            seq += 1;
-            stats.frames = seq;
-            if self.opts.progress_every > 0 && seq.is_multiple_of(self.opts.progress_every) {
-                eprintln!(
-                    "mv-producer: {seq} frames ({:.1} frames/s)",
-                    seq as f64 / start.elapsed().as_secs_f64().max(1e-9)
-                );
-            }
-        }
-        stats.frames = seq;
+        let fatal = self.publish_frames(source, &publisher, &mut reader, &mut stats, start)?;
         stats.elapsed = start.elapsed();
         self.send_end(&publisher, &mut stats)?;
         match fatal {
@@ -562,6 +564,181 @@ impl Publishing<'_> {
         }
     }
 
+    /// Pixels to size the publisher for: the camera format, or the first good frame (read
+    /// ahead; bad frames before it are kept in `reader`, to be sent first, in order).
+    fn read_ahead(
+        &self,
+        source: &mut dyn FrameSource,
+        reader: &mut Reader,
+    ) -> Result<usize, RunError> {
+        if let Some((w, h)) = source.size_hint() {
+            return Ok(w as usize * h as usize);
+        }
+        loop {
+            beat();
+            match source.read_into(&mut reader.frame) {
+                Ok(Read::Frame) => {
+                    reader.pending.push_back(Item::Frame);
+                    return Ok(reader.frame.pixels.len());
+                }
+                Ok(Read::Pending) => continue,
+                Ok(Read::End) => {
+                    reader.ended = true;
+                    return Ok(1);
+                }
+                Err(e) if e.is_fatal() => return Err(RunError::Source(e)),
+                Err(e) => reader.pending.push_back(Item::Bad(e.to_string())),
+            }
+        }
+    }
+
+    /// Attaches the subscribers to the new publisher before its first sample.
+    fn connect(&self, publisher: &FramesPublisher) {
+        // The subscriber count says a subscriber registered, not that it has attached to this
+        // (new) publisher: a subscriber created before the publisher attaches in its next
+        // `receive()`, and samples sent before that are lost (iceoryx2 #923). Connect
+        // explicitly and give subscribers a moment to poll once.
+        let _ = publisher.update_connections();
+        sleep_beating(self.opts.connect_settle);
+        let _ = publisher.update_connections();
+    }
+
+    /// The frame loop: sends items until the end, a stop, or a fatal source error (returned).
+    fn publish_frames(
+        &self,
+        source: &mut dyn FrameSource,
+        publisher: &FramesPublisher,
+        reader: &mut Reader,
+        stats: &mut RunStats,
+        start: Instant,
+    ) -> Result<Option<FrameError>, RunError> {
+        let mut seq: u64 = 0;
+        let mut fatal = None;
+        reader.items_this_pass = reader.pending.len() as u64;
+        loop {
+            beat();
+            if self.sup.stop.load(Ordering::Relaxed) {
+                stats.interrupted = true;
+                break;
+            }
+            if let Some(how) = self.sup.peer_gone() {
+                return Err(self.peer_error(how, seq));
+            }
+            let item = match self.next_item(source, reader, stats) {
+                Next::Item(item) => item,
+                Next::Again => continue,
+                Next::End => break,
+                Next::Fatal(e) => {
+                    fatal = Some(e);
+                    break;
+                }
+            };
+            let sent = match item {
+                Item::Frame => self.send_frame(publisher, &reader.frame, seq, start, stats)?,
+                Item::Bad(text) => self.send_bad(publisher, &text, seq, start, stats)?,
+            };
+            seq = sent + 1;
+            stats.frames = seq;
+            self.report_progress(seq, start);
+        }
+        stats.frames = seq;
+        Ok(fatal)
+    }
+
+    /// The next item: a read-ahead one, else the next read (rewinding at the end if `--loop`).
+    fn next_item(
+        &self,
+        source: &mut dyn FrameSource,
+        reader: &mut Reader,
+        stats: &mut RunStats,
+    ) -> Next {
+        if let Some(item) = reader.pending.pop_front() {
+            return Next::Item(item);
+        }
+        if reader.ended {
+            return Next::End;
+        }
+        match source.read_into(&mut reader.frame) {
+            Ok(Read::Frame) => {
+                reader.items_this_pass += 1;
+                Next::Item(Item::Frame)
+            }
+            Ok(Read::Pending) => Next::Again,
+            Ok(Read::End) => {
+                stats.passes += 1;
+                if self.cfg.loop_replay && reader.items_this_pass > 0 {
+                    reader.items_this_pass = 0;
+                    match source.rewind() {
+                        Ok(()) => Next::Again,
+                        Err(e) => Next::Fatal(e),
+                    }
+                } else {
+                    Next::End
+                }
+            }
+            Err(e) if e.is_fatal() => Next::Fatal(e),
+            Err(e) => {
+                reader.items_this_pass += 1;
+                Next::Item(Item::Bad(e.to_string()))
+            }
+        }
+    }
+
+    /// Sends a good frame at its pace, after the frames the camera lost; returns its sequence.
+    fn send_frame(
+        &self,
+        publisher: &FramesPublisher,
+        frame: &Frame,
+        seq: u64,
+        start: Instant,
+        stats: &mut RunStats,
+    ) -> Result<u64, RunError> {
+        let seq = seq + frame.skipped;
+        stats.skipped += frame.skipped;
+        let mut h = self.header(seq);
+        describe_frame(&mut h, frame);
+        self.pace(start, seq);
+        if !self.send(publisher, h, &frame.pixels, seq)? {
+            stats.undelivered += 1;
+        }
+        Ok(seq)
+    }
+
+    /// Sends a bad frame (flag, empty slice, `text`) at its pace, logged once; returns `seq`.
+    fn send_bad(
+        &self,
+        publisher: &FramesPublisher,
+        text: &str,
+        seq: u64,
+        start: Instant,
+        stats: &mut RunStats,
+    ) -> Result<u64, RunError> {
+        let mut h = self.header(seq);
+        h.flags |= flags::BAD_FRAME;
+        wire::set_text(&mut h.text, text);
+        if stats.passes == 0 {
+            // once per recording, not once per --loop pass
+            eprintln!("mv-producer: bad frame {seq}: {text}");
+        }
+        stats.bad_frames += 1;
+        self.pace(start, seq);
+        if !self.send(publisher, h, &[], seq)? {
+            stats.undelivered += 1;
+        }
+        Ok(seq)
+    }
+
+    /// Writes a progress line to stderr every [`RunOptions::progress_every`] frames.
+    fn report_progress(&self, frames: u64, start: Instant) {
+        if self.opts.progress_every > 0 && frames.is_multiple_of(self.opts.progress_every) {
+            eprintln!(
+                "mv-producer: {frames} frames ({:.1} frames/s)",
+                frames as f64 / start.elapsed().as_secs_f64().max(1e-9)
+            );
+        }
+    }
+
+    /// Sends END_OF_STREAM with `sequence` = the number of frames sent.
     fn send_end(&self, publisher: &FramesPublisher, stats: &mut RunStats) -> Result<(), RunError> {
         let mut h = self.header(stats.frames);
         h.flags = flags::END_OF_STREAM;
@@ -569,5 +746,74 @@ impl Publishing<'_> {
             stats.undelivered += 1;
         }
         Ok(())
+    }
+}
+
+/// Fills the header of a good frame from the frame: size, depth, acquisition time, the
+/// camera's lost frames ([`flags::GAP`]) and, for a frame read from a file, its location
+/// (`file` or `file, page N`) in `text`; a camera frame's `text` stays empty.
+fn describe_frame(h: &mut FrameHeader, frame: &Frame) {
+    if frame.skipped > 0 {
+        h.flags |= flags::GAP;
+        h.dropped = frame.skipped;
+    }
+    h.width = frame.width;
+    h.height = frame.height;
+    h.stride = frame.width;
+    h.bit_depth = frame.bit_depth;
+    h.timestamp_ns = frame.timestamp_ns;
+    if let Some(at) = &frame.location {
+        wire::set_text(&mut h.text, &at.to_string());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::Location;
+
+    fn frame(location: Option<Location>) -> Frame {
+        Frame {
+            width: 4,
+            height: 2,
+            bit_depth: 12,
+            pixels: vec![0; 8],
+            name: "somewhere".into(),
+            location,
+            timestamp_ns: 7,
+            skipped: 0,
+        }
+    }
+
+    #[test]
+    fn a_file_frame_names_its_location_and_a_camera_frame_nothing() {
+        let mut h = FrameHeader::default();
+        describe_frame(
+            &mut h,
+            &frame(Some(Location {
+                file: "frames/frame_00005.png".into(),
+                page: None,
+            })),
+        );
+        assert_eq!(wire::text(&h.text), "frames/frame_00005.png");
+        assert_eq!((h.width, h.height, h.stride, h.bit_depth), (4, 2, 4, 12));
+        assert_eq!(h.timestamp_ns, 7);
+
+        let mut h = FrameHeader::default();
+        describe_frame(
+            &mut h,
+            &frame(Some(Location {
+                file: "stack.tif".into(),
+                page: Some(3),
+            })),
+        );
+        assert_eq!(wire::text(&h.text), "stack.tif, page 3");
+
+        let mut h = FrameHeader::default();
+        let mut camera = frame(None);
+        camera.skipped = 2;
+        describe_frame(&mut h, &camera);
+        assert_eq!(wire::text(&h.text), "");
+        assert_eq!((h.flags & flags::GAP, h.dropped), (flags::GAP, 2));
     }
 }

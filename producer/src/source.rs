@@ -25,6 +25,9 @@ pub struct Frame {
     pub pixels: Vec<u16>,
     /// Where the frame came from: the file, or `file, page N`, or `device #sequence`.
     pub name: String,
+    /// Where in a replayed recording the frame is; `None` for a camera frame. The publisher
+    /// writes its [`Display`](fmt::Display) (= `name`) into a good frame's header text.
+    pub location: Option<Location>,
     /// Acquisition (camera) or read (replay) time, nanoseconds since the Unix epoch.
     pub timestamp_ns: u64,
     /// Frames the source lost just before this one (camera driver sequence gaps); the
@@ -101,9 +104,10 @@ pub enum FrameError {
         height: u32,
         reason: String,
     },
-    /// A camera failure (fatal unless it concerns one buffer).
-    #[error(transparent)]
-    Camera(#[from] crate::camera::CameraError),
+    /// A failure of a device source (a camera): the message of the device module's own error
+    /// type, which converts itself into this variant; `fatal` unless it concerns one buffer.
+    #[error("{reason}")]
+    Device { reason: String, fatal: bool },
     /// `--loop` on a source that cannot restart. Fatal.
     #[error("{what} cannot be replayed in a loop")]
     NotRewindable { what: String },
@@ -116,7 +120,7 @@ impl FrameError {
             FrameError::OpenRecording { .. }
             | FrameError::NoFrames { .. }
             | FrameError::NotRewindable { .. } => true,
-            FrameError::Camera(c) => c.is_fatal(),
+            FrameError::Device { fatal, .. } => *fatal,
             FrameError::Read { .. }
             | FrameError::Decode { .. }
             | FrameError::Unsupported { .. }

@@ -67,6 +67,15 @@ fn decodes_8_and_16_bit_pngs_in_a_directory() {
     assert_eq!((f0.width, f0.height, f0.bit_depth), (w, h, 16));
     assert_eq!(f0.pixels, px16);
     assert!(f0.name.ends_with("a_000.png"), "{}", f0.name);
+    let at = f0
+        .location
+        .as_ref()
+        .expect("a file frame knows its location");
+    assert_eq!(
+        (at.file.as_path(), at.page),
+        (dir.path().join("a_000.png").as_path(), None)
+    );
+    assert_eq!(at.to_string(), f0.name);
     let f1 = frames[1].as_ref().unwrap();
     assert_eq!((f1.width, f1.height, f1.bit_depth), (w, h, 8));
     assert_eq!(
@@ -103,6 +112,8 @@ fn reads_every_page_of_a_16_bit_tiff_stack() {
         assert_eq!((f.width, f.height, f.bit_depth), (w, h, 16));
         assert_eq!(f.pixels, pages[k], "page {k}");
         assert!(f.name.ends_with(&format!("page {k}")), "{}", f.name);
+        let at = f.location.as_ref().expect("a page knows its location");
+        assert_eq!((at.file.as_path(), at.page), (p.as_path(), Some(k as u32)));
     }
     // rewind replays the same pages
     src.rewind().unwrap();

@@ -1,11 +1,12 @@
 //! The run loop through real iceoryx2 services: headers, bad frames, end of stream,
 //! shutdown, a missing subscriber, a dying estimator, and SIGTERM to the real binary.
 
+use iceoryx2::port::update_connections::UpdateConnections;
 use image::{ImageBuffer, Luma};
 use producer::{RunError, RunOptions, run_with};
 use shared::Config;
-use shared::services::{create_node, frames_service, open_frames};
-use shared::wire::{self, FrameHeader};
+use shared::services::{create_node, frames_service, open_frames, open_heartbeat};
+use shared::wire::{self, FrameHeader, HeartbeatMsg};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -117,6 +118,73 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
     assert_eq!(end.sequence, 5);
 }
 
+/// Publishes the recording at `path` and returns what the estimator side received.
+fn replay(path: &Path, tag: &str) -> Received {
+    let pipeline = unique(tag);
+    let cfg = Config {
+        replay: Some(path.to_path_buf()),
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true);
+    run_with(&cfg, &pipeline, 3, &AtomicBool::new(false), &opts()).unwrap();
+    sub.join().unwrap()
+}
+
+/// Frames per recording in [`good_frames_from_files_name_their_file_and_page`]: more samples
+/// than the subscriber queue holds (4), so that the producer waits for the subscriber to
+/// read: a run that fits in the queue ends at once, and its samples can all be lost when
+/// the subscriber had not attached to the publisher before it went away.
+const NAMED: u16 = 6;
+
+#[test]
+fn good_frames_from_files_name_their_file_and_page() {
+    // a folder: each good frame names its file, a bad one keeps its error text
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), NAMED, &[1]);
+    let got = replay(dir.path(), "names");
+    assert_eq!(
+        got.len(),
+        usize::from(NAMED) + 1,
+        "frames and END_OF_STREAM"
+    );
+    for (k, (h, _)) in got[..usize::from(NAMED)].iter().enumerate() {
+        let text = wire::text(&h.text);
+        let file = dir.path().join(format!("f{k}.png"));
+        if k == 1 {
+            assert!(h.is_bad());
+            assert!(
+                text.contains("f1.png") && text != file.display().to_string(),
+                "{text}"
+            );
+        } else {
+            assert!(!h.is_bad());
+            assert_eq!(text, file.display().to_string());
+        }
+    }
+    let (end, _) = got.last().unwrap();
+    assert!(end.is_end());
+    assert_eq!(wire::text(&end.text), "", "END_OF_STREAM carries no text");
+
+    // a TIFF stack: each frame names the stack and its page
+    let stack = dir.path().join("stack.tif");
+    let mut enc = tiff::encoder::TiffEncoder::new(std::fs::File::create(&stack).unwrap()).unwrap();
+    for k in 0..NAMED {
+        enc.write_image::<tiff::encoder::colortype::Gray16>(8, 4, &px(8, 4, k))
+            .unwrap();
+    }
+    drop(enc);
+    let got = replay(&stack, "pages");
+    assert_eq!(got.len(), usize::from(NAMED) + 1, "pages and END_OF_STREAM");
+    for (k, (h, pixels)) in got[..usize::from(NAMED)].iter().enumerate() {
+        assert!(!h.is_bad());
+        assert_eq!(pixels, &px(8, 4, k as u16));
+        assert_eq!(
+            wire::text(&h.text),
+            format!("{}, page {k}", stack.display())
+        );
+    }
+}
+
 #[test]
 fn shutdown_flag_ends_a_looping_replay_with_end_of_stream() {
     let dir = tempfile::tempdir().unwrap();
@@ -195,11 +263,118 @@ fn bad_configuration_is_rejected() {
     assert!(e.to_string().contains("/dev/null"), "{e}");
 }
 
+type BeatSubscriber =
+    iceoryx2::port::subscriber::Subscriber<shared::services::Ipc, HeartbeatMsg, ()>;
+
+/// The heartbeats `sub` receives during `d`.
+fn beats_during(sub: &BeatSubscriber, d: Duration) -> Vec<HeartbeatMsg> {
+    let mut got = Vec::new();
+    let until = Instant::now() + d;
+    while Instant::now() < until {
+        while let Some(s) = sub.receive().unwrap() {
+            got.push(*s);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    got
+}
+
+/// Beats of one producer run, about every 100 ms over `d`.
+fn assert_beating(beats: &[HeartbeatMsg], run_id: u64, d: Duration) {
+    let want = (d.as_millis() / 100 / 2) as usize; // half the nominal rate: a loaded machine
+    assert!(beats.len() >= want, "{} beats in {d:?}", beats.len());
+    for b in beats {
+        assert_eq!((b.role, b.run_id), (wire::role::PRODUCER, run_id), "{b:?}");
+    }
+    assert!(
+        beats.windows(2).all(|w| w[1].beats > w[0].beats),
+        "{beats:?}"
+    );
+}
+
+#[test]
+fn a_producer_waiting_for_its_estimator_keeps_beating() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 1, &[]);
+    let pipeline = unique("beat-wait");
+    let watcher = create_node("mv-watcher", &pipeline).unwrap();
+    let beats = open_heartbeat(&watcher, &pipeline)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
+    let o = RunOptions {
+        subscriber_timeout: Duration::from_millis(1500),
+        ..Default::default()
+    };
+    let window = Duration::from_millis(1200);
+    let got = std::thread::scope(|s| {
+        let run = s.spawn(|| run_with(&cfg, &pipeline, 77, &AtomicBool::new(false), &o));
+        let got = beats_during(&beats, window);
+        let e = run.join().unwrap().unwrap_err();
+        assert!(matches!(e, RunError::NoSubscriber { .. }), "{e}");
+        got
+    });
+    assert_beating(&got, 77, window);
+}
+
+#[test]
+fn a_producer_blocked_on_a_full_queue_keeps_beating() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 3, &[]);
+    let pipeline = unique("beat-blocked");
+    let estimator = create_node("mv-estimator", &pipeline).unwrap();
+    let frames = open_frames(&estimator, &pipeline, true).unwrap();
+    let never_reads = frames.subscriber_builder().create().unwrap();
+    let beats = open_heartbeat(&estimator, &pipeline)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        loop_replay: true,
+        ..Default::default()
+    };
+    let o = RunOptions {
+        shutdown_grace: Duration::from_millis(100),
+        ..opts()
+    };
+    let shutdown = AtomicBool::new(false);
+    let window = Duration::from_millis(1000);
+    let (got, stats) = std::thread::scope(|s| {
+        let run = s.spawn(|| run_with(&cfg, &pipeline, 78, &shutdown, &o));
+        // the subscriber attaches to the new publisher (without reading: an estimator
+        // stuck behind a slow sink); the producer fills its queue and blocks in send
+        let attach = Instant::now();
+        while attach.elapsed() < Duration::from_millis(500) {
+            never_reads.update_connections().unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        while beats.receive().unwrap().is_some() {}
+        let got = beats_during(&beats, window);
+        assert!(
+            !run.is_finished(),
+            "the producer must block on backpressure"
+        );
+        shutdown.store(true, Ordering::Relaxed);
+        (got, run.join().unwrap().unwrap())
+    });
+    assert!(stats.interrupted && stats.frames <= 8, "{stats:?}");
+    assert_beating(&got, 78, window);
+}
+
 const CHILD_ENV: &str = "MV_PRODUCER_TEST_CHILD_PIPELINE";
 
 /// Not a test on its own: the body of the child process of
-/// `a_dying_estimator_ends_the_run_quickly` (does nothing unless the variable is set).
+/// `a_dying_estimator_ends_the_run_quickly`, which runs it with `--ignored --exact` (it
+/// does nothing unless the variable is set, so `--include-ignored` does not hang on it).
 #[test]
+#[ignore = "child process of a_dying_estimator_ends_the_run_quickly"]
 fn child_estimator_that_never_reads() {
     let Ok(pipeline) = std::env::var(CHILD_ENV) else {
         return;
@@ -219,6 +394,7 @@ fn a_dying_estimator_ends_the_run_quickly() {
         .args([
             "--exact",
             "child_estimator_that_never_reads",
+            "--ignored",
             "--test-threads=1",
         ])
         .env(CHILD_ENV, &pipeline)

@@ -71,6 +71,12 @@ pub struct Config {
     /// Seconds a process may go without a heartbeat (stuck, e.g. stopped with SIGSTOP)
     /// before the launcher ends the run naming it; longer than the slowest frame.
     pub stall_timeout: f64,
+    /// Live view address (`host:port`); None = no live view. Loopback unless given.
+    pub live: Option<String>,
+    /// Cycles whose p-p and phase form the change alarms' baseline.
+    pub baseline_cycles: u32,
+    /// Command run once per change alarm (the event in `MV_ALARM_*` environment variables).
+    pub on_alarm: Option<String>,
 }
 
 impl Default for Config {
@@ -93,6 +99,9 @@ impl Default for Config {
             max_angle_deg: 6.0,
             force: false,
             stall_timeout: 10.0,
+            live: None,
+            baseline_cycles: 50,
+            on_alarm: None,
         }
     }
 }
@@ -142,6 +151,12 @@ impl Config {
             return Err(ConfigError::Invalid(format!(
                 "stall-timeout = {} (must be at least 0.5 s)",
                 self.stall_timeout
+            )));
+        }
+        if self.baseline_cycles < 3 {
+            return Err(ConfigError::Invalid(format!(
+                "baseline-cycles = {} (must be at least 3)",
+                self.baseline_cycles
             )));
         }
         if self.phases == 0 || self.phases > 64 {

@@ -17,10 +17,10 @@
 //! (`iceoryx2::prelude::AllocationStrategy`) so that a later, larger frame still fits (the
 //! segment grows once) while the normal case never reallocates.
 //!
-//! Transport does not guarantee delivery even with backpressure (see FACTS.md: `send()` can
+//! Transport does not guarantee delivery even with backpressure (iceoryx2 0.10: `send()` can
 //! return `Ok(0)` under load): subscribers must count gaps in `FrameHeader::sequence`.
 
-use crate::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, HeartbeatMsg};
+use crate::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, HeartbeatMsg, RoiStateMsg};
 use core::fmt::Debug;
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, NodeName, ServiceName, ZeroCopySend};
@@ -107,6 +107,11 @@ pub fn estimates_service(pipeline: &str) -> String {
 /// Name of the per-cycle harmonics service of `pipeline`.
 pub fn harmonics_service(pipeline: &str) -> String {
     format!("microvision/{pipeline}/harmonics")
+}
+
+/// Name of the ROI state service of `pipeline` (see [`open_roi_state`]).
+pub fn roi_state_service(pipeline: &str) -> String {
+    format!("microvision/{pipeline}/rois")
 }
 
 /// Name of the heartbeat service of `pipeline` (see [`Heartbeat`]).
@@ -251,6 +256,25 @@ pub fn open_harmonics(
         .history_size(0)
         .subscriber_max_buffer_size(RESULTS_BUFFER)
         .subscriber_max_borrowed_samples(2)
+        .max_subscribers(RESULTS_SUBSCRIBERS)
+        .max_publishers(MAX_PUBLISHERS)
+        .open_or_create()
+        .map_err(|e| open_error(service, e))
+}
+
+/// Opens (or creates) the ROI state service of `pipeline`: lossy (safe overflow), with
+/// history 1 so that a display that subscribes late still gets the layout.
+pub fn open_roi_state(
+    node: &Node<Ipc>,
+    pipeline: &str,
+) -> Result<PortFactory<Ipc, RoiStateMsg, ()>, ServiceError> {
+    let service = roi_state_service(pipeline);
+    node.service_builder(&service_name(&service)?)
+        .publish_subscribe::<RoiStateMsg>()
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(1)
         .max_subscribers(RESULTS_SUBSCRIBERS)
         .max_publishers(MAX_PUBLISHERS)
         .open_or_create()

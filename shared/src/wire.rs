@@ -276,6 +276,59 @@ impl Default for HarmonicsMsg {
     }
 }
 
+/// Most ROIs a [`RoiStateMsg`] carries (a layout with more sends the first ones).
+pub const MAX_ROI_STATE: usize = 1024;
+
+/// One ROI in a [`RoiStateMsg`]: its square in frame 0 and its latest fit.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct RoiState {
+    pub x: u32,
+    pub y: u32,
+    pub w: u32,
+    pub h: u32,
+    /// sigma_f of the ROI in the background image (1 without background), DN.
+    pub sigma_f: f32,
+    /// Residual of the ROI's translation about the frame's rigid fit, px (NaN = not
+    /// measured in that frame).
+    pub residual_px: f32,
+    /// 1 = used by the rigid fit, 0 = rejected or not measured.
+    pub used: u32,
+    pub _reserved: u32,
+}
+
+/// The ROI layout with each ROI's latest residual: sent by the estimator once after frame 0
+/// and then at most a few times per second, for displays (live view, report). Lossy on
+/// purpose (safe overflow): a slow display never slows the pipeline.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("MvRoiStateMsg")]
+#[repr(C)]
+pub struct RoiStateMsg {
+    pub format_version: u32,
+    /// ROIs in `rois` (<= [`MAX_ROI_STATE`]).
+    pub count: u32,
+    pub run_id: u64,
+    /// The frame the residuals are from.
+    pub sequence: u64,
+    pub width: u32,
+    pub height: u32,
+    pub rois: [RoiState; MAX_ROI_STATE],
+}
+
+impl Default for RoiStateMsg {
+    fn default() -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            count: 0,
+            run_id: 0,
+            sequence: 0,
+            width: 0,
+            height: 0,
+            rois: [RoiState::default(); MAX_ROI_STATE],
+        }
+    }
+}
+
 /// Roles of the processes of a pipeline, as carried by [`HeartbeatMsg::role`].
 pub mod role {
     pub const PRODUCER: u32 = 0;

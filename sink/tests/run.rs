@@ -98,7 +98,7 @@ impl FakeEstimator {
     }
     fn send(&self, m: EstimateMsg) {
         // iceoryx2 0.10 sometimes answers Ok(0) when the subscriber's queue is full, even
-        // with RetryUntilDelivered (FACTS.md): a careful publisher sends a copy again.
+        // with RetryUntilDelivered (iceoryx2 0.10 under load): a careful publisher sends a copy again.
         for _ in 0..100_000 {
             if self.est.send_copy(m).unwrap() == 1 {
                 return;

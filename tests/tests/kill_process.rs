@@ -371,7 +371,10 @@ fn stop_mid_run(victim: &str) {
     let o = o.unwrap_or_else(|e| panic!("{e:#}"));
     let after = stopped.elapsed().as_secs_f64();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    println!("launcher exited {:?} {after:.2} s after SIGSTOP of {victim}\n{stderr}", o.status.code());
+    println!(
+        "launcher exited {:?} {after:.2} s after SIGSTOP of {victim}\n{stderr}",
+        o.status.code()
+    );
     assert_eq!(o.status.code(), Some(2), "{}", describe(&o));
     assert!(
         stderr.contains(&format!("{victim} is stuck")),
@@ -396,8 +399,15 @@ fn stop_mid_run(victim: &str) {
     }
     assert!(left.is_empty(), "still running: {left:?}");
     let rows = read_rotation(&out);
-    assert!(rows.len() > PHASES as usize, "rows written before the stall are kept");
+    assert!(
+        rows.len() > PHASES as usize,
+        "rows written before the stall are kept"
+    );
     for (i, r) in rows.iter().enumerate() {
-        assert_eq!(r.frame, i as u64, "rotation.csv row {i} is frame {}", r.frame);
+        assert_eq!(
+            r.frame, i as u64,
+            "rotation.csv row {i} is frame {}",
+            r.frame
+        );
     }
 }

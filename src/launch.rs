@@ -105,6 +105,13 @@ pub struct RunArgs {
     /// as stuck, naming it (default 10; longer than the slowest frame).
     #[arg(long)]
     pub stall_timeout: Option<f64>,
+    /// Cycles whose p-p and phase form the change alarms' baseline (default 50).
+    #[arg(long)]
+    pub baseline_cycles: Option<u32>,
+    /// Command run once per change alarm, with the event in MV_ALARM_* environment
+    /// variables; it never blocks the pipeline.
+    #[arg(long)]
+    pub on_alarm: Option<String>,
 }
 
 fn parse_mode(s: &str) -> Result<shared::config::Mode, String> {
@@ -141,8 +148,12 @@ pub fn config(a: &RunArgs) -> Result<Config> {
         window_cycles,
         mode,
         max_angle_deg,
-        stall_timeout
+        stall_timeout,
+        baseline_cycles
     );
+    if a.on_alarm.is_some() {
+        c.on_alarm = a.on_alarm.clone();
+    }
     if a.background.is_some() {
         c.background = a.background.clone();
     }

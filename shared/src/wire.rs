@@ -292,6 +292,9 @@ pub struct RoiState {
     /// Residual of the ROI's translation about the frame's rigid fit, px (NaN = not
     /// measured in that frame).
     pub residual_px: f32,
+    /// Translation of the ROI's centre in that frame, px (NaN = not measured).
+    pub dx_px: f32,
+    pub dy_px: f32,
     /// 1 = used by the rigid fit, 0 = rejected or not measured.
     pub used: u32,
     pub _reserved: u32,
@@ -312,6 +315,11 @@ pub struct RoiStateMsg {
     pub sequence: u64,
     pub width: u32,
     pub height: u32,
+    /// That frame's rigid fit: angle (degrees) and translation of the reference point (px);
+    /// NaN when the frame was not measured.
+    pub angle_deg: f64,
+    pub tx_px: f64,
+    pub ty_px: f64,
     pub rois: [RoiState; MAX_ROI_STATE],
 }
 
@@ -324,6 +332,9 @@ impl Default for RoiStateMsg {
             sequence: 0,
             width: 0,
             height: 0,
+            angle_deg: f64::NAN,
+            tx_px: f64::NAN,
+            ty_px: f64::NAN,
             rois: [RoiState::default(); MAX_ROI_STATE],
         }
     }
@@ -334,14 +345,17 @@ pub mod role {
     pub const PRODUCER: u32 = 0;
     pub const ESTIMATOR: u32 = 1;
     pub const SINK: u32 = 2;
+    /// The live view (`mv-view`), when the run has one.
+    pub const VIEW: u32 = 3;
     /// Number of roles (array size for per-role bookkeeping).
-    pub const COUNT: usize = 3;
+    pub const COUNT: usize = 4;
     /// The process name of a role.
     pub fn name(role: u32) -> &'static str {
         match role {
             PRODUCER => "mv-producer",
             ESTIMATOR => "mv-estimator",
             SINK => "mv-sink",
+            VIEW => "mv-view",
             _ => "unknown process",
         }
     }

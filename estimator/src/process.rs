@@ -28,8 +28,8 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use shared::Config;
 use shared::services::{self, Heartbeat, Ipc, PeerState};
 use shared::wire::{
-    self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, Status, estimate_kind,
-    harmonics_kind,
+    self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, MAX_ROI_STATE, RoiStateMsg,
+    Status, estimate_kind, harmonics_kind,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -39,6 +39,8 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// Shortest interval between two ROI state messages (displays need a few per second).
+const ROI_STATE_EVERY: Duration = Duration::from_millis(250);
 /// How long the estimator waits for the sink to subscribe.
 const SINK_TIMEOUT: Duration = Duration::from_secs(30);
 /// After a signal, how long the estimator keeps draining frames for the producer's end.
@@ -351,6 +353,53 @@ impl<'a> Run<'a> {
     }
 }
 
+/// Fills `out` with the layout of `plan` and each ROI's fit in the frame of `msg`: its
+/// translation, and its residual about the frame's rigid motion (NaN when the frame or the
+/// ROI was not measured).
+fn roi_state(out: &mut RoiStateMsg, run_id: u64, plan: &FrameEstimator, msg: &EstimateMsg) {
+    let layout = plan.layout();
+    let ok = msg.status == Status::Ok as u32;
+    out.run_id = run_id;
+    out.sequence = msg.sequence;
+    out.width = layout.width as u32;
+    out.height = layout.height as u32;
+    out.angle_deg = msg.angle_deg;
+    out.tx_px = msg.tx_px;
+    out.ty_px = msg.ty_px;
+    let n = layout.rois.len().min(MAX_ROI_STATE);
+    out.count = n as u32;
+    let (o, a) = (plan.reference_point(), msg.angle_deg.to_radians());
+    let (valid, used, t) = (plan.roi_valid(), plan.roi_used(), plan.roi_translations());
+    for i in 0..n {
+        let r = &layout.rois[i];
+        let c = plan.centres()[i];
+        let measured = ok && valid.get(i).copied().unwrap_or(false);
+        // predicted translation of the centre under the frame's rigid motion
+        let p = crate::rigid::rotate(a, [c[0] - o[0], c[1] - o[1]]);
+        let pred = [
+            p[0] + o[0] + msg.tx_px - c[0],
+            p[1] + o[1] + msg.ty_px - c[1],
+        ];
+        let nan = f32::NAN;
+        out.rois[i] = wire::RoiState {
+            x: r.x as u32,
+            y: r.y as u32,
+            w: r.w as u32,
+            h: r.h as u32,
+            sigma_f: plan.sigma_f2()[i].sqrt() as f32,
+            residual_px: if measured {
+                (t[i][0] - pred[0]).hypot(t[i][1] - pred[1]) as f32
+            } else {
+                nan
+            },
+            dx_px: if measured { t[i][0] as f32 } else { nan },
+            dy_px: if measured { t[i][1] as f32 } else { nan },
+            used: (measured && used.get(i).copied().unwrap_or(false)) as u32,
+            _reserved: 0,
+        };
+    }
+}
+
 /// The estimator's iceoryx2 ports: frames in, estimates and harmonics out, heartbeats.
 struct Ports<'p> {
     pipeline: &'p str,
@@ -360,6 +409,9 @@ struct Ports<'p> {
     harmonics: PubSub<Ipc, HarmonicsMsg, ()>,
     est_pub: Publisher<Ipc, EstimateMsg, ()>,
     harm_pub: Publisher<Ipc, HarmonicsMsg, ()>,
+    /// Lossy: the ROI layout and residuals for displays.
+    roi_pub: Publisher<Ipc, RoiStateMsg, ()>,
+    roi_sent: Option<Instant>,
     heartbeat: Heartbeat,
 }
 
@@ -388,6 +440,10 @@ impl<'p> Ports<'p> {
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
             .map_err(|e| anyhow::anyhow!("cannot publish harmonics: {e:?}"))?;
+        let roi_pub = services::open_roi_state(&node, pipeline)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot publish the ROI state: {e:?}"))?;
         let mut ports = Self {
             pipeline,
             node,
@@ -396,6 +452,8 @@ impl<'p> Ports<'p> {
             harmonics,
             est_pub,
             harm_pub,
+            roi_pub,
+            roi_sent: None,
             heartbeat,
         };
         ports.wait_for_sink()?;
@@ -431,6 +489,24 @@ impl<'p> Ports<'p> {
             self.pipeline,
             &mut self.heartbeat,
         )
+    }
+
+    /// Publishes the ROI state of the frame just measured, at most every ROI_STATE_EVERY
+    /// (the first one right after frame 0). Lossy and never blocking: a display's loss.
+    fn send_roi_state(&mut self, run: &Run, msg: &EstimateMsg) {
+        if self.roi_sent.is_some_and(|t| t.elapsed() < ROI_STATE_EVERY) {
+            return;
+        }
+        let Some(plan) = run.plan.as_ref() else {
+            return;
+        };
+        self.roi_sent = Some(Instant::now());
+        let Ok(sample) = self.roi_pub.loan_uninit() else {
+            return;
+        };
+        let mut sample = sample.write_payload(RoiStateMsg::default());
+        roi_state(sample.payload_mut(), run.run_id, plan, msg);
+        let _ = sample.send();
     }
 
     fn send_harmonics(&mut self, m: HarmonicsMsg) -> Result<()> {
@@ -495,6 +571,7 @@ fn drain_queue(
         };
         drop(sample);
         ports.send_estimate(msg)?;
+        ports.send_roi_state(run, &msg);
         hout.clear();
         run.account(&msg, hout);
         for m in hout.drain(..) {

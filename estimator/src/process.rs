@@ -222,7 +222,10 @@ impl<'a> Run<'a> {
         let layout = layout_for(self.cfg, w, hgt, mask.as_ref())?;
         let settings = Settings {
             mode: self.cfg.mode,
-            flat_field: self.cfg.flat_field.unwrap_or(exposures >= 4),
+            flat_field: self
+                .cfg
+                .flat_field
+                .unwrap_or_else(|| Settings::flat_field_default(exposures)),
             max_angle_deg: self.cfg.max_angle_deg,
             background_exposures: exposures,
             ..Settings::default()
@@ -317,7 +320,11 @@ impl<'a> Run<'a> {
         let phase = msg.phase as usize % self.phases;
         let ok = msg.status == Status::Ok as u32;
         if let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref()) {
-            win.push(phase, ok.then(|| (plan.roi_sums(), plan.roi_used())));
+            win.push(
+                msg.cycle,
+                phase,
+                ok.then(|| (plan.roi_sums(), plan.roi_used())),
+            );
         }
         let measured = ok.then_some((msg.angle_deg, msg.angle_se_deg));
         let Some(closed) = self.cycles.push(msg.cycle, phase, measured) else {

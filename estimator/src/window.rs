@@ -2,16 +2,21 @@
 //! gradient sums ([`GradSums`], re-linearised so that a sum solves to the mean translation)
 //! is kept up to date by adding the new frame and subtracting the one that left the window.
 //! No earlier frame is re-read, and the cost per frame is O(ROIs), independent of W.
+//!
+//! Slots are keyed by cycle index (slot = cycle mod W): a frame the camera dropped leaves its
+//! cycle's slot empty instead of shifting that phase's ring against the others, and a frame
+//! older than W cycles behind the newest is evicted even when its phase got no newer frame.
 
 use crate::gradient::GradSums;
 use crate::harmonics::{Harmonic, HarmonicsPlan};
 use crate::rigid::fit_rigid;
 
 struct PhaseRing {
-    /// W slots of per-ROI sums, allocated once; `present[slot]` = holds a measured frame.
+    /// W slots of per-ROI sums, allocated once; `present[slot]` = holds a measured frame,
+    /// of cycle `cycle[slot]`.
     slots: Vec<Vec<GradSums>>,
     present: Vec<bool>,
-    next: usize,
+    cycle: Vec<u64>,
     total: Vec<GradSums>,
     /// Per ROI: number of filled slots in which the ROI was valid.
     count: Vec<u32>,
@@ -19,9 +24,28 @@ struct PhaseRing {
     valid_slots: Vec<Vec<bool>>,
 }
 
+impl PhaseRing {
+    /// Empties `slot` (no-op when it holds nothing).
+    fn evict(&mut self, slot: usize) {
+        if !self.present[slot] {
+            return;
+        }
+        self.present[slot] = false;
+        for (i, s) in self.slots[slot].iter().enumerate() {
+            if self.valid_slots[slot][i] {
+                self.total[i] -= *s;
+                self.count[i] -= 1;
+            }
+        }
+        self.filled -= 1;
+    }
+}
+
 /// Per-phase running sums over a window of W cycles.
 pub struct Window {
     w: usize,
+    /// Newest cycle pushed.
+    latest: u64,
     rings: Vec<PhaseRing>,
     // scratch for the per-phase solve
     d: Vec<[f64; 2]>,
@@ -48,7 +72,7 @@ impl Window {
         let ring = || PhaseRing {
             slots: vec![vec![GradSums::default(); rois]; cycles],
             present: vec![false; cycles],
-            next: 0,
+            cycle: vec![0; cycles],
             total: vec![GradSums::default(); rois],
             count: vec![0; rois],
             filled: 0,
@@ -56,6 +80,7 @@ impl Window {
         };
         Self {
             w: cycles,
+            latest: 0,
             rings: (0..phases).map(|_| ring()).collect(),
             d: vec![[0.0; 2]; rois],
             valid: vec![false; rois],
@@ -67,22 +92,14 @@ impl Window {
         }
     }
 
-    /// Adds the sums of a frame at `phase` (None = the frame could not be measured: its slot
-    /// is empty), replacing the frame of the same phase W cycles ago.
-    pub fn push(&mut self, phase: usize, sums: Option<(&[GradSums], &[bool])>) {
+    /// Adds the sums of the frame of `cycle` at `phase` (None = the frame could not be
+    /// measured: its slot is empty), replacing whatever the slot held (the same phase W
+    /// cycles ago, or older).
+    pub fn push(&mut self, cycle: u64, phase: usize, sums: Option<(&[GradSums], &[bool])>) {
+        self.latest = self.latest.max(cycle);
+        let slot = (cycle % self.w as u64) as usize;
         let ring = &mut self.rings[phase];
-        let slot = ring.next;
-        ring.next = (ring.next + 1) % self.w;
-        if ring.present[slot] {
-            ring.present[slot] = false;
-            for (i, s) in ring.slots[slot].iter().enumerate() {
-                if ring.valid_slots[slot][i] {
-                    ring.total[i] -= *s;
-                    ring.count[i] -= 1;
-                }
-            }
-            ring.filled -= 1;
-        }
+        ring.evict(slot);
         if let Some((sums, valid)) = sums {
             for i in 0..sums.len() {
                 ring.valid_slots[slot][i] = valid[i];
@@ -93,7 +110,21 @@ impl Window {
             }
             ring.slots[slot].copy_from_slice(sums);
             ring.present[slot] = true;
+            ring.cycle[slot] = cycle;
             ring.filled += 1;
+        }
+    }
+
+    /// Drops every frame more than W - 1 cycles older than the newest cycle pushed.
+    fn evict_stale(&mut self) {
+        let w = self.w as u64;
+        let latest = self.latest;
+        for ring in &mut self.rings {
+            for slot in 0..ring.present.len() {
+                if ring.present[slot] && ring.cycle[slot] + w <= latest {
+                    ring.evict(slot);
+                }
+            }
         }
     }
 
@@ -127,6 +158,7 @@ impl Window {
         o: [f64; 2],
         harmonics: usize,
     ) -> Option<WindowResult> {
+        self.evict_stale();
         let phases = self.rings.len();
         if (0..phases).any(|p| self.rings[p].filled == 0) {
             return None;
@@ -200,8 +232,8 @@ mod tests {
     fn window_holds_the_mean_of_the_last_w_frames() {
         let mut w = Window::new(2, 1, 3);
         let vals = [1.0, 2.0, 3.0, 10.0];
-        for v in vals {
-            w.push(0, Some((&[sums_for([v, -v])], &[true])));
+        for (c, v) in vals.into_iter().enumerate() {
+            w.push(c as u64, 0, Some((&[sums_for([v, -v])], &[true])));
         }
         let mut out = [[0.0; 2]];
         let mut valid = [false];
@@ -218,18 +250,62 @@ mod tests {
         let mut w = Window::new(1, 2, 2);
         w.push(
             0,
+            0,
             Some((
                 &[sums_for([1.0, 0.0]), sums_for([2.0, 0.0])],
                 &[true, false],
             )),
         );
-        w.push(0, None);
+        w.push(1, 0, None);
         let mut out = [[0.0; 2]; 2];
         let mut valid = [false; 2];
         w.phase_translations(0, &mut out, &mut valid);
         assert!(valid[0] && !valid[1]);
-        w.push(0, None); // pushes out the only measured frame
+        w.push(2, 0, None); // pushes out the only measured frame
         w.phase_translations(0, &mut out, &mut valid);
         assert!(!valid[0]);
+    }
+
+    /// A frame lost in transport never arrives: the ring of its phase must not shift, so
+    /// each phase's window still spans the same W cycles as the others.
+    #[test]
+    fn a_lost_frame_does_not_shift_its_phase_against_the_others() {
+        let (phases, w) = (2, 3);
+        let mut win = Window::new(phases, 1, w);
+        for cycle in 0..6u64 {
+            for phase in 0..phases {
+                if cycle == 2 && phase == 1 {
+                    continue; // lost: never pushed
+                }
+                // value = cycle, so the window mean tells which cycles it holds
+                let v = cycle as f64;
+                win.push(cycle, phase, Some((&[sums_for([v, 0.0])], &[true])));
+            }
+        }
+        win.evict_stale();
+        let mut out = [[0.0; 2]];
+        let mut valid = [false];
+        for phase in 0..phases {
+            win.phase_translations(phase, &mut out, &mut valid);
+            // cycles 3, 4, 5 for both phases: mean 4 (a shifted ring would hold 2..5)
+            assert!(
+                valid[0] && (out[0][0] - 4.0).abs() < 1e-9,
+                "phase {phase}: {out:?}"
+            );
+            assert_eq!(win.filled(phase), 3);
+        }
+    }
+
+    /// Frames older than W cycles are evicted even if their phase got no newer frame.
+    #[test]
+    fn frames_older_than_the_window_leave_it() {
+        let mut win = Window::new(1, 1, 2);
+        win.push(0, 0, Some((&[sums_for([1.0, 0.0])], &[true])));
+        win.push(5, 0, Some((&[sums_for([3.0, 0.0])], &[true])));
+        win.evict_stale();
+        assert_eq!(win.filled(0), 1);
+        let (mut out, mut valid) = ([[0.0; 2]], [false]);
+        win.phase_translations(0, &mut out, &mut valid);
+        assert!((out[0][0] - 3.0).abs() < 1e-9);
     }
 }

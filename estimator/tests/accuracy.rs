@@ -23,6 +23,12 @@ fn mask_image(rec: &Recording) -> Image {
 }
 
 fn estimator_for(rec: &Recording, settings: Settings, roi: usize) -> FrameEstimator {
+    let fe = estimator_for_quiet(rec, settings, roi);
+    println!("candidate periods of the reference: {:?}", fe.periods());
+    fe
+}
+
+fn estimator_for_quiet(rec: &Recording, settings: Settings, roi: usize) -> FrameEstimator {
     let (w, h) = (rec.width(), rec.height());
     let reference = to_image(w, h, &rec.render_frame(0));
     let mask = mask_image(rec);
@@ -145,14 +151,15 @@ fn calibration_over_one_degree_is_within_one_millidegree() {
         let res = run(&rec, Settings::default(), 64);
         for (t, e) in &res {
             println!(
-                "noise {noise}: truth {t:+.4} est {:+.5} err {:+.4} mdeg (se {:.4} mdeg) rois {} rej {} it {} att {}",
+                "noise {noise}: truth {t:+.4} est {:+.5} err {:+.4} mdeg (se {:.4} mdeg) rois {} rej {} it {} att {} period z {:.1}",
                 e.angle_deg,
                 (e.angle_deg - t) * 1000.0,
                 e.angle_se_deg * 1000.0,
                 e.rois_used,
                 e.rois_rejected,
                 e.iterations,
-                e.attempts
+                e.attempts,
+                e.period_z
             );
         }
         let m = max_err_mdeg(&res);
@@ -178,14 +185,13 @@ fn thesis_mode_is_measured_too() {
         ..Settings::default()
     };
     let res = run(&rec, s, 64);
-    let m = res
-        .iter()
-        .filter(|(_, e)| e.status == Status::Ok)
-        .map(|(t, e)| (e.angle_deg - t).abs() * 1000.0)
-        .fold(0.0, f64::max);
+    // every frame must be measured (max_err_mdeg asserts status ok for each), so a mode that
+    // fails every frame cannot pass
+    let m = max_err_mdeg(&res);
     println!("thesis mode calibration: max |error| {m:.3} mdeg");
-    // one linear step is the thesis's method: it must at least reach the thesis's 10 mdeg
-    assert!(m <= 10.0, "thesis mode max error {m} mdeg");
+    // one linear step is the thesis's method: the thesis reached 10 mdeg; guard near the
+    // measured figure (2.6 mdeg)
+    assert!(m <= 4.0, "thesis mode max error {m} mdeg");
 }
 
 #[test]
@@ -304,19 +310,28 @@ fn standard_errors_are_honest_over_twenty_seeds() {
         }
     }
     let frac = inside as f64 / total as f64;
+    let mean_ratio = ratio_sum / total as f64;
     println!(
-        "honesty: {inside}/{total} = {:.1}% within 2 SE; mean |err|/SE = {:.3}",
+        "honesty: {inside}/{total} = {:.1}% within 2 SE; mean |err|/SE = {mean_ratio:.3} (0.80 for an exact Gaussian SE)",
         100.0 * frac,
-        ratio_sum / total as f64
     );
+    // covers the real error ...
     assert!(frac >= 0.90, "only {:.1}% within 2 SE", 100.0 * frac);
+    // ... and is not inflated: an SE 2x too large gives a mean |err|/SE of 0.4 and ~100%
+    // within 2 SE
+    assert!(
+        (0.5..=1.3).contains(&mean_ratio),
+        "mean |err|/SE = {mean_ratio:.3}: the SE is not the scale of the error"
+    );
 }
 
 #[test]
 fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
-    // Gaussian white noise of sigma in both images; CRB = 2 sigma^2 A^-1 with A from the
-    // noise-free reference's gradients (the derivative filter's A).
-    use estimator::gradient::{DERIVATIVE, PREFILTER, filter_separable};
+    // Shot and read noise (the camera's own model) in both images. The Cramer-Rao bound of a
+    // shift between two noisy images is (sum g g^T / (var_ref + var_frame))^-1 per pixel,
+    // with g the noise-free image's OWN gradient: here the analytic optical image, before the
+    // camera, differentiated by a central difference of renders at +/-0.05 px (no filter
+    // that would smooth the gradient and lower the bound).
     let c = SynthConfig {
         noise: false,
         fpn: false,
@@ -324,34 +339,39 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
     };
     let rec = Recording::new(c).unwrap();
     let (w, h) = (rec.width(), rec.height());
-    let clean0: Vec<f32> = rec
-        .render_scene_at(&Pose::translation(0.0, 0.0))
-        .iter()
-        .map(|&v| v as f32)
-        .collect();
-    let clean1: Vec<f32> = rec
-        .render_scene_at(&Pose::translation(0.6, -0.4))
-        .iter()
-        .map(|&v| v as f32)
-        .collect();
+    let optical = |tx: f64, ty: f64| {
+        let mut out = vec![0.0f32; w * h];
+        rec.render_optical_into(&Pose::translation(tx, ty), &mut out);
+        out
+    };
+    let truth = [0.6, -0.4];
+    let clean0 = optical(0.0, 0.0);
+    let clean1 = optical(truth[0], truth[1]);
+    let hstep = 0.05;
+    // content moved by +t shows R(x - t): dR/dx = (F(-h) - F(+h)) / 2h
+    let (xm, xp) = (optical(-hstep, 0.0), optical(hstep, 0.0));
+    let (ym, yp) = (optical(0.0, -hstep), optical(0.0, hstep));
     let mask = mask_image(&rec);
     let layout = RoiLayout::from_mask(&mask, 64, std::path::Path::new("mask")).unwrap();
     let roi = layout.rois[layout.rois.len() / 2];
-    let gx = filter_separable(&clean0, w, h, &DERIVATIVE, &PREFILTER);
-    let gy = filter_separable(&clean0, w, h, &PREFILTER, &DERIVATIVE);
-    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    let cam = &rec.config().camera;
+    let dn_per_e = 1023.0 / cam.full_well_e;
+    let var = |v: f32| (v as f64).max(0.0) * dn_per_e + cam.read_noise_dn.powi(2);
+    let (mut fxx, mut fxy, mut fyy) = (0.0, 0.0, 0.0);
     for y in roi.y..roi.y + roi.h {
         for x in roi.x..roi.x + roi.w {
-            let (a, b) = (gx[y * w + x] as f64, gy[y * w + x] as f64);
-            sxx += a * a;
-            sxy += a * b;
-            syy += b * b;
+            let k = y * w + x;
+            let gx = (xm[k] - xp[k]) as f64 / (2.0 * hstep);
+            let gy = (ym[k] - yp[k]) as f64 / (2.0 * hstep);
+            let v = var(clean0[k]) + var(clean1[k]);
+            fxx += gx * gx / v;
+            fxy += gx * gy / v;
+            fyy += gy * gy / v;
         }
     }
-    let sigma = 4.0f64; // DN
-    let det = sxx * syy - sxy * sxy;
-    let crb_x = (2.0 * sigma * sigma * syy / det).sqrt();
-    let crb_y = (2.0 * sigma * sigma * sxx / det).sqrt();
+    let det = fxx * fyy - fxy * fxy;
+    let crb_x = (fyy / det).sqrt();
+    let crb_y = (fxx / det).sqrt();
     let mut state = 42u64;
     let mut gauss = move || {
         let mut u = || {
@@ -362,28 +382,22 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
         };
         (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos()
     };
+    let mut noisy = |clean: &[f32]| Image {
+        width: w,
+        height: h,
+        data: clean
+            .iter()
+            .map(|&v| v + (var(v).sqrt() * gauss()) as f32)
+            .collect(),
+    };
     let (mut ex, mut ey) = (Vec::new(), Vec::new());
-    for _ in 0..60 {
-        let r = Image {
-            width: w,
-            height: h,
-            data: clean0
-                .iter()
-                .map(|&v| v + (sigma * gauss()) as f32)
-                .collect(),
-        };
-        let f = Image {
-            width: w,
-            height: h,
-            data: clean1
-                .iter()
-                .map(|&v| v + (sigma * gauss()) as f32)
-                .collect(),
-        };
+    for _ in 0..80 {
+        let r = noisy(&clean0);
+        let f = noisy(&clean1);
         let (t, _) =
             track_translation(&r, &f, roi, [0.0, 0.0], Mode::Iterative, 1e-5, 100).unwrap();
-        ex.push(t[0] - 0.6);
-        ey.push(t[1] + 0.4);
+        ex.push(t[0] - truth[0]);
+        ey.push(t[1] - truth[1]);
     }
     let sd = |v: &[f64]| (v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64).sqrt();
     let (sx, sy) = (sd(&ex), sd(&ey));
@@ -393,27 +407,66 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
         sy / crb_y
     );
     assert!(sx <= 1.5 * crb_x && sy <= 1.5 * crb_y);
-    // and it is not implausibly below the bound (a check that could fail)
-    assert!(sx >= 0.6 * crb_x && sy >= 0.6 * crb_y);
+    // no unbiased estimator beats the bound: 80 trials give the spread to about +/-8 %
+    assert!(sx >= 0.8 * crb_x && sy >= 0.8 * crb_y);
 }
 
 #[test]
 fn flat_field_default_is_chosen_by_measurement() {
-    // With a single mirror exposure flat field is off by default (see
-    // `flat_field_needs_an_averaged_background`); on calibration it would help, which this
-    // keeps visible, and both settings stay within the calibration goal.
-    let rec = Recording::new(cfg(Scenario::calibration(), 3, true)).unwrap();
-    let on = max_err_mdeg(&run(
-        &rec,
-        Settings {
-            flat_field: true,
+    // The automatic default (`Settings::flat_field_default`, used by the pipeline) must pick,
+    // for one mirror exposure and for a 16-exposure stack, the setting that measures better
+    // on the sinusoid.
+    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    for exposures in [1usize, 16] {
+        let with = |flat_field| Settings {
+            flat_field,
+            background_exposures: exposures,
             ..Settings::default()
-        },
-        64,
-    ));
-    let off = max_err_mdeg(&run(&rec, Settings::default(), 64));
-    println!(
-        "calibration, one background exposure: flat field on: max |error| {on:.4} mdeg; off: {off:.4} mdeg"
-    );
-    assert!(on <= 1.0 && off <= 1.0, "on {on} off {off}");
+        };
+        let on = sinusoid_worst_pp(&rec, with(true));
+        let off = sinusoid_worst_pp(&rec, with(false));
+        let chosen = Settings::flat_field_default(exposures);
+        println!(
+            "{exposures} exposure(s): flat field on {on:.4} mdeg, off {off:.4} mdeg; default {}",
+            if chosen { "on" } else { "off" }
+        );
+        let (picked, other) = if chosen { (on, off) } else { (off, on) };
+        assert!(
+            picked <= other,
+            "{exposures} exposure(s): the default ({chosen}) measures {picked:.4} mdeg, the other {other:.4}"
+        );
+    }
+}
+
+/// The running window over W = 1 cycle holds just the last frame: its angle must be the
+/// frame's own, in both modes (in thesis mode the window's sums must carry the linear bias
+/// compensation, as the per-frame estimate does).
+#[test]
+fn window_of_one_frame_agrees_with_the_frame_in_both_modes() {
+    use estimator::window::Window;
+    let rec = Recording::new(cfg(Scenario::calibration(), 7, true)).unwrap();
+    for mode in [Mode::Iterative, Mode::Thesis] {
+        let settings = Settings {
+            mode,
+            ..Settings::default()
+        };
+        let mut fe = estimator_for(&rec, settings, 64);
+        let mut win = Window::new(1, fe.layout().rois.len(), 1);
+        let w = rec.width();
+        let mut worst = 0.0f64;
+        for i in 0..rec.frame_count() {
+            let e = fe.estimate(&rec.render_frame(i), w, 10);
+            assert_eq!(e.status, Status::Ok, "{mode:?} frame {i}: {e:?}");
+            win.push(i as u64, 0, Some((fe.roi_sums(), fe.roi_used())));
+            let r = win
+                .result(fe.centres(), fe.weights(), fe.reference_point(), 0)
+                .expect("a window result");
+            worst = worst.max((r.angles_deg[0] - e.angle_deg).abs() * 1000.0);
+        }
+        println!("{mode:?}: window vs frame, max difference {worst:.6} mdeg");
+        assert!(
+            worst < 1e-3,
+            "{mode:?}: window and frame differ by {worst} mdeg"
+        );
+    }
 }

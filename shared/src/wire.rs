@@ -116,6 +116,10 @@ pub enum Status {
     Untrusted = 4,
     /// The frame was lost in transport (counted gap).
     Dropped = 5,
+    /// The structure is periodic and the estimate could be off by a whole period (another
+    /// period fits the frame about as well, or the pose jumped by one period against the
+    /// same phase of the previous cycle); the reason says which. Never `ok`.
+    Ambiguous = 6,
 }
 
 impl Status {
@@ -126,6 +130,7 @@ impl Status {
             2 => Self::Invalid,
             3 => Self::NotConverged,
             5 => Self::Dropped,
+            6 => Self::Ambiguous,
             _ => Self::Untrusted,
         }
     }
@@ -138,6 +143,7 @@ impl Status {
             Self::NotConverged => "not_converged",
             Self::Untrusted => "untrusted",
             Self::Dropped => "dropped",
+            Self::Ambiguous => "ambiguous",
         }
     }
 }
@@ -417,6 +423,7 @@ mod tests {
             Status::NotConverged,
             Status::Untrusted,
             Status::Dropped,
+            Status::Ambiguous,
         ] {
             assert_eq!(Status::from_code(s as u32), s);
         }

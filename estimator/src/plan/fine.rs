@@ -30,7 +30,14 @@ impl FrameEstimator {
                     match thesis_step(&self.templates[i], &self.framep, t0) {
                         Some((d, s)) => {
                             self.t[i] = [t0[0] + d[0], t0[1] + d[1]];
-                            self.sums[i] = s.with_offset(t0);
+                            // sums that solve to the bias-compensated translation, so that
+                            // the running window averages what the frame reports
+                            self.sums[i] = GradSums {
+                                sxt: 0.0,
+                                syt: 0.0,
+                                ..s
+                            }
+                            .with_offset(self.t[i]);
                             self.valid[i] = true;
                         }
                         None => self.valid[i] = false,
@@ -93,8 +100,16 @@ impl FrameEstimator {
                         break;
                     }
                 }
+                // sums that solve exactly to each ROI's translation (the fixed point of the
+                // weighted residual, not one more Newton step), so the running window
+                // averages what the frames report
                 for i in 0..n {
-                    self.sums[i] = self.sums[i].with_offset(self.t[i]);
+                    self.sums[i] = GradSums {
+                        sxt: 0.0,
+                        syt: 0.0,
+                        ..self.sums[i]
+                    }
+                    .with_offset(self.t[i]);
                 }
                 if !converged {
                     let mut e = self.finish(iterations);

@@ -61,6 +61,7 @@ impl FrameEstimator {
             rois_rejected: fit.rejected,
             iterations,
             attempts: 0,
+            period_z: f64::INFINITY,
         };
         if fit.rms > s.rms_limit_px {
             est.status = Status::Untrusted;

@@ -51,6 +51,7 @@ pub use track::track_translation;
 mod coarse;
 mod fine;
 mod fit;
+mod periods;
 #[cfg(test)]
 mod scene;
 mod template;
@@ -80,6 +81,20 @@ pub struct Settings {
     /// than 4 the flat-field gain is smoothed, since one exposure's shot noise would
     /// otherwise be imprinted on every frame; with more the per-pixel gain is kept.
     pub background_exposures: usize,
+    /// Check every estimate against the reference's periods (etch-hole grid, comb): a pose
+    /// one period off must fit clearly worse, or the frame is `ambiguous` (iterative mode).
+    pub check_periods: bool,
+    /// Largest period looked for, px.
+    pub period_radius_px: usize,
+}
+
+impl Settings {
+    /// The automatic flat-field choice for a background averaged over `exposures` mirror
+    /// exposures: on from 4 exposures, off below (one exposure's shot noise would become a
+    /// static pattern on every frame). Measured: `flat_field_default_is_chosen_by_measurement`.
+    pub fn flat_field_default(exposures: usize) -> bool {
+        exposures >= 4
+    }
 }
 
 impl Default for Settings {
@@ -96,6 +111,8 @@ impl Default for Settings {
             rms_limit_px: 0.3,
             presmooth: false,
             background_exposures: 1,
+            check_periods: true,
+            period_radius_px: 24,
         }
     }
 }
@@ -146,6 +163,9 @@ pub struct FrameEstimate {
     pub iterations: usize,
     /// Starts tried (1 = the warm start sufficed).
     pub attempts: usize,
+    /// How far (in noise standard deviations) the nearest other period fits worse than the
+    /// estimate; infinite when the reference has no period or the check is off.
+    pub period_z: f64,
 }
 
 impl FrameEstimate {
@@ -167,6 +187,7 @@ impl FrameEstimate {
             rois_rejected: 0,
             iterations: 0,
             attempts: 0,
+            period_z: f64::INFINITY,
         }
     }
 }
@@ -185,6 +206,8 @@ pub struct FrameEstimator {
     gain: Option<Vec<f32>>,
     o: [f64; 2],
     levels: Vec<Level>,
+    /// Candidate periods of the reference (content shifts, px, reference axes).
+    periods: Vec<[f64; 2]>,
     // per-frame scratch (allocated once)
     frame: Image,
     framep: Image,
@@ -278,6 +301,11 @@ impl FrameEstimator {
             .reference_point
             .unwrap_or([(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0]);
         let levels = build_levels(&refimg, &layout, mask);
+        let periods = if settings.check_periods && settings.mode == Mode::Iterative {
+            periods::find_periods(&refimg, &templates, settings.period_radius_px)
+        } else {
+            Vec::new()
+        };
         let n = layout.rois.len();
         Ok(Self {
             width: w,
@@ -290,6 +318,7 @@ impl FrameEstimator {
             gain,
             o,
             levels,
+            periods,
             frame: Image::zeros(w, h),
             framep: Image::zeros(w, h),
             ftmp: vec![0.0; w * h],
@@ -346,6 +375,10 @@ impl FrameEstimator {
     pub fn roi_sums(&self) -> &[GradSums] {
         &self.sums
     }
+    /// The reference's candidate periods (content shifts, px), empty when it has none.
+    pub fn periods(&self) -> &[[f64; 2]] {
+        &self.periods
+    }
     /// Forget the warm start (the next frame starts from the identity).
     pub fn reset_warm_start(&mut self) {
         self.prev = Pose::default();
@@ -392,6 +425,58 @@ impl FrameEstimator {
             }
         }
         self.estimate_prepared()
+    }
+
+    /// The period check of an `ok` estimate: when a neighbouring period fits better, the
+    /// fine stage restarts there (once); when one fits about as well, the frame is
+    /// `ambiguous`.
+    fn settle_period(&mut self, est: FrameEstimate) -> FrameEstimate {
+        if self.periods.is_empty() || self.settings.mode != Mode::Iterative {
+            return est;
+        }
+        let mut est = est;
+        for restart in 0..2 {
+            let angle = est.angle_deg.to_radians();
+            let verdict = periods::check(
+                &self.periods,
+                &self.templates,
+                &self.spline,
+                angle,
+                &self.t,
+                &self.keep,
+            );
+            match verdict {
+                periods::Verdict::Distinct(z) => {
+                    est.period_z = z;
+                    return est;
+                }
+                periods::Verdict::Ambiguous(z) => {
+                    est.period_z = z;
+                    break;
+                }
+                periods::Verdict::Better(d) if restart == 0 => {
+                    let pose = Pose {
+                        angle,
+                        t: [est.tx_px + d[0], est.ty_px + d[1]],
+                    };
+                    let (iterations, attempts) = (est.iterations, est.attempts);
+                    est = self.fine(pose);
+                    est.iterations += iterations;
+                    est.attempts = attempts + 1;
+                    if est.status != Status::Ok {
+                        return est;
+                    }
+                }
+                periods::Verdict::Better(_) => {
+                    est.period_z = 0.0;
+                    break;
+                }
+            }
+        }
+        est.status = Status::Ambiguous;
+        est.reason = "periodic structure: a pose one period away fits the frame about as well \
+                      (within 5 sigma); the estimate may be off by a whole period";
+        est
     }
 
     /// Measures a frame already held as an [`Image`] (raw values).
@@ -444,6 +529,13 @@ impl FrameEstimator {
             let Some(pose) = pose else { continue };
             let mut est = self.fine(pose);
             est.attempts = attempts;
+            if est.status == Status::Ok {
+                est = self.settle_period(est);
+            }
+            if est.status == Status::Ambiguous {
+                // another start cannot tell the periods apart either; never a warm start
+                return est;
+            }
             if est.status == Status::Ok {
                 self.prev = Pose {
                     angle: est.angle_deg.to_radians(),

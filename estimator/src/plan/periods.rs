@@ -1,0 +1,232 @@
+//! Periodic structure: a perforated plate's etch-hole grid and its comb repeat, so a pose
+//! shifted by one period can fit a frame almost as well as the true one, and the
+//! coarse-to-fine fit can lock onto a neighbouring period without any residual telling.
+//!
+//! At plan time [`find_periods`] measures the reference's self-similarity over the ROIs at
+//! every integer shift within a radius and keeps the shifts where the ROIs look alike (local
+//! minima of the mean squared difference well below its median): the candidate periods. Per
+//! frame, [`Hypotheses::check`] compares the converged pose with the pose shifted by each
+//! period, at full resolution over every ROI, through the frame's spline. Each hypothesis's
+//! sum of squared residuals is taken after one linear (Gauss-Newton) translation step, so a
+//! period known to a fraction of a pixel still scores as well as it can. What tells the
+//! periods apart is the non-periodic content: grain, specks, defects, the outline.
+//!
+//! Decision, with `var_r` the residual variance per pixel at the estimate and `D` the excess
+//! squared residual of a period hypothesis over the estimate: under the estimate, D is the
+//! energy of the difference between the two periods, and its noise is about
+//! `sqrt(4 var_r D)`, so `z = sqrt(D / (4 var_r))`. D < 0 (a neighbouring period fits
+//! better): the fit locked onto the wrong period and restarts there. z below
+//! [`AMBIGUITY_Z`]: the periods cannot be told apart, the frame is `ambiguous`.
+
+use super::template::Template;
+use crate::image::Image;
+use crate::interp::Spline;
+use crate::rigid::rotate;
+
+/// Separation (in noise standard deviations) below which two periods are not told apart.
+/// 5 sigma: with a handful of candidate periods per frame and frames by the million, a
+/// false `ok` from noise alone stays below one in a million frames.
+pub const AMBIGUITY_Z: f64 = 5.0;
+
+/// Most candidate periods kept (the strongest self-similarities).
+const MAX_PERIODS: usize = 8;
+
+/// A shift is a candidate period when its mean squared difference is below this fraction
+/// of the median over all shifts.
+const ALIKE: f64 = 0.35;
+
+/// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
+const MIN_PERIOD_PX: f64 = 4.0;
+
+/// The candidate periods of a reference (shifts of the content, px, reference axes).
+pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize) -> Vec<[f64; 2]> {
+    let (w, h) = (refimg.width as i64, refimg.height as i64);
+    let r = radius as i64;
+    let side = (2 * r + 1) as usize;
+    // ROI pixels on a stride-2 grid (a quarter of them: plenty for a mean)
+    let mut pts: Vec<(i64, i64, f32)> = Vec::new();
+    for tp in templates {
+        for (k, p) in tp.px.iter().enumerate() {
+            if p[0] % 2 == 0 && p[1] % 2 == 0 {
+                pts.push((p[0] as i64, p[1] as i64, tp.refv[k]));
+            }
+        }
+    }
+    if pts.is_empty() {
+        return Vec::new();
+    }
+    let mut s = vec![f64::NAN; side * side];
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let (mut acc, mut n) = (0.0f64, 0usize);
+            for &(x, y, v) in &pts {
+                let (u, q) = (x + dx, y + dy);
+                if u >= 0 && q >= 0 && u < w && q < h {
+                    let d = (refimg.data[(q * w + u) as usize] - v) as f64;
+                    acc += d * d;
+                    n += 1;
+                }
+            }
+            if n * 2 >= pts.len() {
+                s[((dy + r) as usize) * side + (dx + r) as usize] = acc / n as f64;
+            }
+        }
+    }
+    let mut finite: Vec<f64> = s.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.is_empty() {
+        return Vec::new();
+    }
+    finite.sort_by(f64::total_cmp);
+    let median = finite[finite.len() / 2];
+    let at = |i: i64, j: i64| -> f64 {
+        if i < 0 || j < 0 || i >= side as i64 || j >= side as i64 {
+            f64::NAN
+        } else {
+            s[j as usize * side + i as usize]
+        }
+    };
+    let mut found: Vec<(f64, [f64; 2])> = Vec::new();
+    for j in 1..side as i64 - 1 {
+        for i in 1..side as i64 - 1 {
+            let v = at(i, j);
+            let (dx, dy) = ((i - r) as f64, (j - r) as f64);
+            if !v.is_finite() || v > ALIKE * median || dx.hypot(dy) < MIN_PERIOD_PX {
+                continue;
+            }
+            let mut minimum = true;
+            for (a, b) in [
+                (-1, -1),
+                (0, -1),
+                (1, -1),
+                (-1, 0),
+                (1, 0),
+                (-1, 1),
+                (0, 1),
+                (1, 1),
+            ] {
+                let u = at(i + a, j + b);
+                if u.is_finite() && u < v {
+                    minimum = false;
+                }
+            }
+            if !minimum {
+                continue;
+            }
+            // sub-pixel position: a parabola through the neighbours on each axis
+            let sub = |m: f64, c: f64, p: f64| {
+                let den = m - 2.0 * c + p;
+                if den > 0.0 && m.is_finite() && p.is_finite() {
+                    (0.5 * (m - p) / den).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                }
+            };
+            let ox = sub(at(i - 1, j), v, at(i + 1, j));
+            let oy = sub(at(i, j - 1), v, at(i, j + 1));
+            found.push((v, [dx + ox, dy + oy]));
+        }
+    }
+    found.sort_by(|a, b| a.0.total_cmp(&b.0));
+    found.truncate(MAX_PERIODS);
+    found.into_iter().map(|(_, d)| d).collect()
+}
+
+/// The outcome of the period check of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Verdict {
+    /// Every candidate period fits clearly worse than the estimate (smallest z given).
+    Distinct(f64),
+    /// A candidate fits about as well: the smallest z.
+    Ambiguous(f64),
+    /// The candidate shift (frame axes, px) fits better: restart from the estimate + it.
+    Better([f64; 2]),
+}
+
+/// Sum of squared residuals over every other pixel of the ROIs at translations `t` (with
+/// `extra` added to each) and rotation `angle`, after one linear translation step; with
+/// the number of pixels. None when a ROI leaves the frame.
+fn ssd_after_step(
+    templates: &[Template],
+    spline: &Spline,
+    angle: f64,
+    t: &[[f64; 2]],
+    valid: &[bool],
+    extra: [f64; 2],
+) -> Option<(f64, usize)> {
+    let (s, c) = angle.sin_cos();
+    let (mut ss, mut bx, mut by) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut axx, mut axy, mut ayy) = (0.0f64, 0.0f64, 0.0f64);
+    let mut n = 0usize;
+    for (i, tp) in templates.iter().enumerate() {
+        if !valid[i] {
+            continue;
+        }
+        let bx0 = tp.centre[0] + t[i][0] + extra[0];
+        let by0 = tp.centre[1] + t[i][1] + extra[1];
+        for k in (0..tp.offs.len()).step_by(2) {
+            let q = tp.offs[k];
+            let (qx, qy) = (q[0] as f64, q[1] as f64);
+            let x = bx0 + c * qx + s * qy;
+            let y = by0 - s * qx + c * qy;
+            if !spline.inside(x, y) {
+                return None;
+            }
+            let r = (spline.sample(x, y) - tp.refv[k]) as f64;
+            let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
+            ss += r * r;
+            bx += gx * r;
+            by += gy * r;
+            axx += gx * gx;
+            axy += gx * gy;
+            ayy += gy * gy;
+            n += 1;
+        }
+    }
+    let det = axx * ayy - axy * axy;
+    if n == 0 || det <= 0.0 {
+        return None;
+    }
+    // least squares over a translation: the drop is b^T A^-1 b
+    let drop = (ayy * bx * bx - 2.0 * axy * bx * by + axx * by * by) / det;
+    Some(((ss - drop).max(0.0), n))
+}
+
+/// Checks the converged per-ROI translations `t` (rotation `angle`) against every period.
+pub(super) fn check(
+    periods: &[[f64; 2]],
+    templates: &[Template],
+    spline: &Spline,
+    angle: f64,
+    t: &[[f64; 2]],
+    valid: &[bool],
+) -> Verdict {
+    let Some((s0, n)) = ssd_after_step(templates, spline, angle, t, valid, [0.0, 0.0]) else {
+        return Verdict::Distinct(f64::INFINITY);
+    };
+    let var_r = (s0 / n as f64).max(1e-12);
+    let mut worst_z = f64::INFINITY;
+    let mut better: Option<(f64, [f64; 2])> = None;
+    for p in periods {
+        // a period of the content in reference axes moves with the plate's rotation
+        let d = rotate(angle, *p);
+        let Some((sj, _)) = ssd_after_step(templates, spline, angle, t, valid, d) else {
+            continue; // that hypothesis leaves the frame: it cannot be the pose
+        };
+        let excess = sj - s0;
+        if excess < 0.0 {
+            if better.is_none_or(|(e, _)| excess < e) {
+                better = Some((excess, d));
+            }
+            continue;
+        }
+        worst_z = worst_z.min((excess / (4.0 * var_r)).sqrt());
+    }
+    if let Some((_, d)) = better {
+        return Verdict::Better(d);
+    }
+    if worst_z < AMBIGUITY_Z {
+        Verdict::Ambiguous(worst_z)
+    } else {
+        Verdict::Distinct(worst_z)
+    }
+}

@@ -17,6 +17,9 @@ pub enum ScenarioArg {
     Sinusoid,
     /// 200 cycles x 16 phases with drift and a 15% amplitude drop at cycle 120.
     LongRun,
+    /// +/-5 degrees of a plate whose hole rows and comb run past both sides of the frame,
+    /// pivot outside the frame (periodic structure at large motion).
+    WidePeriodic,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -68,6 +71,7 @@ pub fn scenario(a: &SynthArgs) -> Scenario {
         ScenarioArg::LargeAngles => Scenario::large_angles(),
         ScenarioArg::Sinusoid => Scenario::sinusoid(),
         ScenarioArg::LongRun => Scenario::long_run(),
+        ScenarioArg::WidePeriodic => Scenario::large_angles(),
     };
     match &mut s {
         Scenario::Sinusoid { phases, cycles, .. } | Scenario::LongRun { phases, cycles, .. } => {
@@ -84,6 +88,10 @@ pub fn scenario(a: &SynthArgs) -> Scenario {
 }
 
 pub fn synth(a: SynthArgs) -> Result<Recording> {
+    let base = match a.scenario {
+        ScenarioArg::WidePeriodic => SynthConfig::wide_periodic(),
+        _ => SynthConfig::default(),
+    };
     let cfg = SynthConfig {
         width: a.width,
         height: a.height,
@@ -91,7 +99,7 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         seed: a.seed,
         noise: !a.no_noise,
         fpn: !a.no_noise,
-        ..SynthConfig::default()
+        ..base
     };
     let rec = Recording::new(cfg).context("invalid synthetic recording")?;
     let format = match a.format {

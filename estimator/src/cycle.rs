@@ -96,9 +96,40 @@ impl CycleTracker {
     }
 }
 
+/// Whether the translation `t` of a frame moved from `prev` (the same phase of the previous
+/// cycle) by about one of `periods` (content shifts in reference axes, rotated by `angle`,
+/// radians): within a quarter period of it. In a periodic recording the same phase of
+/// consecutive cycles sits at nearly the same pose, so such a jump means one of the two
+/// estimates slipped by a period.
+pub fn jumped_a_period(t: [f64; 2], prev: [f64; 2], angle: f64, periods: &[[f64; 2]]) -> bool {
+    let d = [t[0] - prev[0], t[1] - prev[1]];
+    let (s, c) = angle.sin_cos();
+    periods.iter().any(|p| {
+        // the convention of `rigid::rotate`
+        let q = [c * p[0] + s * p[1], -s * p[0] + c * p[1]];
+        let len = q[0].hypot(q[1]);
+        (d[0] - q[0]).hypot(d[1] - q[1]) < 0.25 * len
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_jump_of_one_period_is_told_from_drift() {
+        let periods = [[13.3, 0.0], [0.0, 13.3], [-13.3, 0.0], [0.0, -13.3]];
+        assert!(jumped_a_period([13.1, 0.2], [0.0, 0.0], 0.0, &periods));
+        assert!(jumped_a_period([0.3, -13.0], [0.0, 0.0], 0.0, &periods));
+        // drift of a fraction of a pixel, or half a period: no
+        assert!(!jumped_a_period([0.4, -0.2], [0.0, 0.0], 0.0, &periods));
+        assert!(!jumped_a_period([6.6, 0.0], [0.0, 0.0], 0.0, &periods));
+        // the period turns with the plate
+        let a = 10f64.to_radians();
+        let q = crate::rigid::rotate(a, [13.3, 0.0]);
+        assert!(jumped_a_period(q, [0.0, 0.0], a, &periods));
+        assert!(!jumped_a_period([1.0, 1.0], [1.0, 1.0], 0.0, &[]));
+    }
 
     fn sine(n: usize, pp: f64, phase: f64) -> Vec<f64> {
         (0..n)

@@ -93,6 +93,10 @@ struct Run<'a> {
     plan: Option<FrameEstimator>,
     ref_bits: u32,
     cycles: CycleTracker,
+    /// Per phase (periodic recordings only): the last ok frame's translation and angle.
+    last_pose: Vec<Option<([f64; 2], f64)>>,
+    /// The warm start before the current frame (restored when its estimate is suspect).
+    warm: ([f64; 2], f64),
     window: Option<Window>,
     report: Report,
     expected: u64,
@@ -195,6 +199,8 @@ impl<'a> Run<'a> {
             plan: None,
             ref_bits: 16,
             cycles: CycleTracker::new(phases, HARMONICS),
+            last_pose: vec![None; phases],
+            warm: ([0.0; 2], 0.0),
             window: None,
             report: Report::default(),
             expected: 0,
@@ -297,7 +303,10 @@ impl<'a> Run<'a> {
                 let why = format!("{}-bit frame in a {}-bit run", h.bit_depth, self.ref_bits);
                 set_invalid(&mut msg, h, &why);
             } else {
-                let e = plan.estimate(px, h.stride as usize, h.bit_depth);
+                let mut e = plan.estimate(px, h.stride as usize, h.bit_depth);
+                if e.status == Status::Ok {
+                    self.check_period_jump(h, &mut e);
+                }
                 if e.status == Status::Invalid {
                     set_invalid(&mut msg, h, e.reason);
                 } else {
@@ -312,6 +321,30 @@ impl<'a> Run<'a> {
             self.report.not_ok += 1;
         }
         Ok(msg)
+    }
+
+    /// Periodic recordings: an ok pose that moved by about one period against the same phase
+    /// of the previous cycle is `ambiguous`, and the warm start goes back to the pose before
+    /// it, so a slip is never inherited by the next frame.
+    fn check_period_jump(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+        let Some(plan) = self.plan.as_mut() else {
+            return;
+        };
+        let t = [e.tx_px, e.ty_px];
+        if self.phases >= 3 {
+            let phase = h.phase as usize % self.phases;
+            if let Some((prev, _)) = self.last_pose[phase]
+                && crate::cycle::jumped_a_period(t, prev, e.angle_deg.to_radians(), plan.periods())
+            {
+                e.status = Status::Ambiguous;
+                e.reason = "periodic structure: the pose jumped by one period against the same \
+                            phase of the previous cycle";
+                plan.set_warm_start(self.warm.1, self.warm.0);
+                return;
+            }
+            self.last_pose[phase] = Some((t, e.angle_deg));
+        }
+        self.warm = (t, e.angle_deg);
     }
 
     /// Updates the cycle and the window with a frame's result; appends the harmonics

@@ -470,3 +470,70 @@ fn window_of_one_frame_agrees_with_the_frame_in_both_modes() {
         );
     }
 }
+
+/// Periodic structure at large motion (issue: never lock onto a neighbouring period): the
+/// hole rows and the comb run past both sides of the frame, the pivot is outside it, +/-5
+/// degrees (35-60 px). Every frame must be `ok`, with the angle and the translation right.
+#[test]
+fn wide_periodic_plate_at_five_degrees_is_measured_without_period_slips() {
+    for seed in [21u64, 22] {
+        let c = SynthConfig {
+            seed,
+            ..SynthConfig::wide_periodic()
+        };
+        let rec = Recording::new(c).unwrap();
+        let res = run(&rec, Settings::default(), 64);
+        let (mut worst_a, mut worst_t) = (0.0f64, 0.0f64);
+        for (i, (t, e)) in res.iter().enumerate() {
+            let tr = rec.truth(i);
+            let et = (e.tx_px - tr.tx_px).hypot(e.ty_px - tr.ty_px);
+            println!(
+                "seed {seed} frame {i}: truth {t:+.3} deg t ({:+.2}, {:+.2}) px: {:?} err {:+.4} mdeg, t err {et:.4} px, it {} att {} period z {:.1}",
+                tr.tx_px,
+                tr.ty_px,
+                e.status,
+                (e.angle_deg - t) * 1000.0,
+                e.iterations,
+                e.attempts,
+                e.period_z
+            );
+            assert_eq!(e.status, Status::Ok, "seed {seed} frame {i}: {}", e.reason);
+            worst_a = worst_a.max((e.angle_deg - t).abs() * 1000.0);
+            worst_t = worst_t.max(et);
+        }
+        println!(
+            "wide periodic seed {seed}: max |angle error| {worst_a:.4} mdeg, max translation error {worst_t:.4} px"
+        );
+        assert!(worst_a <= 0.5, "angle error {worst_a} mdeg");
+        assert!(worst_t <= 0.02, "translation error {worst_t} px");
+    }
+}
+
+/// The same plate with nothing non-periodic along its rows: the periods truly cannot be
+/// told apart, so no frame may be `ok`, except frame 0: it is the reference itself (the
+/// same pixels, residual exactly zero at the identity), its pose is 0 by definition.
+#[test]
+fn a_plate_with_only_periodic_content_is_ambiguous_never_ok() {
+    let rec = Recording::new(SynthConfig::periodic_only()).unwrap();
+    let res = run(&rec, Settings::default(), 64);
+    for (i, (_, e)) in res.iter().enumerate().skip(1) {
+        println!(
+            "frame {i}: {:?} ({}) period z {:.2}",
+            e.status, e.reason, e.period_z
+        );
+        assert_ne!(
+            e.status,
+            Status::Ok,
+            "frame {i} is ok on a purely periodic plate"
+        );
+    }
+    let ambiguous = res
+        .iter()
+        .filter(|(_, e)| e.status == Status::Ambiguous)
+        .count();
+    assert!(
+        ambiguous * 2 > res.len(),
+        "most frames must say ambiguous (the honest status), got {ambiguous} of {}",
+        res.len()
+    );
+}

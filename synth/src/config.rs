@@ -172,6 +172,44 @@ impl Default for CameraParams {
 }
 
 impl SynthConfig {
+    /// A periodic plate running out of view: the etch-hole rows and the comb run past both
+    /// sides of the frame (no left or right outline), the pivot lies outside the frame to
+    /// the left, and the plate steps over +/-5 degrees (35-60 px at the frame centre,
+    /// several hole pitches). Only the non-periodic content (grain, specks) and the top
+    /// and bottom outlines tell one period from the next.
+    pub fn wide_periodic() -> Self {
+        let d = SceneParams::default();
+        SynthConfig {
+            scenario: Scenario::large_angles(),
+            scene: SceneParams {
+                plate_frac: [-0.3, 0.22, 1.3, 0.6],
+                pivot_frac: [-0.55, 0.41],
+                finger_span_frac: [-0.2, 1.2],
+                ..d
+            },
+            ..SynthConfig::default()
+        }
+    }
+
+    /// [`SynthConfig::wide_periodic`] with nothing that tells the periods apart along the
+    /// rows: no grain, no specks, no fingers, a uniform substrate and no fixed-pattern
+    /// noise. A pose one hole pitch to the side fits every frame as well as the truth: an
+    /// estimator must say `ambiguous`, never `ok`.
+    pub fn periodic_only() -> Self {
+        let w = Self::wide_periodic();
+        SynthConfig {
+            fpn: false,
+            substrate_texture: false,
+            scene: SceneParams {
+                grain_rms: 0.0,
+                specks: 0,
+                finger_length_frac: 0.0,
+                ..w.scene
+            },
+            ..w
+        }
+    }
+
     pub(crate) fn validate(&self) -> Result<(), String> {
         let s = &self.scene;
         if self.width < 8 || self.height < 8 {

@@ -383,6 +383,14 @@ impl FrameEstimator {
     pub fn reset_warm_start(&mut self) {
         self.prev = Pose::default();
     }
+    /// Start the next frame from this pose (angle in degrees, translation of the reference
+    /// point in px), e.g. to keep a suspect estimate out of the warm start.
+    pub fn set_warm_start(&mut self, angle_deg: f64, t: [f64; 2]) {
+        self.prev = Pose {
+            angle: angle_deg.to_radians(),
+            t,
+        };
+    }
 
     /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
     pub fn estimate(&mut self, px: &[u16], stride: usize, bit_depth: u32) -> FrameEstimate {

@@ -11,12 +11,15 @@
 //! period known to a fraction of a pixel still scores as well as it can. What tells the
 //! periods apart is the non-periodic content: grain, specks, defects, the outline.
 //!
-//! Decision, with `var_r` the residual variance per pixel at the estimate and `D` the excess
-//! squared residual of a period hypothesis over the estimate: under the estimate, D is the
-//! energy of the difference between the two periods, and its noise is about
-//! `sqrt(4 var_r D)`, so `z = sqrt(D / (4 var_r))`. D < 0 (a neighbouring period fits
-//! better): the fit locked onto the wrong period and restarts there. z below
-//! [`AMBIGUITY_Z`]: the periods cannot be told apart, the frame is `ambiguous`.
+//! Decision, with `var_r` the residual variance per pixel at the estimate (noise of both
+//! images, `2 sigma^2`), `n` the pixels compared and `D` the excess squared residual of a
+//! period hypothesis over the estimate. With `d` the difference between the two periods'
+//! content, `E[D] = sum d^2` and `Var[D] = 4 var_r sum d^2 + 3 n var_r^2`: the second term is
+//! the noise of D when the periods are alike (d = 0; the frame's noise enters the two sums at
+//! different pixels). So `z = D / sqrt(4 var_r D + 3 n var_r^2)`. D < 0 beyond that noise (a
+//! neighbouring period fits better): the fit locked onto the wrong period and restarts
+//! there. z below [`AMBIGUITY_Z`]: the periods cannot be told apart, the frame is
+//! `ambiguous`.
 
 use super::template::Template;
 use crate::image::Image;
@@ -213,13 +216,14 @@ pub(super) fn check(
             continue; // that hypothesis leaves the frame: it cannot be the pose
         };
         let excess = sj - s0;
-        if excess < 0.0 {
+        let z = excess / (4.0 * var_r * excess.abs() + 3.0 * n as f64 * var_r * var_r).sqrt();
+        if z < -AMBIGUITY_Z {
             if better.is_none_or(|(e, _)| excess < e) {
                 better = Some((excess, d));
             }
             continue;
         }
-        worst_z = worst_z.min((excess / (4.0 * var_r)).sqrt());
+        worst_z = worst_z.min(z);
     }
     if let Some((_, d)) = better {
         return Verdict::Better(d);

@@ -48,6 +48,12 @@ fn long_run_tracks_every_cycle_and_the_crack() {
     assert_eq!(rows.len(), rec.frame_count(), "rotation.csv rows");
     let (worst_angle, f) = max_angle_error_mdeg(&rows, &read_truth(&rec_dir));
     println!("long run: max |angle error| {worst_angle:.4} mdeg (frame {f})");
+    // 48-px ROIs on 480x360 frames with drift and fixed-pattern noise: guard near the
+    // measured figure (goal 1 mdeg per frame)
+    assert!(
+        worst_angle <= 3.0,
+        "long run: angle error {worst_angle:.4} mdeg at frame {f}"
+    );
 
     let h = read_harmonics(&out);
     let th = rec.truth_harmonics();

@@ -58,5 +58,7 @@ fn second_run_refuses_without_force() {
     );
     let (worst, f) = max_angle_error_mdeg(&rows, &read_truth(&rec_dir));
     println!("--force run: max angle error {worst:.4} mdeg (frame {f})");
+    // the calibration's goal is 1 mdeg per frame
+    assert!(worst <= 1.5, "--force run: angle error {worst:.4} mdeg at frame {f}");
     read_summary(&out);
 }

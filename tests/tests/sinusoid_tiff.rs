@@ -30,6 +30,11 @@ fn sinusoid_tiff_stack_pp_within_half_millidegree() {
     let truth = read_truth(&rec_dir);
     let (worst_angle, f) = max_angle_error_mdeg(&rows, &truth);
     println!("sinusoid: max |angle error| = {worst_angle:.4} mdeg (frame {f})");
+    // per frame, goal 1 mdeg; regression guard near the measured 0.8 mdeg
+    assert!(
+        worst_angle <= 1.2,
+        "sinusoid: angle error {worst_angle:.4} mdeg at frame {f}"
+    );
 
     let h = read_harmonics(&out);
     let th = rec.truth_harmonics();
@@ -57,6 +62,36 @@ fn sinusoid_tiff_stack_pp_within_half_millidegree() {
         }
     }
     println!("sinusoid: harmonic-1 p-p errors (mdeg) {errs:.4?}, worst {worst:.4} mdeg");
+    // the running window (all cycles so far, up to W = 10) against the truth: the amplitude
+    // is constant, so every window row must hold the true p-p and phase
+    let win: Vec<HarmonicsRow> = read_csv(&out.join("harmonics_window.csv")).unwrap();
+    let t1 = find_truth_harmonic(&th, 0, 1).unwrap();
+    let mut worst_win = (0.0f64, 0.0f64);
+    let mut n_win = 0;
+    for r in win.iter().filter(|r| r.harmonic == 1) {
+        let pp = r.pp_deg.expect("window p-p");
+        let mut dph = (r.phase_deg.expect("window phase") - t1.phase_deg).abs();
+        if dph > 180.0 {
+            dph = 360.0 - dph;
+        }
+        println!(
+            "window after cycle {}: pp {pp:.6} deg (se {:?}), truth {:.6}, error {:+.4} mdeg, phase error {dph:.4} deg",
+            r.cycle,
+            r.pp_se_deg,
+            t1.pp_deg,
+            (pp - t1.pp_deg) * 1000.0
+        );
+        worst_win.0 = worst_win.0.max((pp - t1.pp_deg).abs() * 1000.0);
+        worst_win.1 = worst_win.1.max(dph);
+        n_win += 1;
+    }
+    assert_eq!(n_win, cycles as usize, "one window row per completed cycle");
+    assert!(
+        worst_win.0 <= 0.5 && worst_win.1 <= 0.05,
+        "window vs truth: p-p error {:.4} mdeg, phase error {:.4} deg",
+        worst_win.0,
+        worst_win.1
+    );
     assert!(
         worst <= 0.5,
         "sinusoid: harmonic-1 p-p error up to {worst:.4} mdeg (limit 0.5 mdeg); per cycle {errs:.4?} mdeg"

@@ -79,6 +79,41 @@ fn long_run_tracks_every_cycle_and_the_crack() {
     let errs: Vec<f64> = (0..pp.len())
         .map(|c| (pp[c] - find_truth_harmonic(&th, c as u64, 1).unwrap().pp_deg) * 1000.0)
         .collect();
+    // how honest are the standard errors: the share of cycles (p-p, phase) and frames
+    // (angle) whose true error lies within 2 of their own reported SE
+    let (mut pp_in, mut ph_in, mut n_c) = (0usize, 0usize, 0usize);
+    for c in 0..u64::from(CYCLES) {
+        let m = find_harmonic(&h, c, 1).unwrap();
+        let t = find_truth_harmonic(&th, c, 1).unwrap();
+        let (Some(pp), Some(se), Some(ph), Some(phse)) =
+            (m.pp_deg, m.pp_se_deg, m.phase_deg, m.phase_se_deg)
+        else {
+            continue;
+        };
+        let mut dph = (ph - t.phase_deg).abs();
+        if dph > 180.0 {
+            dph = 360.0 - dph;
+        }
+        n_c += 1;
+        pp_in += ((pp - t.pp_deg).abs() <= 2.0 * se) as usize;
+        ph_in += (dph <= 2.0 * phse) as usize;
+    }
+    let truth_rows = read_truth(&rec_dir);
+    let (mut a_in, mut n_f) = (0usize, 0usize);
+    for r in &rows {
+        if let (Some(a), Some(se)) = (r.angle_deg, r.angle_se_deg)
+            && r.frame > 0
+        {
+            n_f += 1;
+            a_in += ((a - truth_rows[r.frame as usize].angle_deg).abs() <= 2.0 * se) as usize;
+        }
+    }
+    println!(
+        "long run SE honesty: p-p {:.1}% of cycles within 2 SE, phase {:.1}%, angle {:.1}% of frames",
+        100.0 * pp_in as f64 / n_c as f64,
+        100.0 * ph_in as f64 / n_c as f64,
+        100.0 * a_in as f64 / n_f as f64
+    );
     let em = mean(&errs);
     let sd = (errs.iter().map(|e| (e - em).powi(2)).sum::<f64>() / errs.len() as f64).sqrt();
     println!("long run: p-p error mean {em:+.4} mdeg, sd {sd:.4} mdeg");

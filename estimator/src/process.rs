@@ -410,9 +410,8 @@ fn roi_state(out: &mut RoiStateMsg, run_id: u64, plan: &FrameEstimator, msg: &Es
     out.count = n as u32;
     let (o, a) = (plan.reference_point(), msg.angle_deg.to_radians());
     let (valid, used, t) = (plan.roi_valid(), plan.roi_used(), plan.roi_translations());
-    for i in 0..n {
-        let r = &layout.rois[i];
-        let c = plan.centres()[i];
+    let rois = layout.rois.iter().zip(plan.centres()).zip(t);
+    for (i, ((r, &c), &ti)) in rois.take(n).enumerate() {
         let measured = ok && valid.get(i).copied().unwrap_or(false);
         // predicted translation of the centre under the frame's rigid motion
         let p = crate::rigid::rotate(a, [c[0] - o[0], c[1] - o[1]]);
@@ -428,12 +427,12 @@ fn roi_state(out: &mut RoiStateMsg, run_id: u64, plan: &FrameEstimator, msg: &Es
             h: r.h as u32,
             sigma_f: plan.sigma_f2()[i].sqrt() as f32,
             residual_px: if measured {
-                (t[i][0] - pred[0]).hypot(t[i][1] - pred[1]) as f32
+                (ti[0] - pred[0]).hypot(ti[1] - pred[1]) as f32
             } else {
                 nan
             },
-            dx_px: if measured { t[i][0] as f32 } else { nan },
-            dy_px: if measured { t[i][1] as f32 } else { nan },
+            dx_px: if measured { ti[0] as f32 } else { nan },
+            dy_px: if measured { ti[1] as f32 } else { nan },
             used: (measured && used.get(i).copied().unwrap_or(false)) as u32,
             _reserved: 0,
         };

@@ -192,6 +192,23 @@ impl FrameEstimate {
     }
 }
 
+/// Time spent in each stage of the last frame, microseconds (a stage that did not run: 0).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Checks, conversion to f32 and the flat-field gain.
+    pub prepare_us: f64,
+    /// Spline coefficients (iterative) or the 5-tap prefilter (thesis).
+    pub prefilter_us: f64,
+    /// The frame's coarse pyramid.
+    pub pyramid_us: f64,
+    /// Coarse Gauss-Newton from the warm start, and the exhaustive search when it fails.
+    pub coarse_us: f64,
+    /// Fine sweeps, including the rigid fits after them.
+    pub fine_us: f64,
+    /// The period check.
+    pub periods_us: f64,
+}
+
 /// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
 pub struct FrameEstimator {
     width: usize,
@@ -208,6 +225,7 @@ pub struct FrameEstimator {
     levels: Vec<Level>,
     /// Candidate periods of the reference (content shifts, px, reference axes).
     periods: Vec<[f64; 2]>,
+    times: StageTimes,
     // per-frame scratch (allocated once)
     frame: Image,
     framep: Image,
@@ -319,6 +337,7 @@ impl FrameEstimator {
             o,
             levels,
             periods,
+            times: StageTimes::default(),
             frame: Image::zeros(w, h),
             framep: Image::zeros(w, h),
             ftmp: vec![0.0; w * h],
@@ -375,6 +394,10 @@ impl FrameEstimator {
     pub fn roi_sums(&self) -> &[GradSums] {
         &self.sums
     }
+    /// Time per stage of the last frame (for benchmarks and the per-stage report).
+    pub fn stage_times(&self) -> StageTimes {
+        self.times
+    }
     /// The reference's candidate periods (content shifts, px), empty when it has none.
     pub fn periods(&self) -> &[[f64; 2]] {
         &self.periods
@@ -394,6 +417,8 @@ impl FrameEstimator {
 
     /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
     pub fn estimate(&mut self, px: &[u16], stride: usize, bit_depth: u32) -> FrameEstimate {
+        self.times = StageTimes::default();
+        let t0 = std::time::Instant::now();
         if px.len() < stride * (self.height - 1) + self.width || stride < self.width {
             return FrameEstimate::failed(Status::Invalid, "frame buffer smaller than the frame");
         }
@@ -432,6 +457,7 @@ impl FrameEstimator {
                 *v *= g;
             }
         }
+        self.times.prepare_us = micros(t0);
         self.estimate_prepared()
     }
 
@@ -490,6 +516,7 @@ impl FrameEstimator {
     /// Measures a frame already held as an [`Image`] (raw values).
     pub fn estimate_image(&mut self, img: &Image) -> FrameEstimate {
         assert_eq!((img.width, img.height), (self.width, self.height));
+        self.times = StageTimes::default();
         self.frame.data.copy_from_slice(&img.data);
         if let Some(g) = &self.gain {
             for (v, g) in self.frame.data.iter_mut().zip(g) {
@@ -501,6 +528,7 @@ impl FrameEstimator {
 
     fn estimate_prepared(&mut self) -> FrameEstimate {
         let (w, h) = (self.width, self.height);
+        let t = std::time::Instant::now();
         if self.settings.presmooth {
             smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
         }
@@ -516,11 +544,15 @@ impl FrameEstimator {
                 &mut self.framep.data,
             ),
         }
+        self.times.prefilter_us = micros(t);
+        let t = std::time::Instant::now();
         build_frame_levels(&self.frame, &mut self.levels);
+        self.times.pyramid_us = micros(t);
         let mut attempts = 0;
         let mut last = FrameEstimate::failed(Status::NotConverged, "coarse stage found no start");
         for start in 0..2 {
             attempts += 1;
+            let t_coarse = std::time::Instant::now();
             let pose = if start == 0 {
                 coarse_refine(&self.levels, self.o, self.prev, self.levels.len())
             } else {
@@ -534,11 +566,16 @@ impl FrameEstimator {
                     None => None,
                 }
             };
+            self.times.coarse_us += micros(t_coarse);
             let Some(pose) = pose else { continue };
+            let t = std::time::Instant::now();
             let mut est = self.fine(pose);
+            self.times.fine_us += micros(t);
             est.attempts = attempts;
             if est.status == Status::Ok {
+                let t = std::time::Instant::now();
                 est = self.settle_period(est);
+                self.times.periods_us += micros(t);
             }
             if est.status == Status::Ambiguous {
                 // another start cannot tell the periods apart either; never a warm start
@@ -556,6 +593,10 @@ impl FrameEstimator {
         last.attempts = attempts;
         last
     }
+}
+
+fn micros(since: std::time::Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e6
 }
 
 /// Smooths `img` in place with PREFILTER along both axes (border pixels kept), using two

@@ -38,6 +38,12 @@ const MAX_PERIODS: usize = 8;
 /// of the median over all shifts.
 const ALIKE: f64 = 0.35;
 
+/// Every STRIDE-th ROI pixel enters the per-frame check: the periods' separation z grows as
+/// the square root of the pixels compared, and on the project's recordings it is 50-100 at
+/// every second pixel, so an eighth of them (z 25-50) keeps a wide margin over
+/// [`AMBIGUITY_Z`] at a quarter of the cost.
+const STRIDE: usize = 8;
+
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
 const MIN_PERIOD_PX: f64 = 4.0;
 
@@ -145,7 +151,7 @@ pub(super) enum Verdict {
     Better([f64; 2]),
 }
 
-/// Sum of squared residuals over every other pixel of the ROIs at translations `t` (with
+/// Sum of squared residuals over every STRIDE-th pixel of the ROIs at translations `t` (with
 /// `extra` added to each) and rotation `angle`, after one linear translation step; with
 /// the number of pixels. None when a ROI leaves the frame.
 fn ssd_after_step(
@@ -166,7 +172,7 @@ fn ssd_after_step(
         }
         let bx0 = tp.centre[0] + t[i][0] + extra[0];
         let by0 = tp.centre[1] + t[i][1] + extra[1];
-        for k in (0..tp.offs.len()).step_by(2) {
+        for k in (0..tp.offs.len()).step_by(STRIDE) {
             let q = tp.offs[k];
             let (qx, qy) = (q[0] as f64, q[1] as f64);
             let x = bx0 + c * qx + s * qy;

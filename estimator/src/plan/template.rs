@@ -218,10 +218,9 @@ mod tests {
             m[1][0] += b * u;
             m[1][1] += b * v;
         }
-        let n = tp.newton;
-        for i in 0..2 {
-            for j in 0..2 {
-                let v = n[i][0] * m[0][j] + n[i][1] * m[1][j];
+        for (i, row) in tp.newton.iter().enumerate() {
+            for (j, (m0, m1)) in m[0].iter().zip(&m[1]).enumerate() {
+                let v = row[0] * m0 + row[1] * m1;
                 assert!(
                     (v - (i == j) as u8 as f64).abs() < 1e-6,
                     "N M [{i}][{j}] = {v}"

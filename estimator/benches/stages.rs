@@ -1,0 +1,92 @@
+//! Per-stage time of the per-frame estimate (prepare + flat field, spline prefilter,
+//! pyramid, coarse stage, fine sweeps with the rigid fits, period check), median and p99
+//! over consecutive frames of a sinusoid at 320x240 (32-px ROIs), 640x480 and 1534x1024
+//! (64-px ROIs), warm-started as in a run. A plain table on stdout (a bench binary: the
+//! stages are timed inside one call, which criterion cannot split).
+//!
+//!     cargo bench -p estimator --bench stages
+
+use estimator::image::Image;
+use estimator::plan::{FrameEstimator, Settings, StageTimes, Status};
+use estimator::roi::RoiLayout;
+use std::time::Instant;
+use synth::{Recording, Scenario, SynthConfig};
+
+fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+fn main() {
+    // `cargo bench` passes --bench; nothing else is read
+    let frames_per_size = 48;
+    println!(
+        "{:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17}",
+        "frame",
+        "rois",
+        "prepare",
+        "prefilter",
+        "pyramid",
+        "coarse",
+        "fine+fit",
+        "periods",
+        "whole p50/p99 us"
+    );
+    for (w, h, roi) in [(320u32, 240u32, 32usize), (640, 480, 64), (1534, 1024, 64)] {
+        let rec = Recording::new(SynthConfig {
+            width: w,
+            height: h,
+            scenario: Scenario::sinusoid(),
+            supersample: 1,
+            ..SynthConfig::default()
+        })
+        .expect("valid synthetic config");
+        let (wu, hu) = (rec.width(), rec.height());
+        let frames: Vec<Vec<u16>> = (0..frames_per_size.min(rec.frame_count()))
+            .map(|i| rec.render_frame(i))
+            .collect();
+        let mask = Image {
+            width: wu,
+            height: hu,
+            data: rec.mask().iter().map(|&v| v as f32).collect(),
+        };
+        let layout =
+            RoiLayout::from_mask(&mask, roi, std::path::Path::new("mask")).expect("ROIs fit");
+        let n = layout.rois.len();
+        let reference = Image::from_u16(wu, hu, wu, &frames[0]);
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, Some(&mask), Settings::default())
+                .expect("plan");
+        let mut stages: Vec<StageTimes> = Vec::new();
+        let mut whole = Vec::new();
+        // two passes: the first warms caches and the warm start
+        for pass in 0..2 {
+            for f in &frames[1..] {
+                let t = Instant::now();
+                let e = fe.estimate(f, wu, 10);
+                let us = t.elapsed().as_secs_f64() * 1e6;
+                assert_eq!(e.status, Status::Ok, "{e:?}");
+                if pass == 1 {
+                    whole.push(us);
+                    stages.push(fe.stage_times());
+                }
+            }
+        }
+        let col = |f: fn(&StageTimes) -> f64| {
+            let (p50, p99) = quantiles(stages.iter().map(f).collect());
+            format!("{p50:>7.0}/{p99:<7.0}")
+        };
+        let (p50, p99) = quantiles(whole);
+        println!(
+            "{:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0}",
+            format!("{w}x{h}"),
+            col(|s| s.prepare_us),
+            col(|s| s.prefilter_us),
+            col(|s| s.pyramid_us),
+            col(|s| s.coarse_us),
+            col(|s| s.fine_us),
+            col(|s| s.periods_us),
+        );
+    }
+}

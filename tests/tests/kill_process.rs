@@ -314,9 +314,12 @@ fn interrupt_stops_cleanly_with_every_result_written() {
         "rows vs frames the estimator measured"
     );
     assert!(rows.iter().all(|r| r.status == "ok"));
+    let s = read_summary(&out);
     assert_eq!(
-        read_summary(&out)["end_state"].as_str(),
-        Some("interrupted")
+        s["end_state"].as_str(),
+        Some("interrupted"),
+        "summary {s}\n{}",
+        describe(&o)
     );
 }
 

@@ -722,9 +722,17 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
             break stop;
         }
     };
-    // a signal that arrived while the stream ended still counts as an interruption
+    // A signal that arrived while the stream ended still counts as an interruption. The
+    // launcher signals the estimator before the producer, so when the producer's end comes
+    // first (it reacts at once) the estimator's own signal is already pending: ask the node.
     let stop = match stop {
-        Stop::Ended if watch.interrupted.is_some() => Stop::Interrupted,
+        Stop::Ended
+            if watch.interrupted.is_some()
+                || shutdown.load(Ordering::Relaxed)
+                || ports.node.wait(Duration::ZERO).is_err() =>
+        {
+            Stop::Interrupted
+        }
         s => s,
     };
     send_end(&mut ports, &run, &stop)?;

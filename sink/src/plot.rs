@@ -4,14 +4,22 @@
 //!   (standard error of the mean over cycles; with one cycle, the frame's own SE) and the
 //!   first few cycles as thin traces, like the thesis's Fig. 3-3. phases = 1: angle vs frame
 //!   with the per-frame SE as error bars.
-//! - `pp_per_cycle.svg`: peak-to-peak amplitude of harmonic 1 per cycle with error bars.
+//! - `pp_per_cycle.svg`: peak-to-peak amplitude of harmonic 1 per cycle with error bars, in
+//!   millidegrees about the run's mean p-p (the title gives the mean in degrees): the changes
+//!   that matter are a few mdeg on about 0.4 deg, which 4-decimal degree labels hide. Change
+//!   alarms are vertical lines at their cycles.
+//!
+//! Both keep the legend in a strip right of the plotting area, where it cannot cover data,
+//! and put their ticks of cycles, phases and frames on whole numbers only.
 //!
 //! Error bars are drawn as plain path elements, so no extra plotters feature is needed.
 //!
 //! The input is [`PlotData`], which the writer fills while the run goes on; this module
 //! depends on nothing else of the crate.
 
-use plotters::coord::types::RangedCoordf64;
+use crate::alarms::{Alarm, Quantity};
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::Ranged;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -28,6 +36,8 @@ pub(crate) struct PlotData {
     pub points: Vec<(u64, f64, f64)>,
     /// (cycle, p-p of harmonic 1, its SE) up to [`PlotData::MAX_POINTS`].
     pub pp: Vec<(u64, f64, f64)>,
+    /// Change alarms: (cycle, a p-p alarm of harmonic 1), up to [`PlotData::MAX_POINTS`].
+    pub alarms: Vec<(u64, bool)>,
 }
 
 #[derive(Debug, Default, Clone, Copy)]
@@ -100,11 +110,23 @@ impl PlotData {
             self.pp.push((cycle, pp, se));
         }
     }
+
+    /// Adds a change alarm.
+    pub fn add_alarm(&mut self, a: &Alarm) {
+        if self.alarms.len() < Self::MAX_POINTS {
+            let pp1 = a.quantity == Quantity::Pp && a.harmonic == 1;
+            self.alarms.push((a.cycle, pp1));
+        }
+    }
 }
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
-const SIZE: (u32, u32) = (900, 600);
+const SIZE: (u32, u32) = (1000, 600);
+/// Width of the legend strip right of the plotting area.
+const LEGEND_W: u32 = 230;
+/// Margin around the plotting area, pixels.
+const MARGIN: u32 = 15;
 
 /// (x, y, se) points; NaN SEs draw no bar.
 fn y_range(pts: &[(f64, f64, f64)]) -> (f64, f64) {
@@ -132,14 +154,136 @@ fn x_range(pts: &[(f64, f64, f64)], fallback: (f64, f64)) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Ticks on whole numbers within `[lo, hi]`: a step of 1, 2 or 5 times a power of ten, the
+/// smallest that gives at most `max` ticks (cycles, phases and frames have no halves).
+pub(crate) fn integer_ticks(lo: f64, hi: f64, max: usize) -> Vec<f64> {
+    let (first, last) = (lo.ceil(), hi.floor());
+    if !(first.is_finite() && last.is_finite()) || last < first {
+        return Vec::new();
+    }
+    let span = last - first;
+    let mut step = 1.0;
+    'search: for scale in [1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8] {
+        for m in [1.0, 2.0, 5.0] {
+            step = m * scale;
+            if span / step + 1.0 <= max as f64 {
+                break 'search;
+            }
+        }
+    }
+    let mut ticks = Vec::new();
+    let mut t = (first / step).ceil() * step;
+    while t <= last {
+        ticks.push(t + 0.0); // + 0.0: no "-0" label for ceil(-0.5)
+        t += step;
+    }
+    ticks
+}
+
+/// An f64 axis whose ticks are whole numbers only ([`integer_ticks`]): plotters' own f64
+/// axis puts ticks at half cycles on short runs.
+struct WholeAxis {
+    range: std::ops::Range<f64>,
+    ticks: Vec<f64>,
+}
+
+impl WholeAxis {
+    fn new(lo: f64, hi: f64, max_ticks: usize) -> Self {
+        Self {
+            range: lo..hi,
+            ticks: integer_ticks(lo, hi, max_ticks),
+        }
+    }
+}
+
+impl Ranged for WholeAxis {
+    type FormatOption = plotters::coord::ranged1d::DefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
+        let span = self.range.end - self.range.start;
+        let f = if span > 0.0 {
+            (v - self.range.start) / span
+        } else {
+            0.5
+        };
+        limit.0 + (f * f64::from(limit.1 - limit.0)).round() as i32
+    }
+
+    fn key_points<Hint: plotters::coord::ranged1d::KeyPointHint>(&self, hint: Hint) -> Vec<f64> {
+        // whole numbers only: no light (in-between) grid lines either
+        if hint.weight().allow_light_points() {
+            Vec::new()
+        } else {
+            self.ticks.clone()
+        }
+    }
+
+    fn range(&self) -> std::ops::Range<f64> {
+        self.range.clone()
+    }
+}
+
+/// Decimals for labels of ticks about `(hi - lo) / 10` apart.
+fn decimals(lo: f64, hi: f64) -> usize {
+    let step = (hi - lo).abs() / 10.0;
+    if !(step.is_finite() && step > 0.0) {
+        return 3;
+    }
+    (-step.log10().floor()).clamp(0.0, 9.0) as usize
+}
+
+/// How an entry of the legend is drawn.
+#[derive(Clone, Copy)]
+enum Mark {
+    Dot(RGBColor),
+    Line(RGBColor),
+    /// A vertical line (alarms).
+    Bar(RGBColor),
+}
+
+/// Draws the legend `entries` into `area` (the strip right of the chart), from the height of
+/// the plotting area's top.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[(String, Mark)],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    if entries.is_empty() {
+        return Ok(());
+    }
+    let row = 24;
+    let top = MARGIN as i32 + 8;
+    let h = row * entries.len() as i32 + 8;
+    let w = LEGEND_W as i32 - 12;
+    area.draw(&Rectangle::new([(2, top - 8), (w, top - 8 + h)], BLACK))?;
+    for (i, (label, mark)) in entries.iter().enumerate() {
+        let y = top + row * i as i32 + 8;
+        match *mark {
+            Mark::Dot(c) => area.draw(&Circle::new((22, y), 4, c.filled()))?,
+            Mark::Line(c) => {
+                area.draw(&PathElement::new(vec![(10, y), (34, y)], c.stroke_width(2)))?
+            }
+            Mark::Bar(c) => area.draw(&PathElement::new(
+                vec![(22, y - 8), (22, y + 8)],
+                c.stroke_width(2),
+            ))?,
+        }
+        area.draw(&Text::new(
+            label.clone(),
+            (42, y - 8),
+            ("sans-serif", 15).into_font(),
+        ))?;
+    }
+    Ok(())
+}
+
 /// Draws `pts` as markers with error bars (and a line through them if `line`).
-fn draw_with_errors<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+fn draw_with_errors<DB: DrawingBackend, CT: CoordTranslate<From = (f64, f64)>>(
+    chart: &mut ChartContext<'_, DB, CT>,
     pts: &[(f64, f64, f64)],
     color: RGBColor,
     cap: f64,
     line: bool,
-    label: &str,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let bars = pts
         .iter()
@@ -155,18 +299,15 @@ fn draw_with_errors<DB: DrawingBackend>(
     if line {
         chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), color))?;
     }
-    chart
-        .draw_series(
-            pts.iter()
-                .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
-        )?
-        .label(label)
-        .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
+    chart.draw_series(
+        pts.iter()
+            .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
+    )?;
     Ok(())
 }
 
 fn no_data_note<DB: DrawingBackend>(
-    root: &DrawingArea<DB, plotters::coord::Shift>,
+    root: &DrawingArea<DB, Shift>,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     root.draw(&Text::new(
         "no data",
@@ -174,6 +315,9 @@ fn no_data_note<DB: DrawingBackend>(
         ("sans-serif", 24).into_font().color(&RED),
     ))
 }
+
+/// Faint in-between grid lines: they guide the eye without hatching the plot.
+const LIGHT_GRID: RGBColor = RGBColor(238, 238, 238);
 
 const TRACE_COLORS: [RGBColor; 6] = [
     RGBColor(160, 160, 220),
@@ -184,9 +328,22 @@ const TRACE_COLORS: [RGBColor; 6] = [
     RGBColor(120, 190, 200),
 ];
 
+/// A drawing area and the error of its backend.
+type Area<DB> = DrawingArea<DB, Shift>;
+type AreaResult<T, DB> = Result<T, DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+/// The drawing areas of a plot: the chart's (under the title) and the legend strip.
+fn layout<DB: DrawingBackend>(
+    root: &Area<DB>,
+    title: &str,
+) -> AreaResult<(Area<DB>, Area<DB>), DB> {
+    root.fill(&WHITE)?;
+    let body = root.titled(title, ("sans-serif", 22))?;
+    Ok(body.split_horizontally(SIZE.0 - LEGEND_W))
+}
+
 pub(crate) fn angle_plot(path: &Path, d: &PlotData) -> PlotResult {
     let root = SVGBackend::new(path, SIZE).into_drawing_area();
-    root.fill(&WHITE)?;
     let periodic = d.phases > 1;
     let mean: Vec<(f64, f64, f64)> = if periodic {
         d.per_phase
@@ -218,89 +375,148 @@ pub(crate) fn angle_plot(path: &Path, d: &PlotData) -> PlotResult {
     } else {
         "Rotation angle vs frame".to_string()
     };
-    let mut chart = ChartBuilder::on(&root)
-        .caption(caption, ("sans-serif", 22))
-        .margin(15)
+    let (area, legend_area) = layout(&root, &caption)?;
+    let mut chart = ChartBuilder::on(&area)
+        .margin(MARGIN)
         .x_label_area_size(45)
         .y_label_area_size(90)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
+        .build_cartesian_2d(WholeAxis::new(x0, x1, 17), y0..y1)?;
+    let yd = decimals(y0, y1);
     chart
         .configure_mesh()
         .x_desc(if periodic { "phase" } else { "frame" })
         .y_desc("angle (deg)")
-        .y_label_formatter(&|v| format!("{v:.4}"))
+        .light_line_style(LIGHT_GRID)
+        .x_label_formatter(&|v| format!("{}", v.round() as i64))
+        .y_label_formatter(&|v| format!("{v:.yd$}"))
         .draw()?;
     if mean.is_empty() {
         no_data_note(&root)?;
         root.present()?;
         return Ok(());
     }
+    let mut legend = Vec::new();
     if periodic {
         for (i, t) in d.traces.values().enumerate() {
             let color = TRACE_COLORS[i % TRACE_COLORS.len()];
             let mut t = t.clone();
             t.sort_by_key(|p| p.0);
-            let s = chart.draw_series(LineSeries::new(
+            chart.draw_series(LineSeries::new(
                 t.iter().map(|&(p, a, _)| (p as f64, a)),
                 color,
             ))?;
-            if i == 0 {
-                s.label(format!("single cycles (first {})", d.traces.len()))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-            }
+        }
+        if !d.traces.is_empty() {
+            legend.push((
+                format!("single cycles (first {})", d.traces.len()),
+                Mark::Line(TRACE_COLORS[0]),
+            ));
         }
     }
     let cap = (x1 - x0) * 0.006;
+    draw_with_errors(&mut chart, &mean, BLUE, cap, periodic)?;
     let label = if periodic {
-        "mean over cycles, +/- SE"
+        "mean over cycles +/- SE"
     } else {
         "angle +/- SE"
     };
-    draw_with_errors(&mut chart, &mean, BLUE, cap, periodic, label)?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
+    legend.push((label.to_string(), Mark::Dot(BLUE)));
+    draw_legend(&legend_area, &legend)?;
     root.present()?;
     Ok(())
 }
 
+/// Mean of the p-p values of `d`, degrees (NaN without any).
+fn pp_mean(d: &PlotData) -> f64 {
+    d.pp.iter().map(|p| p.1).sum::<f64>() / d.pp.len() as f64
+}
+
 pub(crate) fn pp_plot(path: &Path, d: &PlotData) -> PlotResult {
     let root = SVGBackend::new(path, SIZE).into_drawing_area();
-    root.fill(&WHITE)?;
-    let pts: Vec<(f64, f64, f64)> = d.pp.iter().map(|&(c, p, e)| (c as f64, p, e)).collect();
+    let mean = pp_mean(d);
+    // millidegrees about the mean: the changes that matter are a few mdeg
+    let pts: Vec<(f64, f64, f64)> =
+        d.pp.iter()
+            .map(|&(c, p, e)| (c as f64, (p - mean) * 1e3, e * 1e3))
+            .collect();
     let (x0, x1) = x_range(&pts, (0.0, 1.0));
     let (y0, y1) = y_range(&pts);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Peak-to-peak amplitude of harmonic 1 per cycle",
-            ("sans-serif", 22),
-        )
-        .margin(15)
+    let title = if pts.is_empty() {
+        "Peak-to-peak amplitude of harmonic 1 per cycle".to_string()
+    } else {
+        format!("Peak-to-peak amplitude of harmonic 1 per cycle, about its mean {mean:.6} deg")
+    };
+    let (area, legend_area) = layout(&root, &title)?;
+    let mut chart = ChartBuilder::on(&area)
+        .margin(MARGIN)
         .x_label_area_size(45)
         .y_label_area_size(90)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
+        .build_cartesian_2d(WholeAxis::new(x0, x1, 12), y0..y1)?;
+    let yd = decimals(y0, y1);
     chart
         .configure_mesh()
         .x_desc("cycle")
-        .y_desc("p-p angle (deg)")
-        .y_label_formatter(&|v| format!("{v:.4}"))
+        .light_line_style(LIGHT_GRID)
+        .y_desc("p-p minus its mean (mdeg)")
+        .x_label_formatter(&|v| format!("{}", v.round() as i64))
+        .y_label_formatter(&|v| format!("{v:.yd$}"))
         .draw()?;
     if pts.is_empty() {
         no_data_note(&root)?;
         root.present()?;
         return Ok(());
     }
+    let mut legend = Vec::new();
+    let alarm_pp = RGBColor(220, 30, 30);
+    let alarm_other = RGBColor(240, 160, 40);
+    for (pp1, color, label) in [
+        (true, alarm_pp, "p-p alarm"),
+        (false, alarm_other, "phase or harmonic > 1 alarm"),
+    ] {
+        let cycles: Vec<f64> = d
+            .alarms
+            .iter()
+            .filter(|a| a.1 == pp1)
+            .map(|a| a.0 as f64)
+            .collect();
+        if cycles.is_empty() {
+            continue;
+        }
+        chart.draw_series(
+            cycles
+                .iter()
+                .map(|&c| PathElement::new(vec![(c, y0), (c, y1)], color.stroke_width(2))),
+        )?;
+        legend.push((label.to_string(), Mark::Bar(color)));
+    }
     let cap = (x1 - x0) * 0.004;
-    draw_with_errors(&mut chart, &pts, BLUE, cap, false, "p-p +/- SE")?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
+    draw_with_errors(&mut chart, &pts, BLUE, cap, false)?;
+    legend.insert(0, ("p-p +/- SE".to_string(), Mark::Dot(BLUE)));
+    draw_legend(&legend_area, &legend)?;
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_whole_numbers_within_the_range() {
+        assert_eq!(integer_ticks(-0.5, 3.5, 12), vec![0.0, 1.0, 2.0, 3.0]);
+        assert!(
+            integer_ticks(-0.5, 3.5, 12)[0].is_sign_positive(),
+            "no -0 tick"
+        );
+        assert_eq!(integer_ticks(-0.5, 15.5, 17).len(), 16);
+        let t = integer_ticks(-8.5, 307.5, 12);
+        assert_eq!(t, vec![0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0]);
+        let t = integer_ticks(0.5, 0.9, 12);
+        assert!(t.is_empty(), "{t:?}");
+        for (lo, hi) in [(-0.5, 4.5), (2.5, 61.5), (-3.0, 1234.0)] {
+            let t = integer_ticks(lo, hi, 12);
+            assert!(!t.is_empty() && t.len() <= 12, "{lo}..{hi}: {t:?}");
+            assert!(t.iter().all(|v| v.fract() == 0.0 && *v >= lo && *v <= hi));
+        }
+    }
 }

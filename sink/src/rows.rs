@@ -5,15 +5,19 @@
 //! Number cells have a fixed number of decimals per unit ([`DEG`], [`PX`], ...); a NaN,
 //! infinite or absent value is an empty cell.
 
+use crate::alarms::Alarm;
 use serde::{Serialize, Serializer};
-use shared::wire::{EstimateMsg, HarmonicsMsg, MAX_HARMONICS, Status};
+use shared::wire::{EstimateMsg, HarmonicsMsg, MAX_HARMONICS, RoiState, Status};
 
 /// Decimals per unit: angles to 1e-7 degree, pixels to 1e-5 px, harmonic phases to
-/// 1e-4 degree, compute times to 0.1 us.
+/// 1e-4 degree, compute times to 0.1 us, z values to 0.01, a ROI's fixed-pattern noise
+/// `sigma_f` to 1e-6 (it can be well below 1).
 pub(crate) const DEG: usize = 7;
 pub(crate) const PX: usize = 5;
 pub(crate) const PHASE: usize = 4;
 pub(crate) const US: usize = 1;
+pub(crate) const Z: usize = 2;
+pub(crate) const SIGMA: usize = 6;
 
 /// A number cell with `D` decimals: empty for NaN/inf or `None`.
 fn fixed<const D: usize, T, S>(x: &T, s: S) -> Result<S::Ok, S::Error>
@@ -197,6 +201,74 @@ impl WindowRow {
     }
 }
 
+/// One row of `events.csv`: one change alarm (columns listed in
+/// [`crate::writer::EVENTS_HEADER`]). `size` and `baseline` are degrees for both quantities.
+#[derive(Debug, Default, PartialEq, Serialize)]
+pub(crate) struct EventRow {
+    pub cycle: u64,
+    pub quantity: &'static str,
+    pub harmonic: u32,
+    pub direction: &'static str,
+    #[serde(serialize_with = "fixed::<DEG, _, _>")]
+    pub size: f64,
+    #[serde(serialize_with = "fixed::<Z, _, _>")]
+    pub z: f64,
+    #[serde(serialize_with = "fixed::<DEG, _, _>")]
+    pub baseline: f64,
+}
+
+impl From<&Alarm> for EventRow {
+    fn from(a: &Alarm) -> Self {
+        Self {
+            cycle: a.cycle,
+            quantity: a.quantity.as_str(),
+            harmonic: a.harmonic,
+            direction: a.direction.as_str(),
+            size: a.size,
+            z: a.z,
+            baseline: a.baseline,
+        }
+    }
+}
+
+/// One row of `rois.csv`: one ROI of the latest ROI state (columns listed in
+/// [`crate::writer::ROIS_HEADER`]). `roi` is the ROI's index in the layout.
+#[derive(Debug, Default, PartialEq, Serialize)]
+pub(crate) struct RoiRow {
+    pub roi: usize,
+    pub x: u32,
+    pub y: u32,
+    pub w: u32,
+    pub h: u32,
+    #[serde(serialize_with = "fixed::<SIGMA, _, _>")]
+    pub sigma_f: f64,
+    #[serde(serialize_with = "fixed::<PX, _, _>")]
+    pub residual_px: f64,
+    #[serde(serialize_with = "fixed::<PX, _, _>")]
+    pub dx_px: f64,
+    #[serde(serialize_with = "fixed::<PX, _, _>")]
+    pub dy_px: f64,
+    pub used: bool,
+}
+
+impl RoiRow {
+    /// The row of ROI number `roi`.
+    pub fn new(roi: usize, r: &RoiState) -> Self {
+        Self {
+            roi,
+            x: r.x,
+            y: r.y,
+            w: r.w,
+            h: r.h,
+            sigma_f: r.sigma_f.into(),
+            residual_px: r.residual_px.into(),
+            dx_px: r.dx_px.into(),
+            dy_px: r.dy_px.into(),
+            used: r.used != 0,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,6 +315,50 @@ mod tests {
             "cycle,harmonic,pp_deg,pp_se_deg,phase_deg,phase_se_deg,mean_deg,window_cycles"
         );
         assert_eq!(w, WINDOW_HEADER.join(","));
+    }
+
+    #[test]
+    fn events_and_rois_headers_are_unchanged() {
+        let e = joined(header::<EventRow>().unwrap());
+        assert_eq!(e, "cycle,quantity,harmonic,direction,size,z,baseline");
+        assert_eq!(e, crate::writer::EVENTS_HEADER.join(","));
+        let r = joined(header::<RoiRow>().unwrap());
+        assert_eq!(r, "roi,x,y,w,h,sigma_f,residual_px,dx_px,dy_px,used");
+        assert_eq!(r, crate::writer::ROIS_HEADER.join(","));
+    }
+
+    #[test]
+    fn event_and_roi_rows_have_their_units() {
+        use crate::alarms::{Direction, Quantity};
+        let a = Alarm {
+            cycle: 181,
+            quantity: Quantity::Pp,
+            harmonic: 1,
+            direction: Direction::Down,
+            size: -0.0300125,
+            z: -38.4567,
+            baseline: 0.4291,
+        };
+        assert_eq!(
+            text(&[EventRow::from(&a)]),
+            "181,pp,1,down,-0.0300125,-38.46,0.4291000\n"
+        );
+        let r = RoiState {
+            x: 32,
+            y: 64,
+            w: 32,
+            h: 32,
+            sigma_f: 1.5,
+            residual_px: f32::NAN,
+            dx_px: 0.25,
+            dy_px: -0.5,
+            used: 0,
+            _reserved: 0,
+        };
+        assert_eq!(
+            text(&[RoiRow::new(3, &r)]),
+            "3,32,64,32,32,1.500000,,0.25000,-0.50000,false\n"
+        );
     }
 
     #[test]

@@ -2,9 +2,12 @@
 //!
 //! Order of work: check the output folder (so a refusal costs nothing), create the node
 //! `mv-sink/<pipeline>`, subscribe to the estimates and harmonics services (both without safe
-//! overflow: the estimator blocks rather than dropping results), create the writer, then loop:
-//! drain harmonics, drain a batch of estimates, check the estimator's liveness every
-//! [`RunOptions::peer_check`], sleep with `node.wait` when idle.
+//! overflow: the estimator blocks rather than dropping results) and to the ROI state (lossy,
+//! optional: a run without it, or a failure to subscribe, only leaves `rois.csv` with its
+//! header), create the writer, then loop: take the latest ROI state, drain harmonics (their
+//! alarms start the `--on-alarm` command, [`crate::hook`]), drain a batch of estimates, reap
+//! finished alarm commands, check the estimator's liveness every [`RunOptions::peer_check`],
+//! sleep with `node.wait` when idle.
 //!
 //! Endings:
 //! - END_OF_STREAM estimate: drain the harmonics, fill trailing gaps, finish `complete`;
@@ -17,6 +20,7 @@
 //! Messages of another run id or wire-format version are counted (`ignored_foreign`) and
 //! dropped: two runs on one pipeline name must not mix.
 
+use crate::hook::AlarmHook;
 use crate::writer::{Counts, EndState, ResultWriter, RunMeta, WriterError, WriterReport};
 use iceoryx2::node::Node;
 use iceoryx2::port::ReceiveError;
@@ -24,9 +28,9 @@ use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use shared::Config;
 use shared::services::{
     self, Heartbeat, Ipc, PeerState, ServiceError, create_node, open_estimates, open_harmonics,
-    peer_state,
+    open_roi_state, peer_state,
 };
-use shared::wire::{EstimateMsg, FORMAT_VERSION, HarmonicsMsg, estimate_kind};
+use shared::wire::{EstimateMsg, FORMAT_VERSION, HarmonicsMsg, RoiStateMsg, estimate_kind};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -37,6 +41,8 @@ pub const ROLE: &str = "mv-sink";
 pub const ESTIMATOR: &str = "mv-estimator";
 /// After a signal, how long the sink keeps draining results for the estimator's end of stream.
 const DRAIN: Duration = Duration::from_millis(3000);
+/// At the end of a run, how long the sink waits for `--on-alarm` commands still running.
+const HOOK_GRACE: Duration = Duration::from_secs(5);
 
 /// Errors of [`run`]. Each names the pipeline, service, peer or file concerned. In every
 /// case the CSV rows received so far are on disk; for `PeerDied` and `PeerNeverAppeared`
@@ -176,6 +182,8 @@ struct Ports {
     // which they went when they were locals of `run_with`.
     harmonics: Subscriber<Ipc, HarmonicsMsg, ()>,
     estimates: Subscriber<Ipc, EstimateMsg, ()>,
+    /// The estimator's ROI state (lossy); None if it could not be subscribed (logged).
+    rois: Option<Subscriber<Ipc, RoiStateMsg, ()>>,
     /// Beats every round of the loop, so the launcher can tell a stuck sink.
     heartbeat: Heartbeat,
     node: Node<Ipc>,
@@ -206,9 +214,27 @@ impl Ports {
                 service: harm_service.clone(),
                 source,
             })?;
+        // Display data only: a failure here must not cost the run its results.
+        let rois = match open_roi_state(&node, pipeline) {
+            Ok(f) => f
+                .subscriber_builder()
+                .create()
+                .map_err(|e| {
+                    tracing::warn!(
+                        "cannot subscribe to {:?}; rois.csv stays empty: {e:?}",
+                        services::roi_state_service(pipeline)
+                    )
+                })
+                .ok(),
+            Err(e) => {
+                tracing::warn!("{e}; rois.csv stays empty");
+                None
+            }
+        };
         Ok(Self {
             harmonics,
             estimates,
+            rois,
             heartbeat,
             node,
             est_service,
@@ -246,7 +272,8 @@ pub fn run_with(
     ResultWriter::check_out_dir(&cfg.out, cfg.force)?;
     let ports = Ports::open(pipeline, run_id)?;
     let writer = create_writer(cfg, pipeline, run_id)?;
-    Session::new(ports, pipeline, run_id, opt, started).run(writer, shutdown)
+    let hook = cfg.on_alarm.as_deref().map(|c| AlarmHook::new(c, &cfg.out));
+    Session::new(ports, pipeline, run_id, opt, started, hook).run(writer, shutdown)
 }
 
 /// The state of a run's loop. The writer is not part of it: the steps that go on borrow
@@ -263,6 +290,8 @@ struct Session<'a> {
     last_progress: Instant,
     /// When `node.wait` reported SIGINT/SIGTERM.
     interrupted: Option<Instant>,
+    /// The `--on-alarm` command, if any.
+    hook: Option<AlarmHook>,
 }
 
 impl<'a> Session<'a> {
@@ -273,6 +302,7 @@ impl<'a> Session<'a> {
         run_id: u64,
         opt: &'a RunOptions,
         started: Instant,
+        hook: Option<AlarmHook>,
     ) -> Self {
         Self {
             ports,
@@ -284,6 +314,7 @@ impl<'a> Session<'a> {
             last_check: None,
             last_progress: Instant::now(),
             interrupted: None,
+            hook,
         }
     }
 
@@ -293,8 +324,15 @@ impl<'a> Session<'a> {
         mut writer: ResultWriter,
         shutdown: &AtomicBool,
     ) -> Result<SinkReport, SinkError> {
-        let ending = self.serve(&mut writer, shutdown)?;
-        self.end(writer, ending)
+        let ending = self.serve(&mut writer, shutdown);
+        let result = ending.and_then(|ending| {
+            self.take_roi_state(&mut writer);
+            self.end(writer, ending)
+        });
+        if let Some(h) = &mut self.hook {
+            h.finish(HOOK_GRACE);
+        }
+        result
     }
 
     /// The loop: per round, check the shutdown flag, drain the harmonics, handle a batch of
@@ -309,6 +347,10 @@ impl<'a> Session<'a> {
             self.ports.heartbeat.beat();
             if shutdown.load(Ordering::Relaxed) {
                 return Ok(Ending::Shutdown);
+            }
+            self.take_roi_state(writer);
+            if let Some(h) = &mut self.hook {
+                h.poll();
             }
             let nh = self.drain_harmonics(writer)?;
             let (ne, end) = self.drain_estimates(writer, self.opt.batch)?;
@@ -328,8 +370,36 @@ impl<'a> Session<'a> {
         }
     }
 
-    /// Drains the harmonics queue; returns how many were handled.
-    fn drain_harmonics(&self, writer: &mut ResultWriter) -> Result<usize, SinkError> {
+    /// Hands the latest ROI state of this run, if a new one is queued, to the writer (the
+    /// queue is lossy and only the latest matters).
+    fn take_roi_state(&self, writer: &mut ResultWriter) {
+        let Some(sub) = &self.ports.rois else {
+            return;
+        };
+        let mut latest = None;
+        loop {
+            match sub.receive() {
+                Ok(Some(s)) => {
+                    let m: &RoiStateMsg = &s;
+                    if accept(m.format_version, m.run_id, self.run_id) {
+                        latest = Some(s);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("cannot receive the ROI state: {e:?}");
+                    break;
+                }
+            }
+        }
+        if let Some(s) = latest {
+            writer.set_roi_state(&s);
+        }
+    }
+
+    /// Drains the harmonics queue; returns how many were handled. Each alarm they raise
+    /// starts the `--on-alarm` command.
+    fn drain_harmonics(&mut self, writer: &mut ResultWriter) -> Result<usize, SinkError> {
         let mut n = 0;
         loop {
             let sample = self
@@ -346,7 +416,10 @@ impl<'a> Session<'a> {
             n += 1;
             let m: &HarmonicsMsg = &sample;
             if accept(m.format_version, m.run_id, self.run_id) {
-                writer.write_harmonics(m)?;
+                let alarms = writer.write_harmonics(m)?;
+                if let Some(h) = &mut self.hook {
+                    alarms.iter().for_each(|a| h.fire(a));
+                }
             } else {
                 writer.note_ignored();
             }
@@ -425,7 +498,7 @@ impl<'a> Session<'a> {
     /// right after END_OF_STREAM ends up here too and is complete), else
     /// [`Ending::PeerGone`].
     fn drain_left_behind(
-        &self,
+        &mut self,
         writer: &mut ResultWriter,
         state: PeerState,
     ) -> Result<Ending, SinkError> {
@@ -478,7 +551,7 @@ impl<'a> Session<'a> {
     }
 
     /// Finishes the writer as `ending` says and makes the run's result.
-    fn end(&self, writer: ResultWriter, ending: Ending) -> Result<SinkReport, SinkError> {
+    fn end(&mut self, writer: ResultWriter, ending: Ending) -> Result<SinkReport, SinkError> {
         match ending {
             Ending::EndOfStream(frames, reason) => self.finish_stream(writer, frames, reason),
             Ending::Shutdown => {
@@ -524,7 +597,7 @@ impl<'a> Session<'a> {
     /// the trailing gaps and finishes `interrupted` (the estimator was interrupted),
     /// `failed` (with [`SinkError::Upstream`]) or `complete`.
     fn finish_stream(
-        &self,
+        &mut self,
         mut writer: ResultWriter,
         frames: u64,
         reason: String,
@@ -558,7 +631,7 @@ impl<'a> Session<'a> {
 
     /// The estimator publishes a cycle's harmonics before the estimate that ends the
     /// stream, so they are queued already: drains the harmonics until quiet for a moment.
-    fn drain_until_quiet(&self, writer: &mut ResultWriter) -> Result<(), SinkError> {
+    fn drain_until_quiet(&mut self, writer: &mut ResultWriter) -> Result<(), SinkError> {
         let quiet = Duration::from_millis(20);
         let mut last = Instant::now();
         while last.elapsed() < quiet {

@@ -1,11 +1,19 @@
 //! The result writer: `rotation.csv`, `harmonics.csv`, `harmonics_window.csv`,
-//! `summary.json` and the SVG plots of one run. No IPC in here; the tests drive it directly.
+//! `events.csv` (change alarms), `rois.csv` (the latest ROI state), `summary.json` and the
+//! SVG plots of one run. No IPC in here; the tests drive it directly.
+//!
+//! Alarms: every cycle's harmonics go through the change detector ([`crate::alarms`]); each
+//! alarm becomes a row of `events.csv` and an entry of the summary's `alarms`, and
+//! [`ResultWriter::write_harmonics`] hands it back so that the caller can act on it (the
+//! process runs `--on-alarm`).
 //!
 //! Durability policy: every CSV row is written as one record and flushed at once, so a
 //! crash (even SIGKILL) loses nothing that was handed to the writer and never leaves a
 //! half-written row. `summary.json` is replaced atomically (write `summary.json.tmp`, then
 //! rename) every [`SUMMARY_EVERY_CYCLES`] cycles or [`SUMMARY_EVERY`], so a crashed run still
-//! leaves a valid summary with end state `running`.
+//! leaves a valid summary with end state `running`. `rois.csv` is a snapshot, not a log: it
+//! holds its header from the start and is replaced the same way (tmp file, rename) with each
+//! summary after a new ROI state arrived, and at the end.
 //!
 //! Files are created with mode 0600 (read-write for the owner only; the umask can only take
 //! bits away): results are the owner's. A folder that `create` makes gets mode 0700. The SVG
@@ -17,11 +25,14 @@
 //! the estimator sent, while the diagnostic counters (`rois_used`, `rois_rejected`,
 //! `iterations`, `compute_us`) are kept because they help explain why it failed.
 
+use crate::alarms::{Alarm, Detector, Settings};
 use crate::plot::{self, PlotData};
-use crate::rows::{self, HarmonicRow, RotationRow, WindowRow};
+use crate::rows::{self, EventRow, HarmonicRow, RoiRow, RotationRow, WindowRow};
 use serde::{Deserialize, Serialize};
 use shared::Config;
-use shared::wire::{EstimateMsg, HarmonicsMsg, Status, harmonics_kind, text};
+use shared::wire::{
+    EstimateMsg, HarmonicsMsg, MAX_ROI_STATE, RoiState, RoiStateMsg, Status, harmonics_kind, text,
+};
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -79,15 +90,49 @@ pub const WINDOW_HEADER: [&str; 8] = [
     "window_cycles",
 ];
 
+/// Columns of `events.csv` (the fields of `rows::EventRow`, checked by a unit test).
+pub const EVENTS_HEADER: [&str; 7] = [
+    "cycle",
+    "quantity",
+    "harmonic",
+    "direction",
+    "size",
+    "z",
+    "baseline",
+];
+
+/// Columns of `rois.csv` (the fields of `rows::RoiRow`, checked by a unit test).
+pub const ROIS_HEADER: [&str; 10] = [
+    "roi",
+    "x",
+    "y",
+    "w",
+    "h",
+    "sigma_f",
+    "residual_px",
+    "dx_px",
+    "dy_px",
+    "used",
+];
+
 pub const ROTATION_CSV: &str = "rotation.csv";
 pub const HARMONICS_CSV: &str = "harmonics.csv";
 pub const WINDOW_CSV: &str = "harmonics_window.csv";
+pub const EVENTS_CSV: &str = "events.csv";
+pub const ROIS_CSV: &str = "rois.csv";
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const ANGLE_SVG: &str = "angle_vs_phase.svg";
 pub const PP_SVG: &str = "pp_per_cycle.svg";
 
 /// Files whose presence means "this folder already holds results".
-const RESULT_FILES: [&str; 4] = [ROTATION_CSV, HARMONICS_CSV, WINDOW_CSV, SUMMARY_JSON];
+const RESULT_FILES: [&str; 6] = [
+    ROTATION_CSV,
+    HARMONICS_CSV,
+    WINDOW_CSV,
+    EVENTS_CSV,
+    ROIS_CSV,
+    SUMMARY_JSON,
+];
 
 /// The summary is rewritten after this many completed cycles...
 pub const SUMMARY_EVERY_CYCLES: u64 = 10;
@@ -254,6 +299,9 @@ pub struct Summary {
     pub timings: Timings,
     /// Plots that could not be drawn (the CSVs are unaffected).
     pub plot_errors: Vec<String>,
+    /// Every change alarm so far, as in `events.csv`.
+    #[serde(default)]
+    pub alarms: Vec<Alarm>,
 }
 
 /// What [`ResultWriter::finish`] hands back.
@@ -331,6 +379,13 @@ pub struct ResultWriter {
     rotation: csv::Writer<File>,
     harmonics: csv::Writer<File>,
     window_csv: csv::Writer<File>,
+    events: csv::Writer<File>,
+    /// The change detector, fed every cycle's harmonics.
+    detector: Detector,
+    alarms: Vec<Alarm>,
+    /// The latest ROI state: its frame and ROIs; `rois_dirty` until written to `rois.csv`.
+    rois: Option<(u64, Vec<RoiState>)>,
+    rois_dirty: bool,
     /// Next expected frame sequence (rows are keyed by sequence, gaps are filled).
     next_seq: u64,
     /// Last written real frame: (sequence, phase, cycle), to place the frames of a gap.
@@ -392,7 +447,7 @@ impl ResultWriter {
         if dir.exists() {
             if cfg.force {
                 // Stale plots of the old run must not sit next to the new CSVs.
-                for f in [ANGLE_SVG, PP_SVG, "summary.json.tmp"] {
+                for f in [ANGLE_SVG, PP_SVG, "summary.json.tmp", "rois.csv.tmp"] {
                     let _ = std::fs::remove_file(dir.join(f));
                 }
             }
@@ -413,6 +468,9 @@ impl ResultWriter {
         let rotation = csv_file::<RotationRow<'static>>(&dir, ROTATION_CSV)?;
         let harmonics = csv_file::<HarmonicRow>(&dir, HARMONICS_CSV)?;
         let window_csv = csv_file::<WindowRow>(&dir, WINDOW_CSV)?;
+        let events = csv_file::<EventRow>(&dir, EVENTS_CSV)?;
+        // header only until an ROI state arrives
+        csv_file::<RoiRow>(&dir, ROIS_CSV)?;
 
         let now = Instant::now();
         let mut w = Self {
@@ -422,6 +480,11 @@ impl ResultWriter {
             rotation,
             harmonics,
             window_csv,
+            events,
+            detector: Detector::new(Settings::new(cfg.baseline_cycles)),
+            alarms: Vec::new(),
+            rois: None,
+            rois_dirty: false,
             next_seq: 0,
             last_frame: None,
             counts: Counts::default(),
@@ -587,8 +650,10 @@ impl ResultWriter {
     }
 
     /// Writes one harmonics result: a CYCLE result into `harmonics.csv` (one row per
-    /// harmonic), a WINDOW result into `harmonics_window.csv` and the summary's `window`.
-    pub fn write_harmonics(&mut self, m: &HarmonicsMsg) -> Result<(), WriterError> {
+    /// harmonic) and through the change detector, a WINDOW result into
+    /// `harmonics_window.csv` and the summary's `window`. Returns the alarms this result
+    /// raised (already in `events.csv` and the summary).
+    pub fn write_harmonics(&mut self, m: &HarmonicsMsg) -> Result<Vec<Alarm>, WriterError> {
         let is_window = m.kind == harmonics_kind::WINDOW;
         let (w, name) = if is_window {
             (&mut self.window_csv, WINDOW_CSV)
@@ -626,13 +691,89 @@ impl ResultWriter {
                     })
                     .collect(),
             });
-        } else {
-            self.counts.cycles += 1;
-            if m.count > 0 {
-                self.plot.add_pp(m.cycle, m.pp_deg[0], m.pp_se_deg[0]);
-            }
+            self.maybe_summary()?;
+            return Ok(Vec::new());
         }
-        self.maybe_summary()
+        self.counts.cycles += 1;
+        if m.count > 0 {
+            self.plot.add_pp(m.cycle, m.pp_deg[0], m.pp_se_deg[0]);
+        }
+        let alarms = self.detector.push_msg(m);
+        for a in &alarms {
+            self.write_event(a)?;
+        }
+        if alarms.is_empty() {
+            self.maybe_summary()?;
+        } else {
+            // an alarm is news: the summary says so at once
+            self.write_summary(&EndState::Running, &[])?;
+        }
+        Ok(alarms)
+    }
+
+    /// Appends an alarm to `events.csv` (flushed), the summary and the plot.
+    fn write_event(&mut self, a: &Alarm) -> Result<(), WriterError> {
+        tracing::warn!(
+            "alarm: cycle {}: {} of harmonic {} stepped {} by {:.6} deg ({:.1} SE) from {:.6} deg",
+            a.cycle,
+            a.quantity.as_str(),
+            a.harmonic,
+            a.direction.as_str(),
+            a.size,
+            a.z,
+            a.baseline
+        );
+        self.events
+            .serialize(EventRow::from(a))
+            .and_then(|_| self.events.flush().map_err(csv::Error::from))
+            .map_err(|source| WriterError::Csv {
+                path: self.dir.join(EVENTS_CSV),
+                source,
+            })?;
+        self.plot.add_alarm(a);
+        self.alarms.push(a.clone());
+        Ok(())
+    }
+
+    /// Keeps `m` as the latest ROI state (its first `count` ROIs, at most
+    /// [`MAX_ROI_STATE`]); `rois.csv` gets it with the next summary.
+    pub fn set_roi_state(&mut self, m: &RoiStateMsg) {
+        let n = (m.count as usize).min(MAX_ROI_STATE);
+        self.rois = Some((m.sequence, m.rois[..n].to_vec()));
+        self.rois_dirty = true;
+    }
+
+    /// The alarms so far.
+    pub fn alarms(&self) -> &[Alarm] {
+        &self.alarms
+    }
+
+    /// Replaces `rois.csv` with the latest ROI state (tmp file, then rename).
+    fn write_rois(&mut self) -> Result<(), WriterError> {
+        let Some((_, rois)) = &self.rois else {
+            return Ok(());
+        };
+        let path = self.dir.join(ROIS_CSV);
+        let tmp_name = "rois.csv.tmp";
+        let mut w = csv_file::<RoiRow>(&self.dir, tmp_name)?;
+        let csv_err = |source| WriterError::Csv {
+            path: path.clone(),
+            source,
+        };
+        for (i, r) in rois.iter().enumerate() {
+            w.serialize(RoiRow::new(i, r)).map_err(csv_err)?;
+        }
+        w.flush().map_err(|source| WriterError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        drop(w);
+        std::fs::rename(self.dir.join(tmp_name), &path).map_err(|source| WriterError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        self.rois_dirty = false;
+        Ok(())
     }
 
     fn maybe_summary(&mut self) -> Result<(), WriterError> {
@@ -667,15 +808,20 @@ impl ResultWriter {
                 compute_us: self.compute.stats(),
             },
             plot_errors: plot_errors.to_vec(),
+            alarms: self.alarms.clone(),
         }
     }
 
-    /// Writes `summary.json` atomically (tmp file + rename).
+    /// Writes `summary.json` atomically (tmp file + rename), and `rois.csv` if a new ROI
+    /// state came since it was last written.
     pub fn write_summary(
         &mut self,
         end: &EndState,
         plot_errors: &[String],
     ) -> Result<(), WriterError> {
+        if self.rois_dirty {
+            self.write_rois()?;
+        }
         let s = self.summary(end, plot_errors);
         let path = self.dir.join(SUMMARY_JSON);
         let tmp = self.dir.join("summary.json.tmp");
@@ -729,6 +875,7 @@ impl ResultWriter {
         flush(&mut self.rotation, ROTATION_CSV, &self.dir)?;
         flush(&mut self.harmonics, HARMONICS_CSV, &self.dir)?;
         flush(&mut self.window_csv, WINDOW_CSV, &self.dir)?;
+        flush(&mut self.events, EVENTS_CSV, &self.dir)?;
         let plot_errors = self.write_plots();
         self.write_summary(&end, &plot_errors)?;
         Ok(WriterReport {

@@ -3,8 +3,12 @@
 
 use iceoryx2::prelude::BackpressureStrategy;
 use shared::Config;
-use shared::services::{create_node, open_estimates, open_harmonics, wait_for_subscribers};
-use shared::wire::{EstimateMsg, FORMAT_VERSION, HarmonicsMsg, estimate_kind, harmonics_kind};
+use shared::services::{
+    create_node, open_estimates, open_harmonics, open_roi_state, wait_for_subscribers,
+};
+use shared::wire::{
+    EstimateMsg, FORMAT_VERSION, HarmonicsMsg, RoiState, RoiStateMsg, estimate_kind, harmonics_kind,
+};
 use sink::{EndState, RunOptions, SinkError, Summary, run_with};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -196,6 +200,101 @@ fn full_stream_with_gap_foreign_messages_and_end_of_stream() {
         .count();
     assert_eq!(rows, 1002);
     assert!(out.join("angle_vs_phase.svg").exists());
+}
+
+/// The estimator's side of an alarm run: a p-p step of 10 SE at cycle 60 (scatter 0.6 SE),
+/// ROI states sent as the estimator does (once early, then again later).
+#[test]
+fn alarms_run_the_command_and_the_roi_state_reaches_rois_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let log = dir.path().join("alarm.log");
+    let p = pipeline("alarm");
+    let stop = AtomicBool::new(false);
+    let c = Config {
+        baseline_cycles: 20,
+        on_alarm: Some(format!(
+            "echo \"$MV_ALARM_CYCLE $MV_ALARM_QUANTITY $MV_ALARM_HARMONIC $MV_ALARM_DIRECTION\" >> '{}'",
+            log.display()
+        )),
+        ..cfg(&out)
+    };
+    let roi_state = |sequence: u64, count: u32| {
+        let mut m = RoiStateMsg {
+            run_id: RUN,
+            sequence,
+            count,
+            ..Default::default()
+        };
+        for (i, r) in m.rois.iter_mut().take(count as usize).enumerate() {
+            *r = RoiState {
+                x: 10 * i as u32,
+                y: 20,
+                w: 16,
+                h: 16,
+                sigma_f: 2.0,
+                residual_px: 0.01,
+                dx_px: sequence as f32 * 0.01,
+                dy_px: 0.0,
+                used: 1,
+                _reserved: 0,
+            };
+        }
+        m
+    };
+    std::thread::scope(|s| {
+        let sink = s.spawn(|| run_with(&c, &p, RUN, &stop, &opts()));
+        let e = FakeEstimator::start(&p);
+        let node = create_node("mv-estimator-rois", &p).unwrap();
+        let rois = open_roi_state(&node, &p)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        for seq in 0..400u64 {
+            e.send(frame(seq));
+            if seq == 0 || seq == 200 {
+                rois.send_copy(roi_state(seq, 6)).unwrap();
+            }
+            if seq == 300 {
+                // another run's state is ignored
+                let mut m = roi_state(seq, 2);
+                m.run_id = RUN + 1;
+                rois.send_copy(m).unwrap();
+            }
+            if seq % 4 == 3 {
+                let cycle = seq / 4;
+                let u = ((cycle * 7919) % 1009) as f64 / 504.5 - 1.0;
+                let mut h = cycle_harmonics(cycle);
+                h.pp_deg[0] = if cycle >= 60 { 0.29 } else { 0.3 } + 1e-3 * u;
+                e.send_h(h);
+            }
+            if seq % 50 == 0 {
+                // let the sink's loop turn, as a real estimator's pace does
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        e.send(EstimateMsg {
+            kind: estimate_kind::END_OF_STREAM,
+            run_id: RUN,
+            sequence: 400,
+            ..Default::default()
+        });
+        let rep = sink.join().unwrap().unwrap();
+        assert_eq!(rep.end_state, EndState::Complete);
+    });
+    let s = summary(&out);
+    assert_eq!(s.alarms.len(), 1, "{:?}", s.alarms);
+    let a = &s.alarms[0];
+    assert!((60..=62).contains(&a.cycle), "{a:?}");
+    // the command ran once, with the event (the sink waits for it at the end)
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(text, format!("{} pp 1 down\n", a.cycle));
+    let mut r = csv::Reader::from_path(out.join("rois.csv")).unwrap();
+    let rows: Vec<csv::StringRecord> = r.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 6, "the latest ROI state of this run");
+    assert_eq!(&rows[5][1], "50");
+    assert_eq!(&rows[5][7], "2.00000", "dx of the state of frame 200");
 }
 
 #[test]

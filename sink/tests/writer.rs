@@ -1,8 +1,11 @@
 //! The result writer, driven directly (no IPC).
 
 use shared::Config;
-use shared::wire::{EstimateMsg, HarmonicsMsg, Status, harmonics_kind, set_text};
-use sink::writer::{HARMONICS_HEADER, ROTATION_HEADER, WINDOW_HEADER};
+use shared::wire::{
+    EstimateMsg, HarmonicsMsg, RoiState, RoiStateMsg, Status, harmonics_kind, set_text,
+};
+use sink::alarms::{Direction, Quantity};
+use sink::writer::{EVENTS_HEADER, HARMONICS_HEADER, ROIS_HEADER, ROTATION_HEADER, WINDOW_HEADER};
 use sink::{EndState, ResultWriter, RunMeta, Summary, WriterError};
 use std::path::Path;
 
@@ -123,6 +126,120 @@ fn headers_are_exact() {
     );
     assert_eq!(h, HARMONICS_HEADER.join(","));
     assert_eq!(first_line("harmonics_window.csv"), WINDOW_HEADER.join(","));
+    // created with their headers even when no alarm and no ROI state came
+    assert_eq!(
+        std::fs::read_to_string(d.path().join("events.csv")).unwrap(),
+        "cycle,quantity,harmonic,direction,size,z,baseline\n"
+    );
+    assert_eq!(first_line("events.csv"), EVENTS_HEADER.join(","));
+    assert_eq!(
+        std::fs::read_to_string(d.path().join("rois.csv")).unwrap(),
+        "roi,x,y,w,h,sigma_f,residual_px,dx_px,dy_px,used\n"
+    );
+    assert_eq!(first_line("rois.csv"), ROIS_HEADER.join(","));
+    assert!(read_summary(d.path()).alarms.is_empty());
+}
+
+/// Harmonic 1 of `cycle` at `pp` (SE 1 mdeg, phase 30 deg, SE 0.1 deg) with a fixed
+/// pseudo-random scatter of about 0.6 SE.
+fn noisy_cycle(cycle: u64, pp: f64) -> HarmonicsMsg {
+    let u = |k: u64| ((cycle * 7919 + k * 104_729) % 1009) as f64 / 504.5 - 1.0;
+    let mut h = harmonics(cycle, harmonics_kind::CYCLE, 1);
+    h.pp_deg[0] = pp + 1e-3 * u(1);
+    h.pp_se_deg[0] = 1e-3;
+    h.phase_deg[0] = 30.0 + 0.1 * u(2);
+    h.phase_se_deg[0] = 0.1;
+    h
+}
+
+#[test]
+fn a_step_gives_one_event_row_and_summary_alarm() {
+    let d = tempfile::tempdir().unwrap();
+    let c = Config {
+        baseline_cycles: 20,
+        ..cfg(4)
+    };
+    let mut w = ResultWriter::create(d.path(), &c, meta()).unwrap();
+    let mut raised = Vec::new();
+    for cycle in 0..100 {
+        let pp = if cycle >= 60 { 0.4 } else { 0.43 };
+        raised.extend(w.write_harmonics(&noisy_cycle(cycle, pp)).unwrap());
+        // each row is on disk as soon as it is raised
+        let (_, rows) = read_csv(&d.path().join("events.csv"));
+        assert_eq!(rows.len(), raised.len(), "cycle {cycle}");
+    }
+    assert_eq!(raised.len(), 1, "{raised:?}");
+    let a = &raised[0];
+    assert_eq!(
+        (a.quantity, a.harmonic, a.direction),
+        (Quantity::Pp, 1, Direction::Down)
+    );
+    assert!((60..=62).contains(&a.cycle), "{a:?}");
+    assert!(
+        (a.size + 0.03).abs() < 3e-3 && (a.baseline - 0.43).abs() < 2e-3,
+        "{a:?}"
+    );
+    w.finish(EndState::Complete).unwrap();
+    let (header, rows) = read_csv(&d.path().join("events.csv"));
+    assert_eq!(header, EVENTS_HEADER);
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0][0].parse::<u64>().unwrap(), a.cycle);
+    assert_eq!((&rows[0][1], &rows[0][2], &rows[0][3]), ("pp", "1", "down"));
+    assert!((rows[0][4].parse::<f64>().unwrap() - a.size).abs() < 1e-7);
+    assert!((rows[0][5].parse::<f64>().unwrap() - a.z).abs() < 0.01);
+    assert_eq!(read_summary(d.path()).alarms, raised);
+}
+
+fn roi_state(count: u32, sequence: u64) -> RoiStateMsg {
+    let mut m = RoiStateMsg {
+        run_id: 7,
+        count,
+        sequence,
+        width: 320,
+        height: 240,
+        ..Default::default()
+    };
+    for (i, r) in m.rois.iter_mut().take(count as usize).enumerate() {
+        *r = RoiState {
+            x: 32 * i as u32,
+            y: 16,
+            w: 32,
+            h: 32,
+            sigma_f: 1.0 + i as f32,
+            residual_px: if i == 1 { f32::NAN } else { 0.001 * i as f32 },
+            dx_px: 0.5,
+            dy_px: -0.25,
+            used: u32::from(i != 1),
+            _reserved: 0,
+        };
+    }
+    m
+}
+
+#[test]
+fn the_latest_roi_state_goes_to_rois_csv() {
+    let d = tempfile::tempdir().unwrap();
+    let mut w = ResultWriter::create(d.path(), &cfg(4), meta()).unwrap();
+    w.set_roi_state(&roi_state(5, 0));
+    w.write_summary(&EndState::Running, &[]).unwrap();
+    let (_, rows) = read_csv(&d.path().join("rois.csv"));
+    assert_eq!(rows.len(), 5, "written with the summary");
+    w.set_roi_state(&roi_state(3, 40));
+    w.finish(EndState::Complete).unwrap();
+    let (header, rows) = read_csv(&d.path().join("rois.csv"));
+    assert_eq!(header, ROIS_HEADER);
+    assert_eq!(rows.len(), 3, "the latest state replaces the file");
+    let cells: Vec<Vec<&str>> = rows.iter().map(|r| r.iter().collect()).collect();
+    assert_eq!(
+        cells[0],
+        [
+            "0", "0", "16", "32", "32", "1.000000", "0.00000", "0.50000", "-0.25000", "true"
+        ]
+    );
+    assert_eq!(cells[1][6], "", "NaN residual: empty cell");
+    assert_eq!(cells[1][9], "false");
+    assert_eq!(cells[2][1], "64");
+    assert!(!d.path().join("rois.csv.tmp").exists());
 }
 
 #[test]
@@ -396,6 +513,7 @@ fn outputs_are_owner_only() {
     for seq in 0..16 {
         w.write_estimate(&ok_frame(seq, 8)).unwrap();
     }
+    w.set_roi_state(&roi_state(2, 0));
     w.finish(EndState::Complete).unwrap();
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode(&dir), 0o700, "output folder");
@@ -403,6 +521,8 @@ fn outputs_are_owner_only() {
         "rotation.csv",
         "harmonics.csv",
         "summary.json",
+        "events.csv",
+        "rois.csv",
         "angle_vs_phase.svg",
         "pp_per_cycle.svg",
     ] {

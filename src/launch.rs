@@ -112,6 +112,10 @@ pub struct RunArgs {
     /// variables; it never blocks the pipeline.
     #[arg(long)]
     pub on_alarm: Option<String>,
+    /// Serve a read-only live view of the run (mv-view) on ADDR (host:port, default
+    /// 127.0.0.1:8750; loopback unless given). It stays up after the run until Ctrl-C.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live::DEFAULT_ADDR)]
+    pub live: Option<String>,
 }
 
 fn parse_mode(s: &str) -> Result<shared::config::Mode, String> {
@@ -153,6 +157,9 @@ pub fn config(a: &RunArgs) -> Result<Config> {
     );
     if a.on_alarm.is_some() {
         c.on_alarm = a.on_alarm.clone();
+    }
+    if a.live.is_some() {
+        c.live = a.live.clone();
     }
     if a.background.is_some() {
         c.background = a.background.clone();
@@ -356,6 +363,8 @@ struct Supervisor {
     forwarded: bool,
     failure: Option<(String, Instant)>,
     terminated: bool,
+    /// The live view's state in this run (`--live`; see [`live`]).
+    live: live::LiveState,
 }
 
 impl Supervisor {
@@ -382,6 +391,7 @@ impl Supervisor {
             forwarded: false,
             failure: None,
             terminated: false,
+            live: live::LiveState::default(),
         })
     }
 
@@ -487,7 +497,9 @@ impl Supervisor {
             self.forward_signal();
             self.watch_heartbeats();
             self.stop_stragglers();
-            progress.poll();
+            if !self.live_after_pipeline(progress) {
+                progress.poll();
+            }
             std::thread::sleep(POLL);
         }
         self.failure.take().map(|(m, _)| m)
@@ -573,6 +585,7 @@ impl Progress {
 
 /// Runs a pipeline with the given configuration.
 pub fn run_config(cfg: &Config) -> Result<Outcome> {
+    let live = live::address(cfg)?;
     preflight(cfg)?;
     let (pipeline, run_id) = unique_pipeline();
     let child_cfg = ChildConfig::write(&pipeline, cfg)?;
@@ -582,18 +595,25 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
         let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
     }
     let mut sup = Supervisor::new(&pipeline, run_id, cfg.stall_timeout, interrupted.clone())?;
-    sup.procs = spawn_all(&pipeline, run_id, &child_cfg.path)?;
+    if let Some(addr) = &live
+        && !sup.start_view(addr, &pipeline, run_id, &child_cfg.path)?
+    {
+        return Ok(Outcome::Interrupted);
+    }
+    let procs = spawn_all(&pipeline, run_id, &child_cfg.path);
+    let procs = procs.inspect_err(|_| sup.stop_view())?;
+    sup.procs.extend(procs);
     let mut progress = Progress::new(&cfg.out, frames_in(cfg));
     let failure = sup.run(&mut progress);
-    progress.poll();
+    // with a live view the rows were counted when the pipeline ended (no stale line now)
+    if !sup.live.pipeline_ended {
+        progress.poll();
+    }
     progress.finish();
     drop(child_cfg);
-    outcome(
-        cfg,
-        failure,
-        interrupted.load(Ordering::SeqCst),
-        progress.rows,
-    )
+    // Ctrl-C after the pipeline ended only closes the live view: the run's own outcome
+    let interrupted = interrupted.load(Ordering::SeqCst) && !sup.live.ended_before_signal;
+    outcome(cfg, failure, interrupted, progress.rows)
 }
 
 /// The run's outcome from how it ended, with the user's last line.
@@ -641,4 +661,179 @@ pub fn count_not_ok(path: &Path) -> Result<u64> {
 pub fn run(a: RunArgs) -> Result<Outcome> {
     let cfg = config(&a)?;
     run_config(&cfg)
+}
+
+/// `--live`: the live view `mv-view`, a fourth child that serves a read-only page of the
+/// run. It starts first, and the pipeline only once it has bound its address and beaten
+/// (so a port in use fails the run before any frame is read); it subscribes to the results
+/// after the sink (see `view::run`). When the pipeline has ended the launcher keeps
+/// waiting for it until Ctrl-C, and then exits with the run's own outcome; a failure of
+/// the pipeline still ends the run (exit 2) and stops the view with the others. The
+/// heartbeat watchdog covers it like the other three.
+mod live {
+    use anyhow::{Context, Result, bail};
+    use shared::Config;
+    use std::time::Duration;
+
+    /// The process name of the view (also its heartbeat role's name).
+    pub const VIEW: &str = "mv-view";
+    /// The address of a bare `--live`: loopback only.
+    pub const DEFAULT_ADDR: &str = "127.0.0.1:8750";
+    /// How long the view may take to bind its address and beat once.
+    pub const START_TIMEOUT: Duration = Duration::from_secs(10);
+    /// How long a stopped view may take to exit before it is killed.
+    pub const STOP_TIMEOUT: Duration = Duration::from_secs(2);
+
+    /// The live view's part of a run.
+    #[derive(Debug, Default)]
+    pub struct LiveState {
+        /// The page's URL, once the view is up.
+        pub url: Option<String>,
+        /// The three pipeline processes have all exited.
+        pub pipeline_ended: bool,
+        /// ... and that happened before any Ctrl-C (which then only closes the view).
+        pub ended_before_signal: bool,
+    }
+
+    /// The checked `live` address of `cfg` (None without `--live`); warns on stderr when
+    /// it is not a loopback address.
+    pub fn address(cfg: &Config) -> Result<Option<String>> {
+        let Some(text) = &cfg.live else {
+            return Ok(None);
+        };
+        let addrs: Vec<std::net::SocketAddr> = std::net::ToSocketAddrs::to_socket_addrs(text)
+            .with_context(|| format!("--live {text:?}: not a host:port address"))?
+            .collect();
+        if addrs.is_empty() {
+            bail!("--live {text:?}: resolves to no address");
+        }
+        if !addrs.iter().all(|a| a.ip().is_loopback()) {
+            eprintln!(
+                "microvision: warning: the live view listens on {text}, which is not a loopback \
+                 address: anyone who can reach this machine can watch the run (read-only)"
+            );
+        }
+        Ok(Some(text.clone()))
+    }
+}
+
+impl Supervisor {
+    /// Starts mv-view and waits until it beats (it has bound `addr` and opened its node);
+    /// `Ok(false)` when Ctrl-C came first. An early exit or a silent view is an error.
+    fn start_view(
+        &mut self,
+        addr: &str,
+        pipeline: &str,
+        run_id: u64,
+        cfg_path: &Path,
+    ) -> Result<bool> {
+        let child = Command::new(sibling(live::VIEW)?)
+            .arg("--pipeline")
+            .arg(pipeline)
+            .arg("--run-id")
+            .arg(run_id.to_string())
+            .arg("--config")
+            .arg(cfg_path)
+            .spawn()
+            .with_context(|| format!("cannot start {}", live::VIEW))?;
+        let mut p = Proc {
+            name: live::VIEW,
+            child,
+            status: None,
+            last_beat: Instant::now(),
+        };
+        let start = Instant::now();
+        loop {
+            let mut beat = false;
+            while let Ok(Some(b)) = self.beats.receive() {
+                beat |= b.format_version == wire::FORMAT_VERSION
+                    && b.run_id == self.run_id
+                    && b.role == wire::role::VIEW;
+            }
+            if beat {
+                break;
+            }
+            if let Ok(Some(st)) = p.child.try_wait() {
+                bail!("{} failed ({st}) before the run started", live::VIEW);
+            }
+            if self.interrupted() {
+                stop_child(&mut p);
+                return Ok(false);
+            }
+            if start.elapsed() > live::START_TIMEOUT {
+                let _ = p.child.kill();
+                let _ = p.child.wait();
+                bail!(
+                    "{} did not start within {} s",
+                    live::VIEW,
+                    live::START_TIMEOUT.as_secs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        p.last_beat = Instant::now();
+        self.procs.push(p);
+        let url = format!("http://{addr}/");
+        eprintln!("live view: {url}");
+        self.live.url = Some(url);
+        Ok(true)
+    }
+
+    /// Stops a running mv-view (the pipeline could not be started).
+    fn stop_view(&mut self) {
+        for p in self
+            .procs
+            .iter_mut()
+            .filter(|p| p.name == live::VIEW && p.status.is_none())
+        {
+            stop_child(p);
+        }
+    }
+
+    /// With a live view: once the three pipeline processes have exited, notes whether that
+    /// was before any Ctrl-C, closes the progress display and says once that the view
+    /// stays up. Returns whether the pipeline has ended (no progress left to show).
+    fn live_after_pipeline(&mut self, progress: &mut Progress) -> bool {
+        let Some(url) = self.live.url.clone() else {
+            return false;
+        };
+        if self.live.pipeline_ended {
+            return true;
+        }
+        let ended = self
+            .procs
+            .iter()
+            .filter(|p| p.name != live::VIEW)
+            .all(|p| p.status.is_some());
+        if !ended {
+            return false;
+        }
+        self.live.pipeline_ended = true;
+        self.live.ended_before_signal = !self.interrupted();
+        progress.poll();
+        progress.finish();
+        if self.failure.is_none() && !self.interrupted() {
+            eprintln!(
+                "microvision: the run has ended ({} frames); the live view stays up at {url} \
+                 until Ctrl-C",
+                progress.rows
+            );
+        }
+        true
+    }
+}
+
+/// SIGTERM to a child, then SIGKILL if it has not exited within [`live::STOP_TIMEOUT`].
+fn stop_child(p: &mut Proc) {
+    signal(&p.child, rustix::process::Signal::TERM);
+    let start = Instant::now();
+    while start.elapsed() < live::STOP_TIMEOUT {
+        if let Ok(Some(st)) = p.child.try_wait() {
+            p.status = Some(st);
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = p.child.kill();
+    p.status = p.child.wait().ok();
 }

@@ -5,6 +5,7 @@
 //! Layout, in the order of the method:
 //! - [`image`]: gray `f32` images and loading of masks and backgrounds;
 //! - [`roi`]: ROI layouts (tiles over a mask, explicit lists, rectangles);
+//! - [`automask`]: the moving part found from the first frames, for a start without a mask;
 //! - [`fpn`]: fixed-pattern noise per ROI from a background image, flat-field gain;
 //! - [`gradient`]: derivative filters and the per-ROI gradient sums ([`gradient::GradSums`]);
 //! - [`interp`]: cubic B-spline resampling;
@@ -16,6 +17,7 @@
 //! - [`window`]: running per-phase sums over the last W cycles;
 //! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
 
+pub mod automask;
 pub mod cycle;
 pub mod fpn;
 pub mod gradient;

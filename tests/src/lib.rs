@@ -424,3 +424,173 @@ pub fn timed<T>(name: &str, f: impl FnOnce() -> T) -> T {
     println!("{name}: {:.2} s", t.elapsed().as_secs_f64());
     v
 }
+
+// ---- live view (mv-view): HTTP and headless Chromium ----------------------------------
+
+/// A free TCP port on 127.0.0.1 (bound and released: another process could take it in
+/// between, which a test then reports as the launcher's failure to listen).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("cannot find a free port on 127.0.0.1")
+}
+
+/// One HTTP/1.1 request to `addr` (`host:port`) over a plain socket: the status code and
+/// the body. `Connection: close`, so the body is everything after the headers.
+pub fn http_request(addr: &str, method: &str, path: &str) -> Result<(u16, Vec<u8>)> {
+    use std::io::Write;
+    let mut c = std::net::TcpStream::connect(addr).with_context(|| format!("connect {addr}"))?;
+    c.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let body = if method == "GET" { "" } else { "{}" };
+    write!(
+        c,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )?;
+    let mut buf = Vec::new();
+    c.read_to_end(&mut buf)
+        .with_context(|| format!("{method} {path}"))?;
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .with_context(|| format!("{method} {path}: no end of headers"))?;
+    let head = String::from_utf8_lossy(&buf[..split]).to_string();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .with_context(|| format!("{method} {path}: bad status line {head:?}"))?;
+    Ok((status, buf[split + 4..].to_vec()))
+}
+
+/// `GET path` from `addr`, as JSON; panics on any failure or a status other than 200.
+pub fn http_json(addr: &str, path: &str) -> serde_json::Value {
+    let (status, body) = http_request(addr, "GET", path).unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(
+        status,
+        200,
+        "GET {path}: {}",
+        String::from_utf8_lossy(&body)
+    );
+    serde_json::from_slice(&body).unwrap_or_else(|e| {
+        panic!(
+            "GET {path}: not JSON ({e}): {}",
+            String::from_utf8_lossy(&body)
+        )
+    })
+}
+
+/// Runs headless Chromium on `url` with `extra` arguments (`--dump-dom`, `--screenshot=..`)
+/// and returns its stdout. Offline on purpose: every host but loopback goes to a closed
+/// proxy port, so a page that needs the network fails here. Killed after 60 s.
+pub fn chromium_run(url: &str, extra: &[String]) -> Vec<u8> {
+    let profile = tempdir();
+    let stdout = tempfile::tempfile().expect("cannot create a temporary file");
+    let stderr = tempfile::tempfile().expect("cannot create a temporary file");
+    let chromium = find_headless_chromium();
+    let mut child = Command::new(&chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--no-first-run",
+            "--virtual-time-budget=3000",
+            "--proxy-server=http://127.0.0.1:9",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .args(extra)
+        .arg(url)
+        .stdin(Stdio::null())
+        .stdout(stdout.try_clone().expect("dup"))
+        .stderr(stderr.try_clone().expect("dup"))
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {}: {e}", chromium.display()));
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait for chromium") {
+            break st;
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "chromium on {url} did not finish within 60 s; stderr:\n{}",
+                String::from_utf8_lossy(&read_back(&stderr))
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        status.success(),
+        "chromium on {url} failed ({status}); stderr:\n{}",
+        String::from_utf8_lossy(&read_back(&stderr))
+    );
+    read_back(&stdout)
+}
+
+/// The DOM of `url` after its scripts ran (3 s of virtual time).
+pub fn chromium_dump_dom(url: &str) -> String {
+    String::from_utf8_lossy(&chromium_run(url, &["--dump-dom".to_string()])).into_owned()
+}
+
+/// A screenshot of `url` at `width` x `height` into `png`.
+pub fn chromium_screenshot(url: &str, png: &Path, width: u32, height: u32) {
+    if let Some(dir) = png.parent() {
+        std::fs::create_dir_all(dir)
+            .unwrap_or_else(|e| panic!("cannot create {}: {e}", dir.display()));
+    }
+    chromium_run(
+        url,
+        &[
+            format!("--screenshot={}", png.display()),
+            format!("--window-size={width},{height}"),
+        ],
+    );
+    assert!(png.is_file(), "chromium wrote no {}", png.display());
+}
+
+/// The value of attribute `attr` of the element with `id` in an HTML text (double-quoted
+/// attributes, as Chromium's `--dump-dom` writes them).
+pub fn html_attr(html: &str, id: &str, attr: &str) -> Option<String> {
+    let at = html.find(&format!("id=\"{id}\""))?;
+    let start = html[..at].rfind('<')?;
+    let end = at + html[at..].find('>')?;
+    let tag = &html[start..end];
+    let key = format!(" {attr}=\"");
+    let v = tag.find(&key)? + key.len();
+    Some(tag[v..v + tag[v..].find('"')?].replace("&amp;", "&"))
+}
+
+/// `target/test-artifacts`: files a test keeps for a person to look at (screenshots).
+pub fn test_artifacts_dir() -> PathBuf {
+    let dir = bin_dir()
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(bin_dir)
+        .join("test-artifacts");
+    std::fs::create_dir_all(&dir)
+        .unwrap_or_else(|e| panic!("cannot create {}: {e}", dir.display()));
+    dir
+}
+
+/// The headless Chromium to render pages with: `chromium-headless-shell` (Debian's package
+/// of that name) or `chromium`, found on PATH. Panics with what to install if neither is.
+pub fn find_headless_chromium() -> PathBuf {
+    let names = ["chromium-headless-shell", "chromium", "chromium-browser"];
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for name in names {
+        for dir in std::env::split_paths(&path) {
+            let p = dir.join(name);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    panic!(
+        "no headless Chromium found on PATH (looked for {}): install Debian's \
+         `chromium-headless-shell` (apt-get install -y chromium-headless-shell)",
+        names.join(", ")
+    );
+}

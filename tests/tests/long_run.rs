@@ -114,7 +114,11 @@ fn long_run_tracks_every_cycle_and_the_crack() {
         100.0 * ph_in as f64 / n_c as f64,
         100.0 * a_in as f64 / n_f as f64
     );
-    for (what, k, n) in [("p-p", pp_in, n_c), ("phase", ph_in, n_c), ("angle", a_in, n_f)] {
+    for (what, k, n) in [
+        ("p-p", pp_in, n_c),
+        ("phase", ph_in, n_c),
+        ("angle", a_in, n_f),
+    ] {
         assert!(
             k as f64 >= 0.9 * n as f64,
             "long run: only {k} of {n} {what} errors within 2 SE"

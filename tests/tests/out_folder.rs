@@ -60,6 +60,9 @@ fn second_run_refuses_without_force() {
     println!("--force run: max angle error {worst:.4} mdeg (frame {f})");
     // a 320x240 calibration with 32-px ROIs: measured 1.8 mdeg, above the 1 mdeg goal
     // (small ROIs; see the README's known limits); guard at 1.5x the measured figure
-    assert!(worst <= 2.7, "--force run: angle error {worst:.4} mdeg at frame {f}");
+    assert!(
+        worst <= 2.7,
+        "--force run: angle error {worst:.4} mdeg at frame {f}"
+    );
     read_summary(&out);
 }

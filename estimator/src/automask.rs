@@ -1,0 +1,237 @@
+//! The moving part found from the recording itself, for a start without a mask: the pixels
+//! whose intensity changes across the first frames (the phases of a cycle, or the steps of a
+//! calibration series), while the anchors, the substrate and the frame stay still.
+//!
+//! Method: the per-pixel temporal standard deviation over the frames, averaged over a box of
+//! [`BOX`] pixels (a moving textured plate changes everywhere at that scale, its holes and
+//! grain included; a static pixel only by its noise), split into "still" and "moving" by
+//! Otsu's threshold (the two populations are far apart: noise against motion times texture),
+//! eroded by the box's half-width plus [`MARGIN`] so that no ROI reaches past the part's
+//! outline, where the smoothing spread the change.
+
+use crate::image::Image;
+
+/// Side of the box that averages the change, px (about two etch-hole pitches).
+pub const BOX: usize = 15;
+/// Extra erosion beyond the box's half-width, px.
+pub const MARGIN: usize = 2;
+
+/// Why no mask could be found.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum AutoMaskError {
+    #[error("need at least 2 frames to see what moves, got {0}")]
+    TooFewFrames(usize),
+    #[error("nothing in the first {0} frames moves more than the noise: give --mask or --rois")]
+    NothingMoves(usize),
+}
+
+/// The mask (1 = moving, 0 = still) of `w x h` frames from `frames` (row-major, `w` pixels
+/// per row, all the same size).
+pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoMaskError> {
+    let n = frames.len();
+    if n < 2 {
+        return Err(AutoMaskError::TooFewFrames(n));
+    }
+    // temporal standard deviation per pixel (two passes in f64 for the few frames used)
+    let mut sd = vec![0.0f32; w * h];
+    for (k, v) in sd.iter_mut().enumerate() {
+        let mean = frames.iter().map(|f| f[k] as f64).sum::<f64>() / n as f64;
+        let var = frames
+            .iter()
+            .map(|f| (f[k] as f64 - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1) as f64;
+        *v = var.sqrt() as f32;
+    }
+    let smooth = box_mean(&sd, w, h, BOX);
+    let Some(t) = otsu(&smooth) else {
+        return Err(AutoMaskError::NothingMoves(n));
+    };
+    // the two classes must be well apart: a mean "moving" change of at least 3x the still
+    let (mut lo, mut nlo, mut hi, mut nhi) = (0.0f64, 0usize, 0.0f64, 0usize);
+    for &v in &smooth {
+        if v > t {
+            hi += v as f64;
+            nhi += 1;
+        } else {
+            lo += v as f64;
+            nlo += 1;
+        }
+    }
+    if nhi == 0 || nlo == 0 || hi / nhi as f64 <= 3.0 * (lo / nlo as f64).max(1e-6) {
+        return Err(AutoMaskError::NothingMoves(n));
+    }
+    let moving: Vec<bool> = smooth.iter().map(|&v| v > t).collect();
+    let eroded = erode(&moving, w, h, BOX / 2 + MARGIN);
+    Ok(Image {
+        width: w,
+        height: h,
+        data: eroded.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect(),
+    })
+}
+
+/// Mean over a `b x b` box (clipped at the border) by a summed-area table.
+fn box_mean(v: &[f32], w: usize, h: usize, b: usize) -> Vec<f32> {
+    let mut sat = vec![0.0f64; (w + 1) * (h + 1)];
+    for y in 0..h {
+        let mut row = 0.0f64;
+        for x in 0..w {
+            row += v[y * w + x] as f64;
+            sat[(y + 1) * (w + 1) + x + 1] = sat[y * (w + 1) + x + 1] + row;
+        }
+    }
+    let r = b / 2;
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for x in 0..w {
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let s = sat[y1 * (w + 1) + x1] - sat[y0 * (w + 1) + x1] - sat[y1 * (w + 1) + x0]
+                + sat[y0 * (w + 1) + x0];
+            out[y * w + x] = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;
+        }
+    }
+    out
+}
+
+/// Otsu's threshold over a 256-bin histogram of `v` (None when `v` is constant).
+fn otsu(v: &[f32]) -> Option<f32> {
+    let (lo, hi) = v
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    const BINS: usize = 256;
+    let scale = (BINS - 1) as f32 / (hi - lo);
+    let mut hist = [0u64; BINS];
+    for &x in v {
+        hist[((x - lo) * scale) as usize] += 1;
+    }
+    let total = v.len() as f64;
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| i as f64 * c as f64)
+        .sum();
+    let (mut w0, mut sum0, mut best, mut best_i) = (0.0f64, 0.0f64, -1.0f64, 0usize);
+    for (i, &c) in hist.iter().enumerate() {
+        w0 += c as f64;
+        sum0 += i as f64 * c as f64;
+        let w1 = total - w0;
+        if w0 == 0.0 || w1 == 0.0 {
+            continue;
+        }
+        let (m0, m1) = (sum0 / w0, (sum_all - sum0) / w1);
+        let between = w0 * w1 * (m0 - m1).powi(2);
+        if between > best {
+            best = between;
+            best_i = i;
+        }
+    }
+    Some(lo + (best_i as f32 + 0.5) / scale)
+}
+
+/// Erosion by a square of half-width `r` (the frame border does not erode).
+fn erode(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+    // separable: rows then columns, counting the run of set pixels
+    let pass = |src: &[bool], w: usize, h: usize, horizontal: bool| -> Vec<bool> {
+        let mut out = vec![false; w * h];
+        let (len, lines) = if horizontal { (w, h) } else { (h, w) };
+        let at = |line: usize, i: usize| {
+            if horizontal {
+                line * w + i
+            } else {
+                i * w + line
+            }
+        };
+        for line in 0..lines {
+            for i in 0..len {
+                let (a, b) = (i.saturating_sub(r), (i + r).min(len - 1));
+                out[at(line, i)] = (a..=b).all(|j| src[at(line, j)]);
+            }
+        }
+        out
+    };
+    let rows = pass(m, w, h, true);
+    pass(&rows, w, h, false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn otsu_splits_two_populations() {
+        let mut v = vec![1.0f32; 900];
+        v.extend(vec![10.0f32; 100]);
+        let t = otsu(&v).unwrap();
+        assert!(t > 1.0 && t < 10.0, "{t}");
+        assert_eq!(otsu(&[3.0; 10]), None);
+    }
+
+    #[test]
+    fn erosion_shrinks_a_square_by_its_radius() {
+        let (w, h) = (20, 20);
+        let m: Vec<bool> = (0..w * h)
+            .map(|k| (5..15).contains(&(k % w)) && (5..15).contains(&(k / w)))
+            .collect();
+        let e = erode(&m, w, h, 2);
+        let count = e.iter().filter(|&&b| b).count();
+        assert_eq!(count, 6 * 6);
+        assert!(e[7 * w + 7] && !e[6 * w + 6]);
+    }
+
+    #[test]
+    fn a_still_recording_has_no_moving_part() {
+        let f: Vec<u16> = (0..64 * 48).map(|k| (k % 97) as u16 * 3).collect();
+        let frames = [&f[..], &f[..], &f[..]];
+        assert_eq!(
+            moving_mask(&frames, 64, 48),
+            Err(AutoMaskError::NothingMoves(3))
+        );
+        assert_eq!(
+            moving_mask(&frames[..1], 64, 48),
+            Err(AutoMaskError::TooFewFrames(1))
+        );
+    }
+
+    /// On the generator's sinusoid (first cycle), the found mask lies inside the moving
+    /// plate and covers most of the generator's own mask.
+    #[test]
+    fn the_moving_plate_is_found_in_a_synthetic_sinusoid() {
+        use synth::{Recording, Scenario, SynthConfig};
+        let rec = Recording::new(SynthConfig {
+            scenario: Scenario::sinusoid(),
+            ..SynthConfig::default()
+        })
+        .unwrap();
+        let (w, h) = (rec.width(), rec.height());
+        let frames: Vec<Vec<u16>> = (0..16).map(|i| rec.render_frame(i)).collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let m = moving_mask(&refs, w, h).unwrap();
+        let truth = rec.mask();
+        let (mut both, mut found, mut truth_n) = (0usize, 0usize, 0usize);
+        for (&mv, &tr) in m.data.iter().zip(&truth) {
+            let (a, b) = (mv > 0.0, tr > 0);
+            both += (a && b) as usize;
+            found += a as usize;
+            truth_n += b as usize;
+        }
+        let inside = both as f64 / found.max(1) as f64;
+        let covered = both as f64 / truth_n as f64;
+        println!(
+            "auto mask: {found} px, {inside:.3} inside the true mask, covers {covered:.3} of it"
+        );
+        assert!(
+            inside >= 0.97,
+            "auto mask leaks out of the plate: {inside:.3}"
+        );
+        assert!(
+            covered >= 0.6,
+            "auto mask covers only {covered:.3} of the plate"
+        );
+    }
+}

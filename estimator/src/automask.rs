@@ -8,6 +8,10 @@
 //! Otsu's threshold (the two populations are far apart: noise against motion times texture),
 //! eroded by the box's half-width plus [`MARGIN`] so that no ROI reaches past the part's
 //! outline, where the smoothing spread the change.
+//!
+//! That first mask also holds the band the part sweeps over (large in a calibration series:
+//! a degree at 700 px from the pivot is 12 px). [`refine`] erodes it by the part's largest
+//! displacement in the frames, measured with ROIs on the first mask.
 
 use crate::image::Image;
 
@@ -68,6 +72,36 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
         height: h,
         data: eroded.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect(),
     })
+}
+
+/// Drops the band the part swept over: the change seen in the first frames extends past the
+/// part's frame-0 outline by at most the part's largest displacement there, so the first mask
+/// `rough` is eroded by that displacement (from each frame's rigid pose `poses[k]`: angle in
+/// radians and translation of `o`, px; None = not measured), rounded up.
+pub fn refine(rough: &Image, poses: &[Option<(f64, [f64; 2])>], o: [f64; 2]) -> Image {
+    let (w, h) = (rough.width, rough.height);
+    let mut reach = 0.0f64;
+    for (a, t) in poses.iter().flatten() {
+        let (s, c) = a.sin_cos();
+        for y in 0..h {
+            for x in 0..w {
+                if rough.data[y * w + x] <= 0.0 {
+                    continue;
+                }
+                let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
+                let mx = c * ux + s * uy + o[0] + t[0];
+                let my = -s * ux + c * uy + o[1] + t[1];
+                reach = reach.max((mx - x as f64).hypot(my - y as f64));
+            }
+        }
+    }
+    let m: Vec<bool> = rough.data.iter().map(|&v| v > 0.0).collect();
+    let eroded = erode(&m, w, h, reach.ceil() as usize);
+    Image {
+        width: w,
+        height: h,
+        data: eroded.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect(),
+    }
 }
 
 /// Mean over a `b x b` box (clipped at the border) by a summed-area table.
@@ -232,6 +266,60 @@ mod tests {
         assert!(
             covered >= 0.6,
             "auto mask covers only {covered:.3} of the plate"
+        );
+    }
+}
+
+#[cfg(test)]
+mod refine_tests {
+    use super::*;
+    use crate::plan::{FrameEstimator, Settings, Status};
+    use crate::roi::RoiLayout;
+
+    /// A calibration series sweeps the plate over a band outside its frame-0 outline; the
+    /// refined mask drops that band and keeps the plate.
+    #[test]
+    fn refine_keeps_the_plate_of_frame_0_and_drops_the_swept_band() {
+        use synth::{Recording, Scenario, SynthConfig};
+        let rec = Recording::new(SynthConfig {
+            scenario: Scenario::calibration(),
+            ..SynthConfig::default()
+        })
+        .unwrap();
+        let (w, h) = (rec.width(), rec.height());
+        let frames: Vec<Vec<u16>> = (0..8).map(|i| rec.render_frame(i)).collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let rough = moving_mask(&refs, w, h).unwrap();
+        let layout = RoiLayout::from_mask(&rough, 64, std::path::Path::new("m")).unwrap();
+        let reference = Image::from_u16(w, h, w, refs[0]);
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, Some(&rough), Settings::default())
+                .unwrap();
+        let poses: Vec<Option<(f64, [f64; 2])>> = refs
+            .iter()
+            .map(|f| {
+                let e = fe.estimate(f, w, 16);
+                (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
+            })
+            .collect();
+        let refined = refine(&rough, &poses, fe.reference_point());
+        let truth = rec.mask();
+        let score = |m: &Image| {
+            let (mut both, mut found) = (0usize, 0usize);
+            for (&v, &t) in m.data.iter().zip(&truth) {
+                both += (v > 0.0 && t > 0) as usize;
+                found += (v > 0.0) as usize;
+            }
+            (found, both as f64 / found.max(1) as f64)
+        };
+        let (nr, ir) = score(&rough);
+        let (nf, inf) = score(&refined);
+        println!("poses {poses:?}");
+        println!("rough: {nr} px, {ir:.3} inside; refined: {nf} px, {inf:.3} inside");
+        assert!(inf >= 0.93, "refined mask leaks: {inf:.3}");
+        assert!(
+            nf * 10 >= nr * 6,
+            "refined mask lost the plate: {nf} of {nr}"
         );
     }
 }

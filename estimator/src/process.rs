@@ -31,6 +31,7 @@ use shared::wire::{
     self, EstimateMsg, FrameHeader, HarmonicsMsg, MAX_HARMONICS, MAX_ROI_STATE, RoiStateMsg,
     Status, estimate_kind, harmonics_kind,
 };
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -39,6 +40,8 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// Frames held to find the moving part of a non-periodic recording (a calibration series).
+const AUTO_MASK_FRAMES: usize = 8;
 /// Shortest interval between two ROI state messages (displays need a few per second).
 const ROI_STATE_EVERY: Duration = Duration::from_millis(250);
 /// How long the estimator waits for the sink to subscribe.
@@ -100,6 +103,12 @@ struct Run<'a> {
     window: Option<Window>,
     report: Report,
     expected: u64,
+    /// Start without a mask: the first frames, held until the moving part is found in them.
+    held: Option<Vec<(FrameHeader, Vec<u16>)>>,
+    /// Frames to hold (one cycle, or the first steps of a calibration series).
+    hold_count: usize,
+    /// The mask found from the held frames.
+    auto_mask: Option<Image>,
 }
 
 fn estimate_msg(run_id: u64, h: &FrameHeader) -> EstimateMsg {
@@ -204,7 +213,65 @@ impl<'a> Run<'a> {
             window: None,
             report: Report::default(),
             expected: 0,
+            held: (cfg.mask.is_none() && cfg.rois.is_none()).then(Vec::new),
+            hold_count: if phases >= 3 {
+                phases
+            } else {
+                AUTO_MASK_FRAMES
+            },
+            auto_mask: None,
         }
+    }
+
+    /// Whether frames are being held for the automatic mask.
+    fn holding(&self) -> bool {
+        self.held.is_some()
+    }
+
+    /// Holds a copy of a frame (header only for a bad one); true once enough are held.
+    fn hold(&mut self, h: &FrameHeader, px: &[u16]) -> bool {
+        let n = self.hold_count;
+        let held = self.held.get_or_insert_with(Vec::new);
+        let keep = if h.is_bad() { &[][..] } else { px };
+        held.push((*h, keep.to_vec()));
+        held.len() >= n
+    }
+
+    /// Finds the moving part in the held frames (the good ones of the first good frame's
+    /// size) and writes it to `out/mask_auto.png`; returns the held frames, in order.
+    fn find_mask(&mut self) -> Result<Vec<(FrameHeader, Vec<u16>)>> {
+        let held = self.held.take().unwrap_or_default();
+        let Some((h0, _)) = held.iter().find(|(h, px)| !h.is_bad() && !px.is_empty()) else {
+            return Ok(held); // nothing readable: frame 0's own error will say so
+        };
+        let (w, hh, stride) = (h0.width as usize, h0.height as usize, h0.stride as usize);
+        let frames: Vec<Vec<u16>> = held
+            .iter()
+            .filter(|(h, px)| {
+                !h.is_bad()
+                    && (h.width, h.height, h.bit_depth) == (h0.width, h0.height, h0.bit_depth)
+                    && px.len() >= h.pixel_count()
+            })
+            .map(|(_, px)| {
+                (0..hh)
+                    .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
+                    .collect()
+            })
+            .collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let rough = crate::automask::moving_mask(&refs, w, hh).map_err(|e| {
+            anyhow::anyhow!("no --mask or --rois given, and the moving part was not found: {e}")
+        })?;
+        let mask = refine_mask(&refs, w, hh, rough, self.cfg);
+        let path = self.cfg.out.join("mask_auto.png");
+        write_mask_png(&path, &mask).with_context(|| format!("cannot write {}", path.display()))?;
+        tracing::info!(
+            "no mask given: the moving part found in the first {} frames, written to {}",
+            refs.len(),
+            path.display()
+        );
+        self.auto_mask = Some(mask);
+        Ok(held)
     }
 
     /// Builds the plan from the reference frame.
@@ -225,7 +292,13 @@ impl<'a> Run<'a> {
             }
             None => (None, 1),
         };
-        let layout = layout_for(self.cfg, w, hgt, mask.as_ref())?;
+        let mask = mask.or_else(|| self.auto_mask.clone());
+        let layout = match (&self.auto_mask, &self.cfg.mask, &self.cfg.rois) {
+            (Some(m), None, None) => {
+                RoiLayout::from_mask(m, self.cfg.roi_size as usize, Path::new("mask_auto.png"))?
+            }
+            _ => layout_for(self.cfg, w, hgt, mask.as_ref())?,
+        };
         let settings = Settings {
             mode: self.cfg.mode,
             flat_field: self
@@ -391,6 +464,60 @@ impl<'a> Run<'a> {
             ));
         }
     }
+}
+
+/// The second step of the automatic mask: ROIs on the first (rough) mask measure the held
+/// frames' poses, and [`crate::automask::refine`] erodes away the band they swept. Falls
+/// back to the rough mask when it has no room for ROIs or the refined one has none.
+fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) -> Image {
+    let size = cfg.roi_size as usize;
+    let Ok(layout) = RoiLayout::from_mask(&rough, size, Path::new("mask_auto.png")) else {
+        return rough;
+    };
+    let reference = Image::from_u16(w, h, w, refs[0]);
+    let Ok(mut fe) =
+        FrameEstimator::new(&reference, layout, None, Some(&rough), Settings::default())
+    else {
+        return rough;
+    };
+    let poses: Vec<Option<(f64, [f64; 2])>> = refs
+        .iter()
+        .map(|f| {
+            let e = fe.estimate(f, w, 16);
+            (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
+        })
+        .collect();
+    let refined = crate::automask::refine(&rough, &poses, fe.reference_point());
+    match RoiLayout::from_mask(&refined, size, Path::new("mask_auto.png")) {
+        Ok(_) => refined,
+        Err(_) => rough,
+    }
+}
+
+/// Writes a 0/1 mask as an 8-bit PNG (255 = moving), owner-only like every result file.
+fn write_mask_png(path: &Path, mask: &Image) -> Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let img = ::image::GrayImage::from_fn(mask.width as u32, mask.height as u32, |x, y| {
+        ::image::Luma([if mask.at(x as usize, y as usize) > 0.0 {
+            255
+        } else {
+            0
+        }])
+    });
+    let mut png = Vec::new();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut png),
+        ::image::ImageFormat::Png,
+    )?;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)?;
+    f.write_all(&png)?;
+    Ok(())
 }
 
 /// Fills `out` with the layout of `plan` and each ROI's fit in the frame of `msg`: its
@@ -602,21 +729,66 @@ fn drain_queue(
             continue;
         }
         if h.is_end() {
-            return Ok(Some(Stop::Ended));
+            // a recording shorter than the frames held: find the mask in what there is
+            return Ok(Some(release_held(ports, run, hout)?.unwrap_or(Stop::Ended)));
+        }
+        if run.holding() {
+            let enough = run.hold(&h, sample.payload());
+            drop(sample);
+            if enough && let Some(stop) = release_held(ports, run, hout)? {
+                return Ok(Some(stop));
+            }
+            continue;
         }
         let msg = match run.frame(&h, sample.payload()) {
             Ok(m) => m,
             Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
         };
         drop(sample);
-        ports.send_estimate(msg)?;
-        ports.send_roi_state(run, &msg);
-        hout.clear();
-        run.account(&msg, hout);
-        for m in hout.drain(..) {
-            ports.send_harmonics(m)?;
-        }
+        publish(ports, run, &msg, hout)?;
     }
+}
+
+/// Publishes one frame's estimate, the ROI state, and the harmonics of a cycle it closes.
+fn publish(
+    ports: &mut Ports,
+    run: &mut Run,
+    msg: &EstimateMsg,
+    hout: &mut Vec<HarmonicsMsg>,
+) -> Result<()> {
+    ports.send_estimate(*msg)?;
+    ports.send_roi_state(run, msg);
+    hout.clear();
+    run.account(msg, hout);
+    for m in hout.drain(..) {
+        ports.send_harmonics(m)?;
+    }
+    Ok(())
+}
+
+/// Start without a mask: finds the moving part in the held frames, then measures and
+/// publishes them in order. `Some(stop)` when that failed.
+fn release_held(
+    ports: &mut Ports,
+    run: &mut Run,
+    hout: &mut Vec<HarmonicsMsg>,
+) -> Result<Option<Stop>> {
+    if !run.holding() {
+        return Ok(None);
+    }
+    let held = match run.find_mask() {
+        Ok(h) => h,
+        Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
+    };
+    for (h, px) in held {
+        ports.heartbeat.beat();
+        let msg = match run.frame(&h, &px) {
+            Ok(m) => m,
+            Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
+        };
+        publish(ports, run, &msg, hout)?;
+    }
+    Ok(None)
 }
 
 impl Watch {
@@ -721,6 +893,11 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
         if let Some(stop) = watch.peers(&mut ports)? {
             break stop;
         }
+    };
+    // frames still held for the automatic mask keep their rows after a signal too
+    let stop = match stop {
+        Stop::Interrupted => release_held(&mut ports, &mut run, &mut hout)?.unwrap_or(stop),
+        s => s,
     };
     // A signal that arrived while the stream ended still counts as an interruption. The
     // launcher signals the estimator before the producer, so when the producer's end comes

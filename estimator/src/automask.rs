@@ -20,6 +20,10 @@ pub const BOX: usize = 15;
 /// Extra erosion beyond the box's half-width, px.
 pub const MARGIN: usize = 2;
 
+/// Where the measured motion moves a pixel by more than this, its temporal change decides
+/// whether it moves; below, its appearance in frame 0 does ([`extend_slow`]).
+pub const DECISIVE_PX: f64 = 1.5;
+
 /// Why no mask could be found.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum AutoMaskError {
@@ -72,6 +76,120 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
         height: h,
         data: eroded.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect(),
     })
+}
+
+/// Adds the parts that moved too little to show: near the pivot a small motion changes the
+/// pixels less than the noise. The measured rigid motion (`poses`, as in [`refine`]) says
+/// where every pixel would have moved; where that is more than [`DECISIVE_PX`], the first
+/// mask `rough` has already decided (a pixel outside it there is static). Where it is less,
+/// a pixel joins the part when frame 0 looks like the part there (box mean and box standard
+/// deviation nearer the part's than the static pixels', in units of each class's spread) and
+/// it connects to the part. The added region is eroded by [`MARGIN`] + 2 px.
+pub fn extend_slow(
+    rough: &Image,
+    frame0: &[u16],
+    poses: &[Option<(f64, [f64; 2])>],
+    o: [f64; 2],
+) -> Image {
+    let (w, h) = (rough.width, rough.height);
+    let reach = |x: usize, y: usize| -> f64 {
+        let mut r = 0.0f64;
+        for (a, t) in poses.iter().flatten() {
+            let (s, c) = a.sin_cos();
+            let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
+            let mx = c * ux + s * uy + o[0] + t[0];
+            let my = -s * ux + c * uy + o[1] + t[1];
+            r = r.max((mx - x as f64).hypot(my - y as f64));
+        }
+        r
+    };
+    let f: Vec<f32> = frame0.iter().map(|&v| v as f32).collect();
+    let sq: Vec<f32> = f.iter().map(|v| v * v).collect();
+    let (mean, mean2) = (box_mean(&f, w, h, BOX), box_mean(&sq, w, h, BOX));
+    let sd: Vec<f32> = mean
+        .iter()
+        .zip(&mean2)
+        .map(|(m, m2)| (m2 - m * m).max(0.0).sqrt())
+        .collect();
+    let part: Vec<bool> = rough.data.iter().map(|&v| v > 0.0).collect();
+    let near: Vec<bool> = near_mask(&part, w, h);
+    let decisive: Vec<bool> = (0..w * h)
+        .map(|k| reach(k % w, k / w) > DECISIVE_PX)
+        .collect();
+    // class statistics of (box mean, box sd)
+    let stats = |sel: &dyn Fn(usize) -> bool| -> Option<[f64; 4]> {
+        let (mut n, mut a, mut b, mut a2, mut b2) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+        for k in (0..w * h).filter(|&k| sel(k)) {
+            let (x, y) = (mean[k] as f64, sd[k] as f64);
+            n += 1.0;
+            a += x;
+            b += y;
+            a2 += x * x;
+            b2 += y * y;
+        }
+        if n < 100.0 {
+            return None;
+        }
+        let (ma, mb) = (a / n, b / n);
+        Some([
+            ma,
+            mb,
+            (a2 / n - ma * ma).max(1e-6).sqrt(),
+            (b2 / n - mb * mb).max(1e-6).sqrt(),
+        ])
+    };
+    let (Some(mv), Some(st)) = (
+        stats(&|k| part[k]),
+        stats(&|k| decisive[k] && !near[k] && !part[k]),
+    ) else {
+        return rough.clone();
+    };
+    let dist = |c: &[f64; 4], k: usize| {
+        ((mean[k] as f64 - c[0]) / c[2]).powi(2) + ((sd[k] as f64 - c[1]) / c[3]).powi(2)
+    };
+    let candidate: Vec<bool> = (0..w * h)
+        .map(|k| part[k] || (!decisive[k] && dist(&mv, k) < dist(&st, k)))
+        .collect();
+    // keep what connects to the part (4-neighbour flood fill from it)
+    let mut keep = part.clone();
+    let mut stack: Vec<usize> = (0..w * h).filter(|&k| part[k]).collect();
+    while let Some(k) = stack.pop() {
+        let (x, y) = (k % w, k / w);
+        let mut visit = |j: usize| {
+            if candidate[j] && !keep[j] {
+                keep[j] = true;
+                stack.push(j);
+            }
+        };
+        if x > 0 {
+            visit(k - 1);
+        }
+        if x + 1 < w {
+            visit(k + 1);
+        }
+        if y > 0 {
+            visit(k - w);
+        }
+        if y + 1 < h {
+            visit(k + w);
+        }
+    }
+    // the class boundary of box-averaged features lies near the edge itself (like the
+    // threshold of the first mask), so the added region is eroded by the margin only
+    let eroded = erode(&keep, w, h, MARGIN + 2);
+    Image {
+        width: w,
+        height: h,
+        data: (0..w * h)
+            .map(|k| if part[k] || eroded[k] { 1.0 } else { 0.0 })
+            .collect(),
+    }
+}
+
+/// Pixels within [`BOX`] of the part (its dilation).
+fn near_mask(part: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let inv: Vec<bool> = part.iter().map(|&b| !b).collect();
+    erode(&inv, w, h, BOX).iter().map(|&b| !b).collect()
 }
 
 /// Drops the band the part swept over: the change seen in the first frames extends past the

@@ -487,7 +487,9 @@ fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) 
             (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
         })
         .collect();
-    let refined = crate::automask::refine(&rough, &poses, fe.reference_point());
+    let o = fe.reference_point();
+    let grown = crate::automask::extend_slow(&rough, refs[0], &poses, o);
+    let refined = crate::automask::refine(&grown, &poses, o);
     match RoiLayout::from_mask(&refined, size, Path::new("mask_auto.png")) {
         Ok(_) => refined,
         Err(_) => rough,

@@ -130,14 +130,10 @@ fn sinusoid_without_a_mask() {
     );
 }
 
-/// The long run (drift and a crack), shortened to 40 cycles to keep the suite quick.
-/// NOT MET YET: 480x360 with 48-px ROIs gives a worst p-p error of 2.80 mdeg without a mask
-/// against 0.78 with the generator's. The automatic mask lies inside the plate but misses its
-/// half near the pivot (8 ROIs instead of 16): there a 0.43 deg p-p resonance moves the plate
-/// by well under a pixel, which the temporal change cannot tell from noise. Run it with
-/// `--ignored` to see the figures.
+/// The long run (drift and a crack), shortened to 40 cycles to keep the suite quick. Its
+/// plate's half near the pivot moves well under a pixel at this amplitude: the automatic
+/// mask must still find it (from its look in frame 0, see `automask::extend_slow`).
 #[test]
-#[ignore = "not met yet: 2.80 mdeg without a mask vs 0.78 with the generator's (see the doc comment)"]
 fn long_run_without_a_mask() {
     ensure_built();
     let tmp = tempdir();

@@ -40,9 +40,9 @@ const ALIKE: f64 = 0.35;
 
 /// Every STRIDE-th ROI pixel enters the per-frame check: the periods' separation z grows as
 /// the square root of the pixels compared, and on the project's recordings it is 50-100 at
-/// every second pixel, so an eighth of them (z 25-50) keeps a wide margin over
-/// [`AMBIGUITY_Z`] at a quarter of the cost.
-const STRIDE: usize = 8;
+/// every second pixel, so a sixteenth of them (z 18 or more) keeps a wide margin over
+/// [`AMBIGUITY_Z`] at an eighth of the cost.
+const STRIDE: usize = 16;
 
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
 const MIN_PERIOD_PX: f64 = 4.0;

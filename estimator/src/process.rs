@@ -899,6 +899,12 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
     // frames still held for the automatic mask keep their rows after a signal too
     let stop = match stop {
         Stop::Interrupted => release_held(&mut ports, &mut run, &mut hout)?.unwrap_or(stop),
+        // a failure upstream (a dead producer) still gives the frames already read their rows,
+        // when the mask can be found in them; the run's failure stays the one reported
+        Stop::Failed(f) => {
+            let _ = release_held(&mut ports, &mut run, &mut hout);
+            Stop::Failed(f)
+        }
         s => s,
     };
     // A signal that arrived while the stream ended still counts as an interruption. The

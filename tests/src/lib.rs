@@ -104,6 +104,23 @@ pub fn sinusoid_cycles(n: u32) -> Scenario {
     s
 }
 
+/// The generator's long run with `phases` x `cycles` and a `crack_drop` (fraction) from
+/// `crack_cycle` on; drift and waveform as in `Scenario::long_run()`.
+pub fn long_run_with(phases: u32, cycles: u32, crack_cycle: u32, crack_drop: f64) -> Scenario {
+    let mut s = Scenario::long_run();
+    if let Scenario::LongRun {
+        phases: p,
+        cycles: c,
+        crack_cycle: k,
+        crack_drop: d,
+        ..
+    } = &mut s
+    {
+        (*p, *c, *k, *d) = (phases, cycles, crack_cycle, crack_drop);
+    }
+    s
+}
+
 /// The usual `run` arguments for a recording written by [`synth`].
 pub fn run_args(replay: &Path, rec_dir: &Path, phases: u32, out: &Path) -> Vec<String> {
     vec![

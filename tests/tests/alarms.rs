@@ -13,7 +13,7 @@
 //! results (CSVs, summary, plots) are copied to `DIR/dropN` for a look.
 
 use std::path::Path;
-use synth::{Format, Scenario, SynthConfig};
+use synth::{Format, SynthConfig};
 use tests::*;
 
 const CYCLES: u32 = 300;
@@ -34,21 +34,7 @@ struct Event {
 
 /// Renders the long run with a `drop` (fraction) at cycle [`CRACK`] into `dir`.
 fn render(dir: &Path, drop: f64) -> synth::Recording {
-    let mut scenario = Scenario::long_run();
-    let Scenario::LongRun {
-        phases,
-        cycles,
-        crack_cycle,
-        crack_drop,
-        ..
-    } = &mut scenario
-    else {
-        unreachable!("long_run() is a LongRun")
-    };
-    *phases = PHASES;
-    *cycles = CYCLES;
-    *crack_cycle = CRACK;
-    *crack_drop = drop;
+    let scenario = long_run_with(PHASES, CYCLES, CRACK, drop);
     let cfg = SynthConfig {
         width: 320,
         height: 240,

@@ -138,16 +138,7 @@ fn long_run_without_a_mask() {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    let mut scenario = Scenario::long_run();
-    if let Scenario::LongRun {
-        cycles,
-        crack_cycle,
-        ..
-    } = &mut scenario
-    {
-        *cycles = 40;
-        *crack_cycle = 20;
-    }
+    let scenario = long_run_with(16, 40, 20, 0.15);
     let rec = synth(
         &rec_dir,
         SynthConfig {

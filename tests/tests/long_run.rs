@@ -3,7 +3,7 @@
 //! 8 phases keep it near 30 s; at 320x240 with 32 px ROIs the core shows a drift-correlated
 //! p-p bias of about -1.1 mdeg mid-run (up to -2 mdeg in single cycles).
 
-use synth::{Format, Scenario, SynthConfig};
+use synth::{Format, SynthConfig};
 use tests::*;
 
 const PHASES: u32 = 8;
@@ -15,20 +15,9 @@ fn long_run_tracks_every_cycle_and_the_crack() {
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     let out = tmp.path().join("out");
-    let mut scenario = Scenario::long_run();
-    let Scenario::LongRun {
-        phases,
-        cycles,
-        crack_cycle,
-        crack_drop,
-        ..
-    } = &mut scenario
-    else {
-        unreachable!()
-    };
-    *phases = PHASES;
-    *cycles = CYCLES;
-    let (crack_cycle, crack_drop) = (u64::from(*crack_cycle), *crack_drop);
+    // the crack of the generator's own long run: a 15 % drop at cycle 120
+    let (crack_cycle, crack_drop) = (120u64, 0.15);
+    let scenario = long_run_with(PHASES, CYCLES, crack_cycle as u32, crack_drop);
     let cfg = SynthConfig {
         width: 480,
         height: 360,

@@ -112,6 +112,10 @@ pub struct RunArgs {
     /// variables; it never blocks the pipeline.
     #[arg(long)]
     pub on_alarm: Option<String>,
+    /// Estimator worker threads (default 0 = one per core); the results do not depend
+    /// on it.
+    #[arg(long)]
+    pub threads: Option<u32>,
     /// Serve a read-only live view of the run (mv-view) on ADDR (host:port, default
     /// 127.0.0.1:8750; loopback unless given). It stays up after the run until Ctrl-C.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live::DEFAULT_ADDR)]
@@ -153,7 +157,8 @@ pub fn config(a: &RunArgs) -> Result<Config> {
         mode,
         max_angle_deg,
         stall_timeout,
-        baseline_cycles
+        baseline_cycles,
+        threads
     );
     if a.on_alarm.is_some() {
         c.on_alarm = a.on_alarm.clone();

@@ -18,11 +18,38 @@ fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
+/// Two passes over the frames (the first warms caches and the warm start); the second's
+/// stage times, whole-frame times (us) and fine sweeps.
+fn run(
+    fe: &mut FrameEstimator,
+    frames: &[Vec<u16>],
+    width: usize,
+) -> (Vec<StageTimes>, Vec<f64>, usize) {
+    let mut stages = Vec::new();
+    let mut whole = Vec::new();
+    let mut sweeps = 0usize;
+    for pass in 0..2 {
+        for f in &frames[1..] {
+            let t = Instant::now();
+            let e = fe.estimate(f, width, 10);
+            let us = t.elapsed().as_secs_f64() * 1e6;
+            assert_eq!(e.status, Status::Ok, "{e:?}");
+            if pass == 1 {
+                whole.push(us);
+                stages.push(fe.stage_times());
+                sweeps += e.iterations;
+            }
+        }
+    }
+    (stages, whole, sweeps)
+}
+
 fn main() {
     // `cargo bench` passes --bench; nothing else is read
     let frames_per_size = 48;
     println!(
-        "{:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17}",
+        "{:>3} {:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6}",
+        "thr",
         "frame",
         "rois",
         "prepare",
@@ -31,8 +58,13 @@ fn main() {
         "coarse",
         "fine+fit",
         "periods",
-        "whole p50/p99 us"
+        "whole p50/p99 us",
+        "sweeps"
     );
+    let threads = [
+        1,
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+    ];
     for (w, h, roi) in [(320u32, 240u32, 32usize), (640, 480, 64), (1534, 1024, 64)] {
         let rec = Recording::new(SynthConfig {
             width: w,
@@ -55,38 +87,36 @@ fn main() {
             RoiLayout::from_mask(&mask, roi, std::path::Path::new("mask")).expect("ROIs fit");
         let n = layout.rois.len();
         let reference = Image::from_u16(wu, hu, wu, &frames[0]);
-        let mut fe =
-            FrameEstimator::new(&reference, layout, None, Some(&mask), Settings::default())
-                .expect("plan");
-        let mut stages: Vec<StageTimes> = Vec::new();
-        let mut whole = Vec::new();
-        // two passes: the first warms caches and the warm start
-        for pass in 0..2 {
-            for f in &frames[1..] {
-                let t = Instant::now();
-                let e = fe.estimate(f, wu, 10);
-                let us = t.elapsed().as_secs_f64() * 1e6;
-                assert_eq!(e.status, Status::Ok, "{e:?}");
-                if pass == 1 {
-                    whole.push(us);
-                    stages.push(fe.stage_times());
-                }
-            }
+        for &nt in &threads {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(nt)
+                .build()
+                .expect("thread pool");
+            let mut fe = FrameEstimator::new(
+                &reference,
+                layout.clone(),
+                None,
+                Some(&mask),
+                Settings::default(),
+            )
+            .expect("plan");
+            let (stages, whole, sweeps) = pool.install(|| run(&mut fe, &frames, wu));
+            let col = |f: fn(&StageTimes) -> f64| {
+                let (p50, p99) = quantiles(stages.iter().map(f).collect());
+                format!("{p50:>7.0}/{p99:<7.0}")
+            };
+            let mean_sweeps = sweeps as f64 / whole.len() as f64;
+            let (p50, p99) = quantiles(whole);
+            println!(
+                "{nt:>3} {:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2}",
+                format!("{w}x{h}"),
+                col(|s| s.prepare_us),
+                col(|s| s.prefilter_us),
+                col(|s| s.pyramid_us),
+                col(|s| s.coarse_us),
+                col(|s| s.fine_us),
+                col(|s| s.periods_us),
+            );
         }
-        let col = |f: fn(&StageTimes) -> f64| {
-            let (p50, p99) = quantiles(stages.iter().map(f).collect());
-            format!("{p50:>7.0}/{p99:<7.0}")
-        };
-        let (p50, p99) = quantiles(whole);
-        println!(
-            "{:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0}",
-            format!("{w}x{h}"),
-            col(|s| s.prepare_us),
-            col(|s| s.prefilter_us),
-            col(|s| s.pyramid_us),
-            col(|s| s.coarse_us),
-            col(|s| s.fine_us),
-            col(|s| s.periods_us),
-        );
     }
 }

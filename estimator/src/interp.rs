@@ -7,38 +7,53 @@
 //! leaves well below 0.1 millidegree (see the tests in `plan`).
 
 use crate::image::Image;
+use rayon::prelude::*;
 
 const POLE: f64 = -0.267_949_192_431_122_7; // sqrt(3) - 2
 
-/// In-place causal + anticausal recursive filter over one line with mirror boundaries.
-fn prefilter_line(c: &mut [f32]) {
-    let n = c.len();
-    if n < 2 {
+/// Lines per strip (block) of the recursive prefilter: a strip of a 1024-row frame
+/// (256 KiB) stays in the core's cache through the pass's three sweeps.
+const STRIP: usize = 64;
+
+/// The recursive prefilter (causal, then anticausal, mirror boundaries) down each column of
+/// a `w`-wide, `h`-tall block, row by row (contiguous, vectorisable: the columns are the
+/// lanes), with the causal start from a truncated sum over the first 24 rows.
+fn prefilter_columns(block: &mut [f32], w: usize, h: usize) {
+    if h < 2 {
         return;
     }
-    let z = POLE;
-    let lambda = (1.0 - z) * (1.0 - 1.0 / z); // gain = 6
-    // Causal initialisation: truncated sum of the mirrored signal.
-    let horizon = n.min(24);
-    let mut zn = z;
-    let mut sum = c[0] as f64 * lambda;
-    for &v in c.iter().take(horizon).skip(1) {
-        sum += zn * v as f64 * lambda;
+    let z = POLE as f32;
+    let lambda = ((1.0 - POLE) * (1.0 - 1.0 / POLE)) as f32;
+    let mut acc = [0.0f32; STRIP];
+    let acc = &mut acc[..w];
+    let mut zn = 1.0f32;
+    for k in 0..h.min(24) {
+        for (a, &v) in acc.iter_mut().zip(&block[k * w..(k + 1) * w]) {
+            *a += zn * v;
+        }
         zn *= z;
     }
-    let mut prev = sum;
-    c[0] = prev as f32;
-    for v in c.iter_mut().skip(1) {
-        prev = *v as f64 * lambda + z * prev;
-        *v = prev as f32;
+    for (c, a) in block[..w].iter_mut().zip(acc.iter()) {
+        *c = a * lambda;
     }
-    // Anticausal initialisation (mirror boundary).
-    let last = (z / (z * z - 1.0)) * (c[n - 1] as f64 + z * c[n - 2] as f64);
-    c[n - 1] = last as f32;
-    let mut next = last;
-    for i in (0..n - 1).rev() {
-        next = z * (next - c[i] as f64);
-        c[i] = next as f32;
+    for y in 1..h {
+        let (prev, cur) = block[(y - 1) * w..(y + 1) * w].split_at_mut(w);
+        for (c, p) in cur.iter_mut().zip(prev.iter()) {
+            *c = *c * lambda + z * *p;
+        }
+    }
+    let k = z / (z * z - 1.0);
+    {
+        let (prev, last) = block[(h - 2) * w..h * w].split_at_mut(w);
+        for (c, p) in last.iter_mut().zip(prev.iter()) {
+            *c = k * (*c + z * *p);
+        }
+    }
+    for y in (0..h - 1).rev() {
+        let (cur, next) = block[y * w..(y + 2) * w].split_at_mut(w);
+        for (c, n) in cur.iter_mut().zip(next.iter()) {
+            *c = z * (*n - *c);
+        }
     }
 }
 
@@ -48,8 +63,11 @@ pub struct Spline {
     pub width: usize,
     pub height: usize,
     coef: Vec<f32>,
-    /// One row of scratch for the vertical pass.
-    column: Vec<f32>,
+    /// The vertical pass's output, strip after strip (`STRIP` columns each, the last one
+    /// narrower), each strip contiguous.
+    strips: Vec<f32>,
+    /// Blocks of `STRIP` rows transposed (column-major) for the horizontal pass.
+    tiles: Vec<f32>,
 }
 
 impl Spline {
@@ -58,54 +76,61 @@ impl Spline {
             width,
             height,
             coef: vec![0.0; width * height],
-            column: vec![0.0; width],
+            strips: vec![0.0; width * height],
+            tiles: vec![0.0; width * height],
         }
     }
 
     /// Computes the coefficients of `img` (same size as this spline).
+    ///
+    /// Both passes run across many lines at once, so that the recursive filter's chain of
+    /// dependent steps runs in SIMD lanes: the vertical pass on strips of `STRIP` columns
+    /// copied from the image (each strip stays in cache through its three sweeps), the
+    /// horizontal pass on blocks of `STRIP` rows gathered from the strips and transposed.
+    /// (The filter is separable, so the order of the axes does not matter.) Strips and
+    /// blocks are independent and run in parallel; their size is fixed, so the result does
+    /// not depend on the thread count.
     pub fn fit(&mut self, img: &Image) {
         assert_eq!((img.width, img.height), (self.width, self.height));
-        self.coef.copy_from_slice(&img.data);
-        for row in self.coef.chunks_exact_mut(self.width) {
-            prefilter_line(row);
-        }
-        // Vertical pass row by row (contiguous, vectorisable) instead of column by column.
         let (w, h) = (self.width, self.height);
-        if h >= 2 {
-            let z = POLE as f32;
-            let lambda = ((1.0 - POLE) * (1.0 - 1.0 / POLE)) as f32;
-            let acc = &mut self.column;
-            acc.iter_mut().for_each(|a| *a = 0.0);
-            let mut zn = 1.0f32;
-            for k in 0..h.min(24) {
-                for (a, &v) in acc.iter_mut().zip(&self.coef[k * w..(k + 1) * w]) {
-                    *a += zn * v;
-                }
-                zn *= z;
-            }
-            for (c, a) in self.coef[..w].iter_mut().zip(acc.iter()) {
-                *c = a * lambda;
-            }
-            for y in 1..h {
-                let (prev, cur) = self.coef[(y - 1) * w..(y + 1) * w].split_at_mut(w);
-                for (c, p) in cur.iter_mut().zip(prev.iter()) {
-                    *c = *c * lambda + z * *p;
-                }
-            }
-            let k = z / (z * z - 1.0);
-            {
-                let (prev, last) = self.coef[(h - 2) * w..h * w].split_at_mut(w);
-                for (c, p) in last.iter_mut().zip(prev.iter()) {
-                    *c = k * (*c + z * *p);
-                }
-            }
-            for y in (0..h - 1).rev() {
-                let (cur, next) = self.coef[y * w..(y + 2) * w].split_at_mut(w);
-                for (c, n) in cur.iter_mut().zip(next.iter()) {
-                    *c = z * (*n - *c);
-                }
-            }
+        if w == 0 || h == 0 {
+            return;
         }
+        let src = &img.data;
+        self.strips
+            .par_chunks_mut(STRIP * h)
+            .enumerate()
+            .for_each(|(i, block)| {
+                let (x0, sw) = (i * STRIP, block.len() / h);
+                for (y, dst) in block.chunks_exact_mut(sw).enumerate() {
+                    dst.copy_from_slice(&src[y * w + x0..y * w + x0 + sw]);
+                }
+                prefilter_columns(block, sw, h);
+            });
+        let strips = &self.strips;
+        self.coef
+            .par_chunks_mut(STRIP * w)
+            .zip(self.tiles.par_chunks_mut(STRIP * w))
+            .enumerate()
+            .for_each(|(b, (rows, tile))| {
+                let (y0, nr) = (b * STRIP, rows.len() / w);
+                // tile[x * nr + r] = row y0 + r, column x
+                for (i, strip) in strips.chunks(STRIP * h).enumerate() {
+                    let sw = strip.len() / h;
+                    for r in 0..nr {
+                        let line = &strip[(y0 + r) * sw..(y0 + r + 1) * sw];
+                        for (c, &v) in line.iter().enumerate() {
+                            tile[(i * STRIP + c) * nr + r] = v;
+                        }
+                    }
+                }
+                prefilter_columns(tile, nr, w);
+                for (r, row) in rows.chunks_exact_mut(w).enumerate() {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v = tile[x * nr + r];
+                    }
+                }
+            });
     }
 
     pub fn from_image(img: &Image) -> Self {
@@ -135,6 +160,64 @@ impl Spline {
         x >= 1.0 && y >= 1.0 && x < (self.width - 2) as f64 && y < (self.height - 2) as f64
     }
 
+    /// Samples `n` points on a line, (x0 + k dx, y0 + k dy) for k in 0..n, calling
+    /// `f(k, value)` for each; the caller guarantees [`Spline::inside`] at both ends (then
+    /// every point between is inside too). The same interpolant as [`Spline::sample`], with
+    /// the row lookups of one point done through fixed-size slices.
+    #[inline]
+    pub fn sample_line(
+        &self,
+        [x0, y0]: [f64; 2],
+        [dx, dy]: [f64; 2],
+        n: usize,
+        mut f: impl FnMut(usize, f32),
+    ) {
+        // Blocks of B points laid out for SIMD: positions and weights, then the 16 taps of
+        // each point gathered into lanes, then the weighted sums lane by lane.
+        const B: usize = 8;
+        let w = self.width;
+        let mut k0 = 0;
+        while k0 < n {
+            let m = B.min(n - k0);
+            let mut base = [0usize; B];
+            let (mut fx, mut fy) = ([0.0f32; B], [0.0f32; B]);
+            for j in 0..m {
+                let k = (k0 + j) as f64;
+                let (x, y) = (x0 + dx * k, y0 + dy * k);
+                // x, y >= 1 (see `inside`): truncation is the floor
+                let (xi, yi) = (x as usize, y as usize);
+                fx[j] = (x - xi as f64) as f32;
+                fy[j] = (y - yi as f64) as f32;
+                base[j] = (yi - 1) * w + xi - 1;
+            }
+            let (wx, wy) = (weights_lanes(&fx), weights_lanes(&fy));
+            let mut taps = [[0.0f32; B]; 16];
+            for j in 0..m {
+                for r in 0..4 {
+                    let o = base[j] + r * w;
+                    let row: &[f32; 4] = self.coef[o..o + 4].try_into().expect("4 taps");
+                    for c in 0..4 {
+                        taps[4 * r + c][j] = row[c];
+                    }
+                }
+            }
+            let mut v = [0.0f32; B];
+            for r in 0..4 {
+                for j in 0..B {
+                    let h = taps[4 * r][j] * wx[0][j]
+                        + taps[4 * r + 1][j] * wx[1][j]
+                        + taps[4 * r + 2][j] * wx[2][j]
+                        + taps[4 * r + 3][j] * wx[3][j];
+                    v[j] += h * wy[r][j];
+                }
+            }
+            for (j, &v) in v.iter().enumerate().take(m) {
+                f(k0 + j, v);
+            }
+            k0 += m;
+        }
+    }
+
     /// Interpolated value at (x, y); the caller guarantees [`Spline::inside`].
     #[inline]
     pub fn sample(&self, x: f64, y: f64) -> f32 {
@@ -152,6 +235,20 @@ impl Spline {
         }
         acc
     }
+}
+
+/// [`weights`] of B fractions at once, one array per tap (vectorisable).
+#[inline]
+fn weights_lanes<const B: usize>(t: &[f32; B]) -> [[f32; B]; 4] {
+    let mut w = [[0.0f32; B]; 4];
+    for j in 0..B {
+        let [a, b, c, d] = weights(t[j]);
+        w[0][j] = a;
+        w[1][j] = b;
+        w[2][j] = c;
+        w[3][j] = d;
+    }
+    w
 }
 
 #[inline]
@@ -180,6 +277,20 @@ mod tests {
             }
         }
         img
+    }
+
+    #[test]
+    fn a_line_samples_as_the_points_do() {
+        let img = smooth(40, 30);
+        let s = Spline::from_image(&img);
+        let (p0, d) = ([3.3, 20.7], [0.998, -0.0523]);
+        let mut got = Vec::new();
+        s.sample_line(p0, d, 30, |k, v| got.push((k, v)));
+        assert_eq!(got.len(), 30);
+        for (k, v) in got {
+            let e = s.sample(p0[0] + d[0] * k as f64, p0[1] + d[1] * k as f64);
+            assert!((v - e).abs() < 1e-4, "{k}: {v} vs {e}");
+        }
     }
 
     #[test]

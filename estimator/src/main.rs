@@ -32,6 +32,9 @@ struct Args {
     roi_size: Option<u32>,
     #[arg(long)]
     window_cycles: Option<u32>,
+    /// Worker threads (0 = one per core).
+    #[arg(long)]
+    threads: Option<u32>,
     /// Live camera run (drop-oldest on the frames service instead of backpressure).
     #[arg(long)]
     camera: Option<PathBuf>,
@@ -81,6 +84,9 @@ fn run(a: Args) -> anyhow::Result<estimator::process::Report> {
     }
     if let Some(v) = a.window_cycles {
         cfg.window_cycles = v;
+    }
+    if let Some(v) = a.threads {
+        cfg.threads = v;
     }
     if a.camera.is_some() {
         cfg.camera = a.camera;

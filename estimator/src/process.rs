@@ -874,6 +874,18 @@ fn send_end(ports: &mut Ports, run: &Run, stop: &Stop) -> Result<()> {
 /// Runs the estimator of `pipeline` until end of stream, a signal, `shutdown`, or a dead peer.
 pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> Result<Report> {
     cfg.validate()?;
+    // the estimator's own pool (`threads` workers, 0 = one per core): the ROIs of a sweep,
+    // the prefilter's strips and the period hypotheses run on it
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads as usize)
+        .thread_name(|i| format!("mv-estimator-{i}"))
+        .build()
+        .context("cannot start the estimator's worker threads")?;
+    tracing::info!(threads = pool.current_num_threads(), "estimator workers");
+    pool.install(|| run_on_pool(cfg, pipeline, run_id, shutdown))
+}
+
+fn run_on_pool(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> Result<Report> {
     let mut ports = Ports::open(cfg, pipeline, run_id)?;
     let mut run = Run::new(cfg, run_id);
     let mut hout = Vec::with_capacity(4);

@@ -77,6 +77,8 @@ pub struct Config {
     pub baseline_cycles: u32,
     /// Command run once per change alarm (the event in `MV_ALARM_*` environment variables).
     pub on_alarm: Option<String>,
+    /// Worker threads of the estimator; 0 = one per core. Results do not depend on it.
+    pub threads: u32,
 }
 
 impl Default for Config {
@@ -102,6 +104,7 @@ impl Default for Config {
             live: None,
             baseline_cycles: 50,
             on_alarm: None,
+            threads: 0,
         }
     }
 }
@@ -188,6 +191,12 @@ impl Config {
             return Err(ConfigError::Invalid(format!(
                 "fps = {} (must be >= 0)",
                 self.fps
+            )));
+        }
+        if self.threads > 1024 {
+            return Err(ConfigError::Invalid(format!(
+                "threads = {} (at most 1024; 0 = one per core)",
+                self.threads
             )));
         }
         if self.window_cycles == 0 {

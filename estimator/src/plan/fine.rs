@@ -8,6 +8,7 @@ use crate::gradient::GradSums;
 use crate::image::Image;
 use crate::interp::Spline;
 use crate::rigid::rotate;
+use rayon::prelude::*;
 
 impl FrameEstimator {
     /// The fine stage from a coarse pose.
@@ -57,29 +58,42 @@ impl FrameEstimator {
                 let tol = self.settings.tol_px;
                 while iterations < self.settings.max_iterations {
                     iterations += 1;
-                    let mut worst = 0.0f64;
-                    for i in 0..n {
-                        if !self.valid[i] {
-                            continue;
-                        }
-                        // A ROI whose last update was below tol, resampled at an angle that
-                        // has since moved its corners by less than tol, is converged: skip.
-                        if self.done[i] && (angle - self.done_angle[i]).abs() * lever < tol {
-                            continue;
-                        }
-                        match refine_step(&self.templates[i], &self.spline, angle, self.t[i]) {
-                            Some((d, s)) => {
-                                self.t[i][0] += d[0];
-                                self.t[i][1] += d[1];
-                                self.sums[i] = s;
-                                let m = d[0].abs().max(d[1].abs());
-                                worst = worst.max(m);
-                                self.done[i] = m < tol;
-                                self.done_angle[i] = angle;
+                    // the ROIs of one sweep are independent: in parallel, each with the
+                    // same arithmetic whatever the thread count (the max is order-free)
+                    let (templates, spline) = (&self.templates, &self.spline);
+                    let worst = (
+                        templates.par_iter(),
+                        self.t.par_iter_mut(),
+                        self.sums.par_iter_mut(),
+                        self.valid.par_iter_mut(),
+                        self.done.par_iter_mut(),
+                        self.done_angle.par_iter_mut(),
+                    )
+                        .into_par_iter()
+                        .map(|(tp, t, sums, valid, done, done_angle)| {
+                            // A ROI whose last update was below tol, resampled at an angle
+                            // that has since moved its corners by less than tol, is
+                            // converged: skip.
+                            if !*valid || (*done && (angle - *done_angle).abs() * lever < tol) {
+                                return 0.0;
                             }
-                            None => self.valid[i] = false,
-                        }
-                    }
+                            match refine_step(tp, spline, angle, *t) {
+                                Some((d, s)) => {
+                                    t[0] += d[0];
+                                    t[1] += d[1];
+                                    *sums = s;
+                                    let m = d[0].abs().max(d[1].abs());
+                                    *done = m < tol;
+                                    *done_angle = angle;
+                                    m
+                                }
+                                None => {
+                                    *valid = false;
+                                    0.0
+                                }
+                            }
+                        })
+                        .reduce(|| 0.0, f64::max);
                     // refit the global angle that shapes each ROI's resampling grid
                     let Some(fit) = crate::rigid::fit_rigid_subset(
                         &self.centres,
@@ -137,18 +151,32 @@ pub(super) fn refine_step(
     let (s, c) = angle.sin_cos();
     let bx0 = tp.centre[0] + t[0];
     let by0 = tp.centre[1] + t[1];
-    let (mut bx, mut by) = (0.0f64, 0.0f64);
-    for k in 0..tp.offs.len() {
-        let q = tp.offs[k];
+    let at = |q: [f32; 2]| {
         let (qx, qy) = (q[0] as f64, q[1] as f64);
-        let x = bx0 + c * qx + s * qy;
-        let y = by0 - s * qx + c * qy;
+        [bx0 + c * qx + s * qy, by0 - s * qx + c * qy]
+    };
+    // the rotated rectangle is convex: inside at its four corners means inside everywhere
+    let (first, last) = (tp.offs[0], tp.offs[tp.offs.len() - 1]);
+    for q in [first, last, [first[0], last[1]], [last[0], first[1]]] {
+        let [x, y] = at(q);
         if !spline.inside(x, y) {
             return None;
         }
-        let r = (spline.sample(x, y) - tp.refv[k]) as f64;
-        bx += tp.gx[k] as f64 * r;
-        by += tp.gy[k] as f64 * r;
+    }
+    let (mut bx, mut by) = (0.0f64, 0.0f64);
+    for (row, offs) in tp.offs.chunks_exact(tp.cols).enumerate() {
+        let k0 = row * tp.cols;
+        let (refv, gx, gy) = (
+            &tp.refv[k0..k0 + tp.cols],
+            &tp.gx[k0..k0 + tp.cols],
+            &tp.gy[k0..k0 + tp.cols],
+        );
+        // along a row the offset grows by one pixel in x: the point moves by (c, -s)
+        spline.sample_line(at(offs[0]), [c, -s], tp.cols, |k, v| {
+            let r = (v - refv[k]) as f64;
+            bx += gx[k] as f64 * r;
+            by += gy[k] as f64 * r;
+        });
     }
     let sums = GradSums {
         sxt: bx,

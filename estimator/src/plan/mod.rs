@@ -41,6 +41,7 @@ use crate::image::Image;
 use crate::interp::Spline;
 use crate::roi::RoiLayout;
 use coarse::{Level, build_frame_levels, build_levels, coarse_refine, coarse_search};
+use rayon::prelude::*;
 use template::{Template, calibrate_bias, make_template, reference_gradients, spline_gradients};
 
 pub use crate::pairs::PairsEstimate;
@@ -428,14 +429,25 @@ impl FrameEstimator {
         } else {
             ((1u32 << bit_depth) - 1) as u16
         };
-        let (mut lo, mut hi, mut sat) = (u16::MAX, 0u16, 0usize);
-        for r in 0..self.height {
-            for &v in &px[r * stride..r * stride + self.width] {
-                lo = lo.min(v);
-                hi = hi.max(v);
-                sat += (v >= top) as usize;
-            }
-        }
+        let (w, h) = (self.width, self.height);
+        // rows in parallel; min, max and a count do not depend on the order
+        let (lo, hi, sat) = (0..h)
+            .into_par_iter()
+            .with_min_len(32)
+            .map(|r| {
+                let row = &px[r * stride..r * stride + w];
+                let (mut lo, mut hi, mut sat) = (u16::MAX, 0u16, 0usize);
+                for &v in row {
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                    sat += (v >= top) as usize;
+                }
+                (lo, hi, sat)
+            })
+            .reduce(
+                || (u16::MAX, 0, 0),
+                |a, b| (a.0.min(b.0), a.1.max(b.1), a.2 + b.2),
+            );
         if hi > top {
             return FrameEstimate::failed(
                 Status::Invalid,
@@ -451,12 +463,27 @@ impl FrameEstimator {
         if hi == lo {
             return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
         }
-        self.frame.copy_from_u16(stride, px);
-        if let Some(g) = &self.gain {
-            for (v, g) in self.frame.data.iter_mut().zip(g) {
-                *v *= g;
-            }
-        }
+        let gain = self.gain.as_deref();
+        self.frame
+            .data
+            .par_chunks_exact_mut(w)
+            .with_min_len(32)
+            .enumerate()
+            .for_each(|(r, row)| {
+                let src = &px[r * stride..r * stride + w];
+                match gain {
+                    Some(g) => {
+                        for ((d, &s), &g) in row.iter_mut().zip(src).zip(&g[r * w..(r + 1) * w]) {
+                            *d = s as f32 * g;
+                        }
+                    }
+                    None => {
+                        for (d, &s) in row.iter_mut().zip(src) {
+                            *d = s as f32;
+                        }
+                    }
+                }
+            });
         self.times.prepare_us = micros(t0);
         self.estimate_prepared()
     }

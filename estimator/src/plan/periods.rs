@@ -25,6 +25,7 @@ use super::template::Template;
 use crate::image::Image;
 use crate::interp::Spline;
 use crate::rigid::rotate;
+use rayon::prelude::*;
 
 /// Separation (in noise standard deviations) below which two periods are not told apart.
 /// 5 sigma: with a handful of candidate periods per frame and frames by the million, a
@@ -172,23 +173,38 @@ fn ssd_after_step(
         }
         let bx0 = tp.centre[0] + t[i][0] + extra[0];
         let by0 = tp.centre[1] + t[i][1] + extra[1];
-        for k in (0..tp.offs.len()).step_by(STRIDE) {
-            let q = tp.offs[k];
+        let at = |q: [f32; 2]| {
             let (qx, qy) = (q[0] as f64, q[1] as f64);
-            let x = bx0 + c * qx + s * qy;
-            let y = by0 - s * qx + c * qy;
-            if !spline.inside(x, y) {
+            [bx0 + c * qx + s * qy, by0 - s * qx + c * qy]
+        };
+        // every STRIDE-th pixel of the ROI, row by row: points on a line per row
+        for k0 in (0..tp.offs.len()).step_by(tp.cols) {
+            let first = k0.next_multiple_of(STRIDE);
+            let end = k0 + tp.cols;
+            if first >= end {
+                continue;
+            }
+            let count = (end - first).div_ceil(STRIDE);
+            let (p0, p1) = (
+                at(tp.offs[first]),
+                at(tp.offs[first + (count - 1) * STRIDE]),
+            );
+            if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
                 return None;
             }
-            let r = (spline.sample(x, y) - tp.refv[k]) as f64;
-            let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
-            ss += r * r;
-            bx += gx * r;
-            by += gy * r;
-            axx += gx * gx;
-            axy += gx * gy;
-            ayy += gy * gy;
-            n += 1;
+            let step = STRIDE as f64;
+            spline.sample_line(p0, [c * step, -s * step], count, |j, v| {
+                let k = first + j * STRIDE;
+                let r = (v - tp.refv[k]) as f64;
+                let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
+                ss += r * r;
+                bx += gx * r;
+                by += gy * r;
+                axx += gx * gx;
+                axy += gx * gy;
+                ayy += gy * gy;
+                n += 1;
+            });
         }
     }
     let det = axx * ayy - axy * axy;
@@ -215,12 +231,17 @@ pub(super) fn check(
     let var_r = (s0 / n as f64).max(1e-12);
     let mut worst_z = f64::INFINITY;
     let mut better: Option<(f64, [f64; 2])> = None;
-    for p in periods {
+    // one hypothesis per period, independent of each other: in parallel; the verdict is
+    // then taken in the periods' order
+    let mut fits = [None; MAX_PERIODS];
+    let fits = &mut fits[..periods.len().min(MAX_PERIODS)];
+    fits.par_iter_mut().zip(periods).for_each(|(f, p)| {
         // a period of the content in reference axes moves with the plate's rotation
         let d = rotate(angle, *p);
-        let Some((sj, _)) = ssd_after_step(templates, spline, angle, t, valid, d) else {
-            continue; // that hypothesis leaves the frame: it cannot be the pose
-        };
+        *f = ssd_after_step(templates, spline, angle, t, valid, d).map(|(sj, _)| (sj, d));
+    });
+    for &(sj, d) in fits.iter().flatten() {
+        // (a hypothesis that leaves the frame cannot be the pose)
         let excess = sj - s0;
         let z = excess / (4.0 * var_r * excess.abs() + 3.0 * n as f64 * var_r * var_r).sqrt();
         if z < -AMBIGUITY_Z {

@@ -8,8 +8,10 @@ use crate::interp::Spline;
 /// Per-ROI data fixed at plan time.
 pub(super) struct Template {
     pub(super) centre: [f64; 2],
-    /// Pixel offsets from the centre.
+    /// Pixel offsets from the centre, row by row over the ROI's rectangle.
     pub(super) offs: Vec<[f32; 2]>,
+    /// Pixels per row of the rectangle (`offs.len()` is a multiple of it).
+    pub(super) cols: usize,
     pub(super) refv: Vec<f32>,
     pub(super) gx: Vec<f32>,
     pub(super) gy: Vec<f32>,
@@ -68,6 +70,7 @@ pub(super) fn make_template(
     let mut t = Template {
         centre: c,
         offs: Vec::new(),
+        cols: r.w,
         refv: Vec::new(),
         gx: Vec::new(),
         gy: Vec::new(),

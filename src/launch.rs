@@ -520,6 +520,8 @@ struct Progress {
     total: Option<u64>,
     start: Instant,
     last_print: Instant,
+    /// `latency_ms` of the rows read since the last progress line.
+    latency: Vec<f64>,
     bar: Option<indicatif::ProgressBar>,
 }
 
@@ -532,7 +534,7 @@ impl Progress {
             };
             b.set_style(
                 indicatif::ProgressStyle::with_template(
-                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames {per_sec} ETA {eta}",
+                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames {per_sec} ETA {eta}{msg}",
                 )
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
@@ -546,6 +548,7 @@ impl Progress {
             total,
             start: Instant::now(),
             last_print: Instant::now(),
+            latency: Vec::new(),
             bar,
         }
     }
@@ -559,13 +562,32 @@ impl Progress {
         }
         let mut buf = Vec::new();
         if f.read_to_end(&mut buf).is_ok() {
-            self.offset += buf.len() as u64;
-            self.lines += buf.iter().filter(|&&b| b == b'\n').count() as u64;
+            // whole lines only; a line still being written is read next time
+            let whole = buf.iter().rposition(|&b| b == b'\n').map_or(0, |p| p + 1);
+            self.offset += whole as u64;
+            for line in buf[..whole]
+                .split(|&b| b == b'\n')
+                .filter(|l| !l.is_empty())
+            {
+                self.lines += 1;
+                // latency_ms is the last column (numeric, never quoted)
+                let last = line.rsplit(|&b| b == b',').next().unwrap_or_default();
+                let ms = std::str::from_utf8(last)
+                    .ok()
+                    .and_then(|s| s.parse::<f64>().ok());
+                if let Some(ms) = ms {
+                    self.latency.push(ms);
+                }
+            }
             self.rows = self.lines.saturating_sub(1); // the header is the first line
         }
         let fps = self.rows as f64 / self.start.elapsed().as_secs_f64().max(1e-3);
         if let Some(b) = &self.bar {
             b.set_position(self.rows);
+            if self.last_print.elapsed() >= Duration::from_secs(1) {
+                self.last_print = Instant::now();
+                b.set_message(latency_text(&mut self.latency));
+            }
         } else if self.last_print.elapsed() >= Duration::from_secs(5) {
             self.last_print = Instant::now();
             let eta = self
@@ -577,7 +599,11 @@ impl Progress {
                     )
                 })
                 .unwrap_or_default();
-            eprintln!("microvision: {} frames, {fps:.0} frames/s{eta}", self.rows);
+            let latency = latency_text(&mut self.latency);
+            eprintln!(
+                "microvision: {} frames, {fps:.0} frames/s{eta}{latency}",
+                self.rows
+            );
         }
     }
 
@@ -586,6 +612,19 @@ impl Progress {
             b.finish_and_clear();
         }
     }
+}
+
+/// ", latency p50 1.2 ms p99 3.4 ms" over `latency` (the rows since the last progress
+/// line), "" when none had one; clears it.
+fn latency_text(latency: &mut Vec<f64>) -> String {
+    if latency.is_empty() {
+        return String::new();
+    }
+    latency.sort_by(f64::total_cmp);
+    let at = |q: f64| latency[((latency.len() - 1) as f64 * q).round() as usize];
+    let text = format!(", latency p50 {:.1} ms p99 {:.1} ms", at(0.5), at(0.99));
+    latency.clear();
+    text
 }
 
 /// Runs a pipeline with the given configuration.
@@ -626,16 +665,17 @@ fn outcome(cfg: &Config, failure: Option<String>, interrupted: bool, rows: u64) 
     if let Some(msg) = failure {
         bail!("{msg}; results written so far are in {}", cfg.out.display());
     }
+    let latency = summary_latency(&cfg.out);
     if interrupted {
         eprintln!(
-            "microvision: interrupted; results so far are in {}",
+            "microvision: interrupted{latency}; results so far are in {}",
             cfg.out.display()
         );
         return Ok(Outcome::Interrupted);
     }
     let skipped = count_not_ok(&cfg.out.join("rotation.csv"))?;
     eprintln!(
-        "microvision: {rows} frames, {skipped} not measured; results in {}",
+        "microvision: {rows} frames, {skipped} not measured{latency}; results in {}",
         cfg.out.display()
     );
     Ok(if skipped > 0 {
@@ -643,6 +683,21 @@ fn outcome(cfg: &Config, failure: Option<String>, interrupted: bool, rows: u64) 
     } else {
         Outcome::Complete
     })
+}
+
+/// ", latency p50 1.2 ms p99 3.4 ms" from the run's `summary.json` ("" without one).
+fn summary_latency(out: &Path) -> String {
+    let Ok(text) = std::fs::read_to_string(out.join("summary.json")) else {
+        return String::new();
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return String::new();
+    };
+    let l = &v["timings"]["latency_ms"];
+    match (l["p50"].as_f64(), l["p99"].as_f64()) {
+        (Some(p50), Some(p99)) => format!(", latency p50 {p50:.1} ms p99 {p99:.1} ms"),
+        _ => String::new(),
+    }
 }
 
 /// Rows of rotation.csv whose status is not `ok`.

@@ -118,6 +118,7 @@ fn estimate_msg(run_id: u64, h: &FrameHeader) -> EstimateMsg {
         cycle: h.cycle,
         phase: h.phase,
         phases: h.phases,
+        capture_ns: h.timestamp_ns,
         ..Default::default()
     }
 }

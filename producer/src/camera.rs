@@ -310,7 +310,7 @@ impl FrameSource for CameraSource {
         };
         let used = (meta.bytesused as usize).min(data.len());
         let sequence = meta.sequence;
-        frame.timestamp_ns = now_ns();
+        frame.timestamp_ns = capture_time_ns(meta.timestamp);
         frame.skipped = match self.last_sequence {
             Some(last) => u64::from(sequence.wrapping_sub(last).saturating_sub(1)),
             None => 0,
@@ -360,5 +360,44 @@ impl FrameSource for CameraSource {
             self.width,
             self.height
         )
+    }
+}
+/// The capture time of a V4L2 buffer on the wall clock of the other timestamps (ns since
+/// the Unix epoch). Drivers stamp buffers on CLOCK_MONOTONIC (UVC and most others, flag
+/// `V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC`), so the stamp's age on that clock is taken from now.
+fn capture_time_ns(ts: v4l::Timestamp) -> u64 {
+    let mono = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    let mono_ns = mono.tv_sec as i128 * 1_000_000_000 + mono.tv_nsec as i128;
+    let stamp_ns = ts.sec as i128 * 1_000_000_000 + ts.usec as i128 * 1_000;
+    wall_time_of(stamp_ns, mono_ns, now_ns())
+}
+
+/// A monotonic-clock stamp `stamp_ns` as wall time, given both clocks now; `wall_now_ns`
+/// itself when the stamp is missing (0), in the future, or older than 10 s (a driver that
+/// stamps on another clock): then the dequeue time is the best capture time there is.
+fn wall_time_of(stamp_ns: i128, mono_now_ns: i128, wall_now_ns: u64) -> u64 {
+    let age = mono_now_ns - stamp_ns;
+    if stamp_ns <= 0 || !(0..=10_000_000_000).contains(&age) {
+        return wall_now_ns;
+    }
+    wall_now_ns.saturating_sub(age as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wall_time_of;
+
+    #[test]
+    fn a_monotonic_stamp_becomes_wall_time_by_its_age() {
+        let wall = 1_700_000_000_000_000_000u64;
+        // stamped 3 ms ago on the monotonic clock
+        assert_eq!(
+            wall_time_of(5_000_000_000, 5_003_000_000, wall),
+            wall - 3_000_000
+        );
+        // missing, in the future, or on another clock: the dequeue time
+        assert_eq!(wall_time_of(0, 5_000_000_000, wall), wall);
+        assert_eq!(wall_time_of(6_000_000_000, 5_000_000_000, wall), wall);
+        assert_eq!(wall_time_of(1_000, 50_000_000_000, wall), wall);
     }
 }

@@ -487,17 +487,20 @@ impl Publishing<'_> {
         }
     }
 
-    /// Sleeps until frame `sequence` is due at `fps` (schedule from `start`: no drift).
-    fn pace(&self, start: Instant, sequence: u64) {
+    /// Sleeps until frame `sequence` is due at `fps` (schedule from `start`: no drift);
+    /// returns the time it was due, ns since the Unix epoch (None when not paced): a paced
+    /// replay stands for a camera, so that is the frame's capture time.
+    fn pace(&self, start: Instant, sequence: u64) -> Option<u64> {
         if self.cfg.fps <= 0.0 || !self.backpressure {
-            return;
+            return None;
         }
         let due = start + Duration::from_secs_f64(sequence as f64 / self.cfg.fps);
         loop {
             beat();
             let now = Instant::now();
             if now >= due || self.sup.stop.load(Ordering::Relaxed) {
-                return;
+                let late = now.saturating_duration_since(due).as_nanos() as u64;
+                return Some(crate::source::now_ns().saturating_sub(late));
             }
             std::thread::sleep((due - now).min(SLEEP_SLICE));
         }
@@ -697,7 +700,9 @@ impl Publishing<'_> {
         stats.skipped += frame.skipped;
         let mut h = self.header(seq);
         describe_frame(&mut h, frame);
-        self.pace(start, seq);
+        if let Some(due_ns) = self.pace(start, seq) {
+            h.timestamp_ns = due_ns;
+        }
         if !self.send(publisher, h, &frame.pixels, seq)? {
             stats.undelivered += 1;
         }

@@ -7,7 +7,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this wire format. A receiver refuses messages of another version.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Length of the fixed text field carried by messages (bytes, UTF-8, NUL padded).
 pub const TEXT_LEN: usize = 160;
@@ -54,7 +54,9 @@ pub struct FrameHeader {
     pub stride: u32,
     /// Significant bits of each pixel (8, 10, 12, 14 or 16).
     pub bit_depth: u32,
-    /// Acquisition or read time, nanoseconds since the Unix epoch.
+    /// Capture time, nanoseconds since the Unix epoch: the V4L2 buffer's timestamp for a
+    /// camera, the time the frame was due for paced replay (`fps`), the time it was read
+    /// for unpaced replay.
     pub timestamp_ns: u64,
     /// Frames lost before this one (with [`flags::GAP`]).
     pub dropped: u64,
@@ -194,6 +196,9 @@ pub struct EstimateMsg {
     pub compute_us: f64,
     /// Frames the estimator lost before this one (counted gap).
     pub dropped_before: u64,
+    /// The frame's capture time ([`FrameHeader::timestamp_ns`]), ns since the Unix epoch;
+    /// 0 = unknown. The sink's `latency_ms` is measured from it.
+    pub capture_ns: u64,
     pub text: [u8; TEXT_LEN],
 }
 
@@ -224,6 +229,7 @@ impl Default for EstimateMsg {
             angle_pairs_w_se_deg: f64::NAN,
             compute_us: 0.0,
             dropped_before: 0,
+            capture_ns: 0,
             text: [0; TEXT_LEN],
         }
     }

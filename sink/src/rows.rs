@@ -16,6 +16,8 @@ pub(crate) const DEG: usize = 7;
 pub(crate) const PX: usize = 5;
 pub(crate) const PHASE: usize = 4;
 pub(crate) const US: usize = 1;
+/// Decimals of milliseconds (latency): microseconds.
+pub(crate) const MS: usize = 3;
 pub(crate) const Z: usize = 2;
 pub(crate) const SIGMA: usize = 6;
 
@@ -80,13 +82,23 @@ pub(crate) struct RotationRow<'a> {
     #[serde(serialize_with = "fixed::<US, _, _>")]
     pub compute_us: Option<f64>,
     pub reason: &'a str,
+    /// From the frame's capture time to the moment its row is written, ms (empty when the
+    /// capture time is unknown, and for a dropped frame). Last, so that the columns before
+    /// it keep their positions.
+    #[serde(serialize_with = "fixed::<MS, _, _>")]
+    pub latency_ms: Option<f64>,
 }
 
 impl<'a> RotationRow<'a> {
     /// The row of a frame estimate with status `status` and reason `reason`. The
     /// measurement cells are empty unless the status is ok; `compute_us` is empty for a
     /// dropped frame; the diagnostic counters are always kept.
-    pub fn estimate(m: &EstimateMsg, status: Status, reason: &'a str) -> Self {
+    pub fn estimate(
+        m: &EstimateMsg,
+        status: Status,
+        reason: &'a str,
+        latency_ms: Option<f64>,
+    ) -> Self {
         let ok = status == Status::Ok;
         let meas = |x: f64| ok.then_some(x);
         Self {
@@ -110,6 +122,7 @@ impl<'a> RotationRow<'a> {
             angle_pairs_w_se_deg: meas(m.angle_pairs_w_se_deg),
             compute_us: (status != Status::Dropped).then_some(m.compute_us),
             reason,
+            latency_ms,
         }
     }
 
@@ -296,7 +309,7 @@ mod tests {
             h,
             "frame,phase,cycle,angle_deg,angle_se_deg,tx_px,ty_px,rms_px,status,rois_used,\
              rois_rejected,iterations,angle_lsq_deg,angle_wlsq_deg,angle_pairs_deg,\
-             angle_pairs_se_deg,angle_pairs_w_deg,angle_pairs_w_se_deg,compute_us,reason"
+             angle_pairs_se_deg,angle_pairs_w_deg,angle_pairs_w_se_deg,compute_us,reason,latency_ms"
         );
         assert_eq!(h, ROTATION_HEADER.join(","));
     }
@@ -385,12 +398,13 @@ mod tests {
             angle_pairs_w_se_deg: None,
             compute_us: Some(101.5),
             reason: "odd, \"quoted\" reason",
+            latency_ms: Some(2.5),
         };
         let line = text(std::slice::from_ref(&row));
         assert_eq!(
             line,
             "12,3,2,-0.1250000,0.0001000,1.50000,-2.25000,0.03125,ok,20,1,3,0.5000000,,\
-             1.0000000,0.0625000,-1.0000000,,101.5,\"odd, \"\"quoted\"\" reason\"\n"
+             1.0000000,0.0625000,-1.0000000,,101.5,\"odd, \"\"quoted\"\" reason\",2.500\n"
         );
         let mut r = csv::ReaderBuilder::new()
             .has_headers(false)
@@ -404,7 +418,7 @@ mod tests {
     #[test]
     fn empty_cells_for_absent_and_non_finite_values() {
         let gap = RotationRow::dropped(5, None, "lost");
-        assert_eq!(text(&[gap]), "5,,,,,,,,dropped,,,,,,,,,,,lost\n");
+        assert_eq!(text(&[gap]), "5,,,,,,,,dropped,,,,,,,,,,,lost,\n");
         let m = EstimateMsg {
             sequence: 1,
             angle_deg: f64::NAN,
@@ -413,9 +427,12 @@ mod tests {
             compute_us: 7.5,
             ..Default::default()
         };
-        let ok = RotationRow::estimate(&m, Status::Ok, "");
+        let ok = RotationRow::estimate(&m, Status::Ok, "", Some(f64::NAN));
         assert!(text(&[ok]).starts_with("1,0,0,,,0.00000,"));
-        let bad = RotationRow::estimate(&m, Status::BadFrame, "why");
-        assert_eq!(text(&[bad]), "1,0,0,,,,,,bad_frame,0,0,0,,,,,,,7.5,why\n");
+        let bad = RotationRow::estimate(&m, Status::BadFrame, "why", Some(0.125));
+        assert_eq!(
+            text(&[bad]),
+            "1,0,0,,,,,,bad_frame,0,0,0,,,,,,,7.5,why,0.125\n"
+        );
     }
 }

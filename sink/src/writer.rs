@@ -41,7 +41,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Columns of `rotation.csv`, in order. The file's header is made from the fields of
 /// `rows::RotationRow`; a unit test keeps this list equal to it.
-pub const ROTATION_HEADER: [&str; 20] = [
+pub const ROTATION_HEADER: [&str; 21] = [
     "frame",
     "phase",
     "cycle",
@@ -62,6 +62,7 @@ pub const ROTATION_HEADER: [&str; 20] = [
     "angle_pairs_w_se_deg",
     "compute_us",
     "reason",
+    "latency_ms",
 ];
 
 /// Columns of `harmonics.csv`, in order (the fields of `rows::HarmonicRow`, checked by a unit
@@ -281,6 +282,20 @@ pub struct Timings {
     /// Rows per wall second.
     pub frames_per_s: f64,
     pub compute_us: ComputeStats,
+    /// End-to-end latency, capture to row (the rows' `latency_ms`).
+    #[serde(default)]
+    pub latency_ms: LatencyStats,
+}
+
+/// Statistics of the rows' end-to-end latency (`latency_ms`), ms.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencyStats {
+    /// Rows with a latency.
+    pub frames: u64,
+    /// Quantiles from a log histogram: within 1 % of the exact value.
+    pub p50: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
 }
 
 /// The content of `summary.json`.
@@ -371,6 +386,13 @@ impl LogHistogram {
     }
 }
 
+/// Now, ns since the Unix epoch (the clock of the frames' capture times).
+fn now_unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// Writes the results of one run into one folder. See the module docs for the policies.
 pub struct ResultWriter {
     dir: PathBuf,
@@ -394,6 +416,8 @@ pub struct ResultWriter {
     skipped: Vec<Skipped>,
     window: Option<WindowHarmonics>,
     compute: LogHistogram,
+    /// `latency_ms` of the rows, ms.
+    latency: LogHistogram,
     plot: PlotData,
     started: Instant,
     started_unix_s: f64,
@@ -491,6 +515,7 @@ impl ResultWriter {
             skipped: Vec::new(),
             window: None,
             compute: LogHistogram::default(),
+            latency: LogHistogram::default(),
             plot: PlotData::new(cfg.phases),
             started: now,
             started_unix_s: SystemTime::now()
@@ -629,7 +654,13 @@ impl ResultWriter {
         if reason.is_empty() && status == Status::Dropped {
             reason = "lost before the estimator".into();
         }
-        self.write_rotation_row(&RotationRow::estimate(m, status, &reason))?;
+        // from the frame's capture to this row, on the same (wall) clock as the producer's
+        let latency_ms = (m.capture_ns > 0 && status != Status::Dropped)
+            .then(|| (now_unix_ns() as f64 - m.capture_ns as f64) / 1e6);
+        self.write_rotation_row(&RotationRow::estimate(m, status, &reason, latency_ms))?;
+        if let Some(l) = latency_ms {
+            self.latency.add(l.max(0.0));
+        }
         self.count_row(m.sequence, status, &reason);
         if status != Status::Dropped {
             self.compute.add(m.compute_us);
@@ -806,6 +837,12 @@ impl ResultWriter {
                     0.0
                 },
                 compute_us: self.compute.stats(),
+                latency_ms: LatencyStats {
+                    frames: self.latency.n,
+                    p50: self.latency.quantile(0.5),
+                    p99: self.latency.quantile(0.99),
+                    max: (self.latency.n > 0).then_some(self.latency.max),
+                },
             },
             plot_errors: plot_errors.to_vec(),
             alarms: self.alarms.clone(),

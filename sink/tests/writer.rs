@@ -115,7 +115,8 @@ fn headers_are_exact() {
         rot,
         "frame,phase,cycle,angle_deg,angle_se_deg,tx_px,ty_px,rms_px,status,rois_used,\
          rois_rejected,iterations,angle_lsq_deg,angle_wlsq_deg,angle_pairs_deg,\
-         angle_pairs_se_deg,angle_pairs_w_deg,angle_pairs_w_se_deg,compute_us,reason"
+         angle_pairs_se_deg,angle_pairs_w_deg,angle_pairs_w_se_deg,compute_us,reason,\
+         latency_ms"
     );
     assert_eq!(rot, ROTATION_HEADER.join(","));
     let h = first_line("harmonics.csv");
@@ -528,4 +529,40 @@ fn outputs_are_owner_only() {
     ] {
         assert_eq!(mode(&dir.join(f)), 0o600, "{f}");
     }
+}
+
+/// `latency_ms` runs from the frame's capture time to its row; a frame without one (0) has
+/// an empty cell; the summary gives the quantiles of the rows that have one.
+#[test]
+fn latency_is_measured_from_the_capture_time_to_the_row() {
+    let d = tempfile::tempdir().unwrap();
+    let mut w = ResultWriter::create(d.path(), &cfg(1), meta()).unwrap();
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    for (seq, ago_ms) in [(0u64, 40u64), (1, 20), (2, 0)] {
+        let mut m = ok_frame(seq, 1);
+        m.capture_ns = if ago_ms == 0 {
+            0
+        } else {
+            now_ns - ago_ms * 1_000_000
+        };
+        w.write_estimate(&m).unwrap();
+    }
+    w.finish(EndState::Complete).unwrap();
+    let (_, rows) = read_csv(&d.path().join("rotation.csv"));
+    let lat: Vec<&str> = rows.iter().map(|r| &r[col("latency_ms")]).collect();
+    let ms = |s: &str| s.parse::<f64>().unwrap();
+    assert!((40.0..1040.0).contains(&ms(lat[0])), "{lat:?}");
+    assert!((20.0..1020.0).contains(&ms(lat[1])), "{lat:?}");
+    assert!(ms(lat[0]) > ms(lat[1]), "{lat:?}");
+    assert_eq!(lat[2], "", "unknown capture time: empty");
+    let s = read_summary(d.path());
+    let l = &s.timings.latency_ms;
+    assert_eq!(l.frames, 2);
+    assert!(
+        l.p99.unwrap() >= l.p50.unwrap() && l.max.unwrap() >= 40.0,
+        "{l:?}"
+    );
 }

@@ -273,6 +273,7 @@ pub struct RotationRow {
     pub angle_pairs_w_se_deg: Option<f64>,
     pub compute_us: Option<f64>,
     pub reason: Option<String>,
+    pub latency_ms: Option<f64>,
 }
 
 /// One row of `harmonics.csv`.

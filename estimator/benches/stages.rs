@@ -12,6 +12,9 @@ use estimator::roi::RoiLayout;
 use std::time::Instant;
 use synth::{Recording, Scenario, SynthConfig};
 
+/// Phases per cycle of the synthetic sinusoid.
+const PHASES: usize = 16;
+
 fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
@@ -28,10 +31,16 @@ fn run(
     let mut stages = Vec::new();
     let mut whole = Vec::new();
     let mut sweeps = 0usize;
+    // warm-started as in a run: from the same phase of the last cycle once there is one
+    let mut phase_pose: [Option<(f64, [f64; 2])>; PHASES] = [None; PHASES];
     for pass in 0..2 {
-        for f in &frames[1..] {
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            if let Some((angle, t)) = phase_pose[k % PHASES] {
+                fe.set_phase_warm_start(angle, t);
+            }
             let t = Instant::now();
             let e = fe.estimate(f, width, 10);
+            phase_pose[k % PHASES] = Some((e.angle_deg, [e.tx_px, e.ty_px]));
             let us = t.elapsed().as_secs_f64() * 1e6;
             assert_eq!(e.status, Status::Ok, "{e:?}");
             if pass == 1 {

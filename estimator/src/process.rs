@@ -377,6 +377,12 @@ impl<'a> Run<'a> {
                 let why = format!("{}-bit frame in a {}-bit run", h.bit_depth, self.ref_bits);
                 set_invalid(&mut msg, h, &why);
             } else {
+                // a strobed recording: the same phase of the last cycle is the nearest pose
+                if self.phases >= 3
+                    && let Some((t, angle)) = self.last_pose[h.phase as usize % self.phases]
+                {
+                    plan.set_phase_warm_start(angle, t);
+                }
                 let mut e = plan.estimate(px, h.stride as usize, h.bit_depth);
                 if e.status == Status::Ok {
                     self.check_period_jump(h, &mut e);

@@ -137,7 +137,7 @@ fn view_follows_a_run_and_serves_after_its_end() {
     assert_eq!(s["frames"], 8, "{s}");
     assert_eq!(s["ok"], 8, "{s}");
     assert_eq!(s["view_missed"], 0, "{s}");
-    assert_eq!(s["pp_deg"], 0.41, "{s}");
+    assert_eq!(s["pp_deg"], 0.4 + 0.01, "{s}"); // exactly the value sent
     assert_eq!(s["phase_deg"], 12.5, "{s}");
     let w = get(port, "/api/waveform");
     assert_eq!(w["cycle"], 1, "{w}");

@@ -13,6 +13,16 @@ use rayon::prelude::*;
 impl FrameEstimator {
     /// The fine stage from a coarse pose.
     pub(super) fn fine(&mut self, pose: Pose) -> FrameEstimate {
+        // without a confirmation the fine stage always answers
+        self.fine_from(pose, None).unwrap_or_else(|| {
+            FrameEstimate::failed(Status::NotConverged, "fine stage gave no estimate")
+        })
+    }
+
+    /// The fine stage from `pose`; with `confirm`, None (nothing measured) as soon as the
+    /// first sweep moves any ROI by more than `confirm` px: the pose was not near enough to
+    /// start from without the coarse stage (iterative mode only).
+    pub(super) fn fine_from(&mut self, pose: Pose, confirm: Option<f64>) -> Option<FrameEstimate> {
         let n = self.templates.len();
         let mut angle = pose.angle;
         for i in 0..n {
@@ -94,6 +104,9 @@ impl FrameEstimator {
                             }
                         })
                         .reduce(|| 0.0, f64::max);
+                    if iterations == 1 && confirm.is_some_and(|c| !(worst <= c)) {
+                        return None;
+                    }
                     // refit the global angle that shapes each ROI's resampling grid
                     let Some(fit) = crate::rigid::fit_rigid_subset(
                         &self.centres,
@@ -102,10 +115,10 @@ impl FrameEstimator {
                         &self.valid,
                         self.o,
                     ) else {
-                        return FrameEstimate::failed(
+                        return Some(FrameEstimate::failed(
                             Status::Untrusted,
                             "fewer than 3 ROIs inside the frame",
-                        );
+                        ));
                     };
                     let da = (fit.angle - angle).abs() * lever;
                     angle = fit.angle;
@@ -131,11 +144,11 @@ impl FrameEstimator {
                         e.status = Status::NotConverged;
                         e.reason = "fine stage did not converge to 1e-4 px";
                     }
-                    return e;
+                    return Some(e);
                 }
             }
         }
-        self.finish(iterations)
+        Some(self.finish(iterations))
     }
 }
 

@@ -58,6 +58,11 @@ mod scene;
 mod template;
 mod track;
 
+/// A same-phase warm start ([`FrameEstimator::set_phase_warm_start`]) is confirmed when the
+/// fine stage's first sweep moves no ROI by more than this, px: well inside the gradient
+/// method's capture range, and far below a period of the structures it could confuse.
+pub const DIRECT_CONFIRM_PX: f64 = 0.5;
+
 /// Settings of the estimator (defaults chosen by measurement; see the tests).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -243,6 +248,10 @@ pub struct FrameEstimator {
     /// Per-ROI weights of the thesis subset fits.
     wbuf: Vec<f64>,
     prev: Pose,
+    /// `prev` is the pose of the same phase of an earlier cycle (set for the next frame
+    /// only): the fine stage starts from it directly, and the coarse stage runs only when
+    /// its first sweep does not confirm it.
+    direct: bool,
 }
 
 impl FrameEstimator {
@@ -352,6 +361,7 @@ impl FrameEstimator {
             scratch: Vec::with_capacity(n),
             wbuf: Vec::with_capacity(n),
             prev: Pose::default(),
+            direct: false,
             settings,
         })
     }
@@ -406,6 +416,16 @@ impl FrameEstimator {
     /// Forget the warm start (the next frame starts from the identity).
     pub fn reset_warm_start(&mut self) {
         self.prev = Pose::default();
+        self.direct = false;
+    }
+    /// Start the next frame from the pose of the same strobe phase in an earlier cycle
+    /// (angle in degrees, translation of the reference point in px). Such a pose differs
+    /// from the frame's only by drift, so the fine stage starts from it directly; when its
+    /// first sweep moves a ROI by more than [`DIRECT_CONFIRM_PX`], the frame goes through the
+    /// coarse stage as usual (from this pose). Iterative mode; for the next frame only.
+    pub fn set_phase_warm_start(&mut self, angle_deg: f64, t: [f64; 2]) {
+        self.set_warm_start(angle_deg, t);
+        self.direct = self.settings.mode == Mode::Iterative;
     }
     /// Start the next frame from this pose (angle in degrees, translation of the reference
     /// point in px), e.g. to keep a suspect estimate out of the warm start.
@@ -414,6 +434,7 @@ impl FrameEstimator {
             angle: angle_deg.to_radians(),
             t,
         };
+        self.direct = false;
     }
 
     /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
@@ -572,10 +593,22 @@ impl FrameEstimator {
             ),
         }
         self.times.prefilter_us = micros(t);
+        let mut attempts = 0;
+        if std::mem::take(&mut self.direct) {
+            attempts += 1;
+            let t = std::time::Instant::now();
+            let est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
+            self.times.fine_us += micros(t);
+            if let Some(est) = est {
+                if let Some(done) = self.settle(est, attempts) {
+                    return done;
+                }
+            }
+        }
+        // the coarse stage: the frame's pyramid, then the warm start, then a search
         let t = std::time::Instant::now();
         build_frame_levels(&self.frame, &mut self.levels);
         self.times.pyramid_us = micros(t);
-        let mut attempts = 0;
         let mut last = FrameEstimate::failed(Status::NotConverged, "coarse stage found no start");
         for start in 0..2 {
             attempts += 1;
@@ -596,29 +629,39 @@ impl FrameEstimator {
             self.times.coarse_us += micros(t_coarse);
             let Some(pose) = pose else { continue };
             let t = std::time::Instant::now();
-            let mut est = self.fine(pose);
+            let est = self.fine(pose);
             self.times.fine_us += micros(t);
-            est.attempts = attempts;
-            if est.status == Status::Ok {
-                let t = std::time::Instant::now();
-                est = self.settle_period(est);
-                self.times.periods_us += micros(t);
+            match self.settle(est, attempts) {
+                Some(done) => return done,
+                None => last = est,
             }
-            if est.status == Status::Ambiguous {
-                // another start cannot tell the periods apart either; never a warm start
-                return est;
-            }
-            if est.status == Status::Ok {
+        }
+        last.attempts = attempts;
+        last
+    }
+
+    /// The end of one start: the period check of an ok estimate, then the answer (an ok
+    /// estimate becomes the warm start; an ambiguous one is final, since another start
+    /// cannot tell the periods apart either, and never a warm start), or None to try the
+    /// next start.
+    fn settle(&mut self, mut est: FrameEstimate, attempts: usize) -> Option<FrameEstimate> {
+        est.attempts = attempts;
+        if est.status == Status::Ok {
+            let t = std::time::Instant::now();
+            est = self.settle_period(est);
+            self.times.periods_us += micros(t);
+        }
+        match est.status {
+            Status::Ambiguous => Some(est),
+            Status::Ok => {
                 self.prev = Pose {
                     angle: est.angle_deg.to_radians(),
                     t: [est.tx_px, est.ty_px],
                 };
-                return est;
+                Some(est)
             }
-            last = est;
+            _ => None,
         }
-        last.attempts = attempts;
-        last
     }
 }
 

@@ -39,10 +39,11 @@ const MAX_PERIODS: usize = 8;
 /// of the median over all shifts.
 const ALIKE: f64 = 0.35;
 
-/// Every STRIDE-th ROI pixel enters the per-frame check: the periods' separation z grows as
-/// the square root of the pixels compared, and on the project's recordings it is 50-100 at
-/// every second pixel, so a sixteenth of them (z 18 or more) keeps a wide margin over
-/// [`AMBIGUITY_Z`] at an eighth of the cost.
+/// Every STRIDE-th ROI row (whole rows: a sixteenth of the pixels, read as contiguous
+/// lines) enters the per-frame check: the periods' separation z grows as the square root
+/// of the pixels compared, and on the project's recordings it is 50-100 at every second
+/// pixel, so a sixteenth of them (z 17.6 or more) keeps a wide margin over [`AMBIGUITY_Z`] at
+/// an eighth of the cost.
 const STRIDE: usize = 16;
 
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
@@ -177,24 +178,14 @@ fn ssd_after_step(
             let (qx, qy) = (q[0] as f64, q[1] as f64);
             [bx0 + c * qx + s * qy, by0 - s * qx + c * qy]
         };
-        // every STRIDE-th pixel of the ROI, row by row: points on a line per row
-        for k0 in (0..tp.offs.len()).step_by(tp.cols) {
-            let first = k0.next_multiple_of(STRIDE);
-            let end = k0 + tp.cols;
-            if first >= end {
-                continue;
-            }
-            let count = (end - first).div_ceil(STRIDE);
-            let (p0, p1) = (
-                at(tp.offs[first]),
-                at(tp.offs[first + (count - 1) * STRIDE]),
-            );
+        // every STRIDE-th row of the ROI, whole: contiguous lines of points
+        for k0 in (0..tp.offs.len()).step_by(tp.cols * STRIDE) {
+            let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
             if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
                 return None;
             }
-            let step = STRIDE as f64;
-            spline.sample_line(p0, [c * step, -s * step], count, |j, v| {
-                let k = first + j * STRIDE;
+            spline.sample_line(p0, [c, -s], tp.cols, |j, v| {
+                let k = k0 + j;
                 let r = (v - tp.refv[k]) as f64;
                 let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
                 ss += r * r;

@@ -13,6 +13,7 @@ RUNS=${1:-3}
 THREADS=${2:-0}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 VENV="$ROOT/target/ecc-venv"
+export OPENCV_LOG_LEVEL=ERROR # its TIFF reader warns about every page's predictor tag
 if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import cv2, numpy' 2>/dev/null; then
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install --quiet --disable-pip-version-check opencv-python-headless numpy
@@ -38,7 +39,7 @@ for spec in "320 240 32 16" "1534 1024 64 8"; do
         FRAMES=$(($(wc -l <"$OUT/rotation.csv") - 1))
         OK=$(awk -F, 'NR > 1 && $9 == "ok"' "$OUT/rotation.csv" | wc -l)
         [ "$OK" -eq "$FRAMES" ] || echo "warning: $((FRAMES - OK)) of $FRAMES frames not ok in $OUT"
-        LAT=$("$VENV/bin/python" -c 'import json,sys; l=json.load(open(sys.argv[1]))["timings"]["latency_ms"]; print(f"{l[\"p50\"]:.1f} {l[\"p99\"]:.1f}")' "$OUT/summary.json")
+        LAT=$("$VENV/bin/python" -c 'import json,sys; l=json.load(open(sys.argv[1]))["timings"]["latency_ms"]; print("%.1f %.1f" % (l["p50"], l["p99"]))' "$OUT/summary.json")
         ECC=$("$VENV/bin/python" "$ROOT/scripts/ecc_peer.py" "$REC/frames.tiff" "$REC/mask.png" "$REC/truth.csv")
         "$VENV/bin/python" - "$W" "$H" "$run" "$FRAMES" "$T0" "$T1" "$LAT" "$ECC" <<'PY'
 import json, sys

@@ -57,7 +57,7 @@ fn main() {
     // `cargo bench` passes --bench; nothing else is read
     let frames_per_size = 48;
     println!(
-        "{:>3} {:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6}",
+        "{:>3} {:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} | {:>7}",
         "thr",
         "frame",
         "rois",
@@ -68,7 +68,8 @@ fn main() {
         "fine+fit",
         "periods",
         "whole p50/p99 us",
-        "sweeps"
+        "sweeps",
+        "plan ms"
     );
     let threads = [
         1,
@@ -101,14 +102,18 @@ fn main() {
                 .num_threads(nt)
                 .build()
                 .expect("thread pool");
-            let mut fe = FrameEstimator::new(
-                &reference,
-                layout.clone(),
-                None,
-                Some(&mask),
-                Settings::default(),
-            )
-            .expect("plan");
+            let t_plan = Instant::now();
+            let mut fe = pool.install(|| {
+                FrameEstimator::new(
+                    &reference,
+                    layout.clone(),
+                    None,
+                    Some(&mask),
+                    Settings::default(),
+                )
+                .expect("plan")
+            });
+            let plan_ms = t_plan.elapsed().as_secs_f64() * 1e3;
             let (stages, whole, sweeps) = pool.install(|| run(&mut fe, &frames, wu));
             let col = |f: fn(&StageTimes) -> f64| {
                 let (p50, p99) = quantiles(stages.iter().map(f).collect());
@@ -117,7 +122,7 @@ fn main() {
             let mean_sweeps = sweeps as f64 / whole.len() as f64;
             let (p50, p99) = quantiles(whole);
             println!(
-                "{nt:>3} {:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2}",
+                "{nt:>3} {:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2} | {plan_ms:>7.1}",
                 format!("{w}x{h}"),
                 col(|s| s.prepare_us),
                 col(|s| s.prefilter_us),

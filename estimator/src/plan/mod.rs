@@ -63,6 +63,10 @@ mod track;
 /// method's capture range, and far below a period of the structures it could confuse.
 pub const DIRECT_CONFIRM_PX: f64 = 0.5;
 
+/// Of the frames started from a confirmed same-phase pose, every RECHECK_EVERY-th goes
+/// through the period check (see `estimate_prepared`).
+pub const RECHECK_EVERY: usize = 8;
+
 /// Settings of the estimator (defaults chosen by measurement; see the tests).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -252,6 +256,9 @@ pub struct FrameEstimator {
     /// only): the fine stage starts from it directly, and the coarse stage runs only when
     /// its first sweep does not confirm it.
     direct: bool,
+    /// Confirmed same-phase starts since the last period check, and that check's z.
+    unchecked: usize,
+    last_z: f64,
 }
 
 impl FrameEstimator {
@@ -362,6 +369,8 @@ impl FrameEstimator {
             wbuf: Vec::with_capacity(n),
             prev: Pose::default(),
             direct: false,
+            unchecked: 0,
+            last_z: f64::INFINITY,
             settings,
         })
     }
@@ -600,7 +609,12 @@ impl FrameEstimator {
             let est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
             self.times.fine_us += micros(t);
             if let Some(est) = est {
-                if let Some(done) = self.settle(est, attempts) {
+                // A confirmed start lies within DIRECT_CONFIRM_PX of a pose that passed the
+                // period check one cycle ago, and a period is at least MIN_PERIOD_PX: it
+                // cannot have slipped one. So the check runs on every RECHECK_EVERY-th such
+                // frame only (the others report that check's z).
+                let check = self.unchecked + 1 >= RECHECK_EVERY;
+                if let Some(done) = self.settle(est, attempts, check) {
                     return done;
                 }
             }
@@ -631,7 +645,7 @@ impl FrameEstimator {
             let t = std::time::Instant::now();
             let est = self.fine(pose);
             self.times.fine_us += micros(t);
-            match self.settle(est, attempts) {
+            match self.settle(est, attempts, true) {
                 Some(done) => return done,
                 None => last = est,
             }
@@ -644,12 +658,22 @@ impl FrameEstimator {
     /// estimate becomes the warm start; an ambiguous one is final, since another start
     /// cannot tell the periods apart either, and never a warm start), or None to try the
     /// next start.
-    fn settle(&mut self, mut est: FrameEstimate, attempts: usize) -> Option<FrameEstimate> {
+    fn settle(
+        &mut self,
+        mut est: FrameEstimate,
+        attempts: usize,
+        check_periods: bool,
+    ) -> Option<FrameEstimate> {
         est.attempts = attempts;
-        if est.status == Status::Ok {
+        if est.status == Status::Ok && check_periods {
             let t = std::time::Instant::now();
             est = self.settle_period(est);
             self.times.periods_us += micros(t);
+            self.last_z = est.period_z;
+            self.unchecked = 0;
+        } else if est.status == Status::Ok {
+            est.period_z = self.last_z;
+            self.unchecked += 1;
         }
         match est.status {
             Status::Ambiguous => Some(est),

@@ -67,7 +67,9 @@ pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize
         return Vec::new();
     }
     let mut s = vec![f64::NAN; side * side];
-    for dy in -r..=r {
+    // one row of shifts per task (each shift's sum in the same order on any thread)
+    s.par_chunks_mut(side).enumerate().for_each(|(j, row)| {
+        let dy = j as i64 - r;
         for dx in -r..=r {
             let (mut acc, mut n) = (0.0f64, 0usize);
             for &(x, y, v) in &pts {
@@ -79,10 +81,10 @@ pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize
                 }
             }
             if n * 2 >= pts.len() {
-                s[((dy + r) as usize) * side + (dx + r) as usize] = acc / n as f64;
+                row[(dx + r) as usize] = acc / n as f64;
             }
         }
-    }
+    });
     let mut finite: Vec<f64> = s.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
         return Vec::new();

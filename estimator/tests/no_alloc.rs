@@ -1,6 +1,7 @@
 #![allow(unsafe_code)] // a counting GlobalAlloc needs unsafe impl; test only
 //! The per-frame path allocates nothing at steady state: a counting global allocator
-//! around `FrameEstimator::estimate` (iterative mode, warm start).
+//! around `FrameEstimator::estimate` (both modes, warm start, on the estimator's worker
+//! threads: the counter sees every thread).
 
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Mode, Settings, Status};
@@ -28,8 +29,12 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn estimate_does_not_allocate_at_steady_state() {
+    // Each mode on a pool of its own, as in a run (one plan per process): rayon's work
+    // queues adapt their buffers once after a burst of tasks (the plan's period search),
+    // which would otherwise show up in the next mode's frames.
     for mode in [Mode::Iterative, Mode::Thesis] {
-        check(mode);
+        let pool = rayon::ThreadPoolBuilder::new().build().unwrap();
+        pool.install(|| check(mode));
     }
 }
 
@@ -68,7 +73,12 @@ fn check(mode: Mode) {
         assert_eq!(fe.estimate(f, w, 10).status, Status::Ok);
     }
     let before = ALLOCS.load(Ordering::Relaxed);
-    for f in &frames[3..] {
+    for (k, f) in frames.iter().enumerate().skip(3) {
+        if k % 2 == 0 {
+            // the direct start of a strobed run (from a pose 0.05 px off: confirmed)
+            let e = fe.estimate(f, w, 10);
+            fe.set_phase_warm_start(e.angle_deg, [e.tx_px + 0.05, e.ty_px]);
+        }
         assert_eq!(fe.estimate(f, w, 10).status, Status::Ok);
     }
     let n = ALLOCS.load(Ordering::Relaxed) - before;

@@ -742,4 +742,44 @@ mod tests {
             assert!((est.tx_px - t[0]).abs() < 2e-3 && (est.ty_px - t[1]).abs() < 2e-3);
         }
     }
+
+    /// A same-phase warm start near the pose skips the coarse stage and measures the same;
+    /// one too far off is not confirmed by the first sweep, and the coarse stage still finds
+    /// the pose.
+    #[test]
+    fn a_same_phase_warm_start_is_used_only_when_the_first_sweep_confirms_it() {
+        let (w, h) = (320, 240);
+        let o = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+        let scene = Blobs::new(w, h, 900, 3);
+        let reference = scene.render(w, h, o, Pose::default());
+        let roi = crate::roi::Roi {
+            x: 16,
+            y: 16,
+            w: w - 32,
+            h: h - 32,
+        };
+        let layout = RoiLayout::rectangle(w, h, roi, 48).unwrap();
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, None, Settings::default()).unwrap();
+        let truth = Pose {
+            angle: f64::to_radians(0.8),
+            t: [1.3, -0.6],
+        };
+        let frame = scene.render(w, h, o, truth);
+        fe.reset_warm_start();
+        let cold = fe.estimate_image(&frame);
+        assert_eq!(cold.status, Status::Ok);
+        for (off, direct) in [(0.1, true), (3.0, false)] {
+            fe.set_phase_warm_start(0.8, [1.3 + off, -0.6]);
+            let e = fe.estimate_image(&frame);
+            assert_eq!(e.status, Status::Ok, "{off} px off: {e:?}");
+            assert_eq!(e.attempts == 1, direct, "{off} px off: {e:?}");
+            assert_eq!(fe.stage_times().coarse_us == 0.0, direct, "{off} px off");
+            assert!(
+                (e.angle_deg - cold.angle_deg).abs() * 1e3 < 0.01,
+                "{off}: {e:?}"
+            );
+            assert!((e.tx_px - cold.tx_px).abs() < 1e-3 && (e.ty_px - cold.ty_px).abs() < 1e-3);
+        }
+    }
 }

@@ -186,6 +186,20 @@ struct Supervision {
 }
 
 impl Supervision {
+    /// Whether the stop flag is raised now or within `d`.
+    fn stopping_within(&self, d: Duration) -> bool {
+        let until = Instant::now() + d;
+        loop {
+            if self.stop.load(Ordering::Relaxed) {
+                return true;
+            }
+            if Instant::now() >= until {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     fn peer_gone(&self) -> Option<&'static str> {
         match self.peer.load(Ordering::Relaxed) {
             PEER_DEAD => Some("died"),
@@ -480,8 +494,11 @@ impl Publishing<'_> {
             Ok(_) => Ok(true),
             Err(e) => match self.sup.peer_gone() {
                 Some(how) => Err(self.peer_error(how, frames)),
-                // a shutdown that waited out its grace period on a full queue
-                None if self.sup.stop.load(Ordering::Relaxed) => Ok(false),
+                // a shutdown that waited out its grace period on a full queue, or a send
+                // blocked on a full queue that SIGINT/SIGTERM cut short before the watchdog
+                // (which polls every 20 ms) raised the stop flag: an interruption, not a
+                // failure
+                None if self.sup.stopping_within(Duration::from_millis(200)) => Ok(false),
                 None => Err(send_err(format!("{e:?}"))),
             },
         }

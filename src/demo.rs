@@ -53,6 +53,17 @@ pub struct SynthArgs {
     pub no_noise: bool,
     #[arg(long, value_enum, default_value = "png")]
     pub format: FormatArg,
+    /// Substrate seen through the etch holes: faint (low-frequency, the default), in-focus
+    /// (hole-scale texture with the plate grain's contrast, as on real devices) or uniform.
+    #[arg(long, value_enum, default_value = "faint")]
+    pub substrate: SubstrateArg,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq)]
+pub enum SubstrateArg {
+    Faint,
+    InFocus,
+    Uniform,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -92,6 +103,10 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         ScenarioArg::WidePeriodic => SynthConfig::wide_periodic(),
         _ => SynthConfig::default(),
     };
+    let scene = match a.substrate {
+        SubstrateArg::InFocus => base.scene.clone().with_in_focus_substrate(),
+        _ => base.scene.clone(),
+    };
     let cfg = SynthConfig {
         width: a.width,
         height: a.height,
@@ -99,6 +114,8 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         seed: a.seed,
         noise: !a.no_noise,
         fpn: !a.no_noise,
+        substrate_texture: base.substrate_texture && a.substrate != SubstrateArg::Uniform,
+        scene,
         ..base
     };
     let rec = Recording::new(cfg).context("invalid synthetic recording")?;
@@ -132,6 +149,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         phases: Some(16),
         no_noise: false,
         format: FormatArg::Png,
+        substrate: SubstrateArg::Faint,
     })?;
     let cfg = shared::Config {
         replay: Some(rec_dir.join("frames")),

@@ -537,3 +537,46 @@ fn a_plate_with_only_periodic_content_is_ambiguous_never_ok() {
         res.len()
     );
 }
+
+/// Static content inside the mask: the substrate seen through the etch holes, in focus
+/// (`SceneParams::with_in_focus_substrate`), against a uniform substrate on the same
+/// noise-free calibration (#8; goal: within 0.05 mdeg of the uniform render).
+#[test]
+fn static_substrate_texture_inside_the_holes() {
+    let mut figures = Vec::new();
+    for (name, texture, hole_scale) in [
+        ("uniform", false, false),
+        ("faint low-frequency (generator default)", true, false),
+        ("in focus, hole scale", true, true),
+    ] {
+        let mut c = cfg(Scenario::calibration(), 7, false);
+        c.substrate_texture = texture;
+        if hole_scale {
+            c.scene = c.scene.with_in_focus_substrate();
+        }
+        let rec = Recording::new(c).unwrap();
+        let res = run(&rec, Settings::default(), 64);
+        let m = max_err_mdeg(&res);
+        let mean = res
+            .iter()
+            .skip(1)
+            .map(|(t, e)| (e.angle_deg - t) * 1e3)
+            .sum::<f64>()
+            / (res.len() - 1) as f64;
+        println!(
+            "noise-free calibration, substrate {name}: max |error| {m:.4} mdeg, mean {mean:+.4}"
+        );
+        figures.push(m);
+    }
+    // Regression guards at about 1.5x the measured figures (0.19, 0.19, 3.06 mdeg). The goal,
+    // within 0.05 mdeg of the uniform substrate, holds for the faint default texture and is
+    // far from reached for the in-focus one: the estimator does not separate static content
+    // from the moving plate yet.
+    assert!(figures[0] <= 0.3, "uniform: {figures:?}");
+    assert!(figures[1] <= 0.3, "default: {figures:?}");
+    assert!(
+        figures[1] - figures[0] <= 0.05,
+        "default vs uniform: {figures:?}"
+    );
+    assert!(figures[2] <= 4.6, "in focus: {figures:?}");
+}

@@ -87,8 +87,14 @@ pub struct SceneParams {
     pub grain_waves: u32,
     /// Shortest and longest grain wavelength, um.
     pub grain_wavelength_um: [f64; 2],
-    /// RMS contrast of the substrate texture (fixed on the sensor).
+    /// RMS contrast of the substrate texture (fixed on the sensor), before the PSF.
     pub substrate_texture_rms: f64,
+    /// Number of substrate-texture sinusoids.
+    pub substrate_waves: u32,
+    /// Shortest and longest substrate-texture wavelength, um. The substrate lies about 2 um
+    /// below the plate, inside the depth of field: its texture is in focus, seen through the
+    /// PSF like the plate (each wave attenuated by the PSF's transfer function).
+    pub substrate_wavelength_um: [f64; 2],
     /// Number of small dark specks on the plate (they move with it).
     pub specks: u32,
     /// Range of speck Gaussian sigma, pixels.
@@ -120,6 +126,8 @@ impl Default for SceneParams {
             grain_waves: 6,
             grain_wavelength_um: [6.0, 30.0],
             substrate_texture_rms: 0.03,
+            substrate_waves: 5,
+            substrate_wavelength_um: [12.0, 60.0],
             specks: 6,
             speck_sigma_px: [0.9, 1.8],
             speck_depth: [0.15, 0.45],
@@ -167,6 +175,23 @@ impl Default for CameraParams {
             dust_size_px: [3.0, 15.0],
             dust_depth: [0.04, 0.15],
             mirror_dn: 900.0,
+        }
+    }
+}
+
+impl SceneParams {
+    /// The substrate as a real surface-micromachined device shows it through the etch holes:
+    /// about 2 um below the plate, inside the depth of field of an NA 0.4 objective, so in
+    /// focus; structure at the scale of the holes (wavelengths 2-12 um; the holes are 2.7 um
+    /// at a 6 um pitch); a contrast in DN like that of the plate's own grain. Not the
+    /// default yet: the estimator does not separate it from the moving plate (#8), and every
+    /// accuracy figure would move with it (`static_substrate_texture_inside_the_holes`).
+    pub fn with_in_focus_substrate(self) -> Self {
+        SceneParams {
+            substrate_waves: 24,
+            substrate_wavelength_um: [2.0, 12.0],
+            substrate_texture_rms: self.grain_rms * self.plate_dn / self.substrate_dn,
+            ..self
         }
     }
 }

@@ -477,12 +477,22 @@ impl Scene {
         let mut substrate = vec![s.substrate_dn; width * height];
         if cfg.substrate_texture {
             let mut rng = stream(cfg.seed, STREAM_SUBSTRATE);
-            let waves = random_waves(
+            let mut waves = random_waves(
                 &mut rng,
-                5,
+                s.substrate_waves,
                 s.substrate_texture_rms,
-                [wl[0] * 2.0, wl[1] * 2.0],
+                [
+                    um(s.substrate_wavelength_um[0]),
+                    um(s.substrate_wavelength_um[1]),
+                ],
             );
+            // in focus, through the same optics: the Gaussian PSF's transfer function
+            // exp(-sigma^2 k^2 / 2) at each wave's spatial frequency
+            let sigma = s.psf_sigma_px();
+            for w in &mut waves {
+                let k2 = w.kx * w.kx + w.ky * w.ky;
+                w.amp *= (-0.5 * sigma * sigma * k2).exp();
+            }
             let mut row = vec![0.0; width];
             for (r, out) in substrate.chunks_exact_mut(width).enumerate() {
                 row.fill(0.0);

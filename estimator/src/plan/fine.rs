@@ -104,7 +104,7 @@ impl FrameEstimator {
                             }
                         })
                         .reduce(|| 0.0, f64::max);
-                    if iterations == 1 && confirm.is_some_and(|c| !(worst <= c)) {
+                    if iterations == 1 && confirm.is_some_and(|c| worst.is_nan() || worst > c) {
                         return None;
                     }
                     // refit the global angle that shapes each ROI's resampling grid

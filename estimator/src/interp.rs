@@ -92,18 +92,25 @@ impl Spline {
     /// not depend on the thread count.
     pub fn fit(&mut self, img: &Image) {
         assert_eq!((img.width, img.height), (self.width, self.height));
+        let w = self.width;
+        let src = &img.data;
+        self.fit_with(|y, x0, dst| dst.copy_from_slice(&src[y * w + x0..y * w + x0 + dst.len()]));
+    }
+
+    /// [`Spline::fit`] of an image given by rows: `fill(y, x0, dst)` writes the pixels
+    /// `x0..x0 + dst.len()` of row `y` (e.g. straight from a camera's u16 buffer).
+    pub fn fit_with<F: Fn(usize, usize, &mut [f32]) + Sync>(&mut self, fill: F) {
         let (w, h) = (self.width, self.height);
         if w == 0 || h == 0 {
             return;
         }
-        let src = &img.data;
         self.strips
             .par_chunks_mut(STRIP * h)
             .enumerate()
             .for_each(|(i, block)| {
                 let (x0, sw) = (i * STRIP, block.len() / h);
                 for (y, dst) in block.chunks_exact_mut(sw).enumerate() {
-                    dst.copy_from_slice(&src[y * w + x0..y * w + x0 + sw]);
+                    fill(y, x0, dst);
                 }
                 prefilter_columns(block, sw, h);
             });

@@ -205,11 +205,12 @@ impl FrameEstimate {
 /// Time spent in each stage of the last frame, microseconds (a stage that did not run: 0).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
-    /// Checks, conversion to f32 and the flat-field gain.
+    /// Checks (blank, saturated, bit depth).
     pub prepare_us: f64,
-    /// Spline coefficients (iterative) or the 5-tap prefilter (thesis).
+    /// Spline coefficients (iterative; the conversion to f32 with the flat-field gain fused
+    /// into its first pass) or the conversion and the 5-tap prefilter (thesis).
     pub prefilter_us: f64,
-    /// The frame's coarse pyramid.
+    /// The frame's coarse pyramid (and the f32 frame it is built from).
     pub pyramid_us: f64,
     /// Coarse Gauss-Newton from the warm start, and the exhaustive search when it fails.
     pub coarse_us: f64,
@@ -460,24 +461,28 @@ impl FrameEstimator {
             ((1u32 << bit_depth) - 1) as u16
         };
         let (w, h) = (self.width, self.height);
-        // rows in parallel; min, max and a count do not depend on the order
-        let (lo, hi, sat) = (0..h)
+        // rows in parallel; min, max and a count do not depend on the order. The count of
+        // saturated pixels is only taken when some pixel is at full scale.
+        let rows = |r: usize| &px[r * stride..r * stride + w];
+        let (lo, hi) = (0..h)
             .into_par_iter()
             .with_min_len(32)
             .map(|r| {
-                let row = &px[r * stride..r * stride + w];
-                let (mut lo, mut hi, mut sat) = (u16::MAX, 0u16, 0usize);
-                for &v in row {
-                    lo = lo.min(v);
-                    hi = hi.max(v);
-                    sat += (v >= top) as usize;
-                }
-                (lo, hi, sat)
+                let row = rows(r);
+                let lo = row.iter().copied().fold(u16::MAX, u16::min);
+                let hi = row.iter().copied().fold(0, u16::max);
+                (lo, hi)
             })
-            .reduce(
-                || (u16::MAX, 0, 0),
-                |a, b| (a.0.min(b.0), a.1.max(b.1), a.2 + b.2),
-            );
+            .reduce(|| (u16::MAX, 0), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+        let sat = if hi >= top {
+            (0..h)
+                .into_par_iter()
+                .with_min_len(32)
+                .map(|r| rows(r).iter().filter(|&&v| v >= top).count())
+                .sum::<usize>()
+        } else {
+            0
+        };
         if hi > top {
             return FrameEstimate::failed(
                 Status::Invalid,
@@ -493,29 +498,20 @@ impl FrameEstimator {
         if hi == lo {
             return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
         }
+        self.times.prepare_us = micros(t0);
+        self.estimate_prepared(Some((px, stride)))
+    }
+
+    /// The frame as f32, flat-fielded, into `self.frame` (rows in parallel).
+    fn convert(&mut self, px: &[u16], stride: usize) {
+        let w = self.width;
         let gain = self.gain.as_deref();
         self.frame
             .data
             .par_chunks_exact_mut(w)
             .with_min_len(32)
             .enumerate()
-            .for_each(|(r, row)| {
-                let src = &px[r * stride..r * stride + w];
-                match gain {
-                    Some(g) => {
-                        for ((d, &s), &g) in row.iter_mut().zip(src).zip(&g[r * w..(r + 1) * w]) {
-                            *d = s as f32 * g;
-                        }
-                    }
-                    None => {
-                        for (d, &s) in row.iter_mut().zip(src) {
-                            *d = s as f32;
-                        }
-                    }
-                }
-            });
-        self.times.prepare_us = micros(t0);
-        self.estimate_prepared()
+            .for_each(|(r, row)| convert_row(px, stride, gain, w, r, 0, row));
     }
 
     /// The period check of an `ok` estimate: when a neighbouring period fits better, the
@@ -580,17 +576,35 @@ impl FrameEstimator {
                 *v *= g;
             }
         }
-        self.estimate_prepared()
+        self.estimate_prepared(None)
     }
 
-    fn estimate_prepared(&mut self) -> FrameEstimate {
+    /// The stages after the checks. `raw` is the frame's u16 buffer when `self.frame` has
+    /// not been filled from it yet: the iterative mode's spline then reads it directly
+    /// (conversion and flat field fused into the prefilter's first pass: one pass over
+    /// memory less), and `self.frame` is filled only if the coarse stage needs it.
+    fn estimate_prepared(&mut self, mut raw: Option<(&[u16], usize)>) -> FrameEstimate {
         let (w, h) = (self.width, self.height);
         let t = std::time::Instant::now();
+        if let Some((px, stride)) = raw
+            && (self.settings.presmooth || self.settings.mode == Mode::Thesis)
+        {
+            self.convert(px, stride);
+            raw = None;
+        }
         if self.settings.presmooth {
             smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
         }
         match self.settings.mode {
-            Mode::Iterative => self.spline.fit(&self.frame),
+            Mode::Iterative => match raw {
+                Some((px, stride)) => {
+                    let gain = self.gain.as_deref();
+                    self.spline.fit_with(|y, x0, dst| {
+                        convert_row(px, stride, gain, w, y, x0, dst);
+                    });
+                }
+                None => self.spline.fit(&self.frame),
+            },
             Mode::Thesis => filter_separable_into(
                 &self.frame.data,
                 w,
@@ -621,6 +635,9 @@ impl FrameEstimator {
         }
         // the coarse stage: the frame's pyramid, then the warm start, then a search
         let t = std::time::Instant::now();
+        if let Some((px, stride)) = raw {
+            self.convert(px, stride);
+        }
         build_frame_levels(&self.frame, &mut self.levels);
         self.times.pyramid_us = micros(t);
         let mut last = FrameEstimate::failed(Status::NotConverged, "coarse stage found no start");
@@ -685,6 +702,33 @@ impl FrameEstimator {
                 Some(est)
             }
             _ => None,
+        }
+    }
+}
+
+/// Pixels `x0..x0 + dst.len()` of row `y` of a u16 frame (`stride` per row) as f32, times the
+/// flat-field gain (frame width `w`) when there is one.
+fn convert_row(
+    px: &[u16],
+    stride: usize,
+    gain: Option<&[f32]>,
+    w: usize,
+    y: usize,
+    x0: usize,
+    dst: &mut [f32],
+) {
+    let src = &px[y * stride + x0..y * stride + x0 + dst.len()];
+    match gain {
+        Some(g) => {
+            let g = &g[y * w + x0..y * w + x0 + dst.len()];
+            for ((d, &s), &g) in dst.iter_mut().zip(src).zip(g) {
+                *d = s as f32 * g;
+            }
+        }
+        None => {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s as f32;
+            }
         }
     }
 }

@@ -687,14 +687,13 @@ fn outcome(cfg: &Config, failure: Option<String>, interrupted: bool, rows: u64) 
 
 /// ", latency p50 1.2 ms p99 3.4 ms" from the run's `summary.json` ("" without one).
 fn summary_latency(out: &Path) -> String {
-    let Ok(text) = std::fs::read_to_string(out.join("summary.json")) else {
+    let Ok(text) = std::fs::read_to_string(out.join(sink::writer::SUMMARY_JSON)) else {
         return String::new();
     };
-    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+    let Ok(s) = serde_json::from_str::<sink::writer::Summary>(&text) else {
         return String::new();
     };
-    let l = &v["timings"]["latency_ms"];
-    match (l["p50"].as_f64(), l["p99"].as_f64()) {
+    match (s.timings.latency_ms.p50, s.timings.latency_ms.p99) {
         (Some(p50), Some(p99)) => format!(", latency p50 {p50:.1} ms p99 {p99:.1} ms"),
         _ => String::new(),
     }

@@ -5,9 +5,9 @@
 //! on with the next one on the following call; [`FrameError::is_fatal`] tells the few errors
 //! after which the source cannot go on (recording missing, camera gone).
 
+pub use shared::wire::now_ns;
 use std::fmt;
 use std::path::PathBuf;
-use std::time::{SystemTime, UNIX_EPOCH};
 
 /// Largest frame accepted, in pixels (64 Mpixel, 128 MiB of u16): a header claiming more is
 /// rejected before anything is allocated.
@@ -162,12 +162,4 @@ pub trait FrameSource: std::fmt::Debug {
             }
         }
     }
-}
-
-/// Now, in nanoseconds since the Unix epoch.
-pub fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }

@@ -10,15 +10,9 @@
 
 use iceoryx2::prelude::*;
 use shared::services;
+use shared::wire::now_ns;
 use shared::wire::{FrameHeader, flags};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
+use std::time::{Duration, Instant};
 
 /// Sends `n` frames of `w x h`; returns (seconds, frames received, lost, latencies ns).
 fn run(w: usize, h: usize, n: u64, paced: Option<Duration>) -> (f64, u64, u64, Vec<u64>) {

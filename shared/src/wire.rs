@@ -29,6 +29,14 @@ pub mod flags {
     pub const GAP: u32 = 1 << 2;
 }
 
+/// Now, nanoseconds since the Unix epoch: the clock of [`FrameHeader::timestamp_ns`] and
+/// [`EstimateMsg::capture_ns`], shared by every process (0 if the clock is before 1970).
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// Header of one frame. The pixels follow as the sample's `[u16]` payload, row-major,
 /// `stride` pixels per row, values in `0..2^bit_depth`.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]

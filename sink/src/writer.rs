@@ -386,13 +386,6 @@ impl LogHistogram {
     }
 }
 
-/// Now, ns since the Unix epoch (the clock of the frames' capture times).
-fn now_unix_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// Writes the results of one run into one folder. See the module docs for the policies.
 pub struct ResultWriter {
     dir: PathBuf,
@@ -656,7 +649,7 @@ impl ResultWriter {
         }
         // from the frame's capture to this row, on the same (wall) clock as the producer's
         let latency_ms = (m.capture_ns > 0 && status != Status::Dropped)
-            .then(|| (now_unix_ns() as f64 - m.capture_ns as f64) / 1e6);
+            .then(|| (shared::wire::now_ns() as f64 - m.capture_ns as f64) / 1e6);
         self.write_rotation_row(&RotationRow::estimate(m, status, &reason, latency_ms))?;
         if let Some(l) = latency_ms {
             self.latency.add(l.max(0.0));

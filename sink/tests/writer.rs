@@ -537,10 +537,7 @@ fn outputs_are_owner_only() {
 fn latency_is_measured_from_the_capture_time_to_the_row() {
     let d = tempfile::tempdir().unwrap();
     let mut w = ResultWriter::create(d.path(), &cfg(1), meta()).unwrap();
-    let now_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as u64;
+    let now_ns = shared::wire::now_ns();
     for (seq, ago_ms) in [(0u64, 40u64), (1, 20), (2, 0)] {
         let mut m = ok_frame(seq, 1);
         m.capture_ns = if ago_ms == 0 {

@@ -35,7 +35,7 @@ use shared::services::{self, Heartbeat, Ipc, PeerState, ServiceError};
 use shared::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, RoiStateMsg};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 /// Role (node name prefix) of this process.
 pub const ROLE: &str = "mv-view";
@@ -219,12 +219,6 @@ impl Ports {
     }
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// [`run`] with explicit options.
 pub fn run_with(
     cfg: &Config,
@@ -330,7 +324,7 @@ impl Loop<'_> {
             source,
         })? {
             ports.heartbeat.beat();
-            if model.on_estimate(&s, Instant::now(), now_ns()) {
+            if model.on_estimate(&s, Instant::now(), shared::wire::now_ns()) {
                 self.seen_estimator = true;
             }
         }

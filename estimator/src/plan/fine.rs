@@ -162,12 +162,7 @@ pub(super) fn refine_step(
     t: [f64; 2],
 ) -> Option<([f64; 2], GradSums)> {
     let (s, c) = angle.sin_cos();
-    let bx0 = tp.centre[0] + t[0];
-    let by0 = tp.centre[1] + t[1];
-    let at = |q: [f32; 2]| {
-        let (qx, qy) = (q[0] as f64, q[1] as f64);
-        [bx0 + c * qx + s * qy, by0 - s * qx + c * qy]
-    };
+    let at = |q| tp.point(t, (s, c), q);
     // the rotated rectangle is convex: inside at its four corners means inside everywhere
     let (first, last) = (tp.offs[0], tp.offs[tp.offs.len() - 1]);
     for q in [first, last, [first[0], last[1]], [last[0], first[1]]] {

@@ -174,12 +174,8 @@ fn ssd_after_step(
         if !valid[i] {
             continue;
         }
-        let bx0 = tp.centre[0] + t[i][0] + extra[0];
-        let by0 = tp.centre[1] + t[i][1] + extra[1];
-        let at = |q: [f32; 2]| {
-            let (qx, qy) = (q[0] as f64, q[1] as f64);
-            [bx0 + c * qx + s * qy, by0 - s * qx + c * qy]
-        };
+        let ti = [t[i][0] + extra[0], t[i][1] + extra[1]];
+        let at = |q| tp.point(ti, (s, c), q);
         // every STRIDE-th row of the ROI, whole: contiguous lines of points
         for k0 in (0..tp.offs.len()).step_by(tp.cols * STRIDE) {
             let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));

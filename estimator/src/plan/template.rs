@@ -29,6 +29,19 @@ pub(super) struct Template {
     pub(super) newton: [[f64; 2]; 2],
 }
 
+impl Template {
+    /// Where the ROI's pixel at offset `q` lands in the frame when the ROI centre moves by
+    /// `t` and the ROI turns by the angle whose sine and cosine are `(s, c)`.
+    #[inline]
+    pub(super) fn point(&self, t: [f64; 2], (s, c): (f64, f64), q: [f32; 2]) -> [f64; 2] {
+        let (qx, qy) = (q[0] as f64, q[1] as f64);
+        [
+            self.centre[0] + t[0] + c * qx + s * qy,
+            self.centre[1] + t[1] - s * qx + c * qy,
+        ]
+    }
+}
+
 /// The reference's gradient planes used to weight the residuals: the Farid-Simoncelli pair
 /// in both modes. (The exact gradient of the spline interpolant was measured as the weight
 /// too: it converges faster but weights the near-Nyquist content, where interpolation is

@@ -53,9 +53,9 @@ pub struct SynthArgs {
     pub no_noise: bool,
     #[arg(long, value_enum, default_value = "png")]
     pub format: FormatArg,
-    /// Substrate seen through the etch holes: faint (low-frequency, the default), in-focus
-    /// (hole-scale texture with the plate grain's contrast, as on real devices) or uniform.
-    #[arg(long, value_enum, default_value = "faint")]
+    /// Substrate seen through the etch holes: in-focus (hole-scale texture with the plate
+    /// grain's contrast, as on real devices; the default), faint (low-frequency) or uniform.
+    #[arg(long, value_enum, default_value = "in-focus")]
     pub substrate: SubstrateArg,
 }
 
@@ -105,7 +105,8 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
     };
     let scene = match a.substrate {
         SubstrateArg::InFocus => base.scene.clone().with_in_focus_substrate(),
-        _ => base.scene.clone(),
+        SubstrateArg::Faint => base.scene.clone().with_faint_substrate(),
+        SubstrateArg::Uniform => base.scene.clone(),
     };
     let cfg = SynthConfig {
         width: a.width,

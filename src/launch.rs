@@ -116,6 +116,10 @@ pub struct RunArgs {
     /// on it.
     #[arg(long)]
     pub threads: Option<u32>,
+    /// Do not separate the static layer (the substrate seen through the etch holes) from
+    /// the moving plate; by default it is learnt from the first frames.
+    #[arg(long)]
+    pub no_static_layer: bool,
     /// Serve a read-only live view of the run (mv-view) on ADDR (host:port, default
     /// 127.0.0.1:8750; loopback unless given). It stays up after the run until Ctrl-C.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = live::DEFAULT_ADDR)]
@@ -186,6 +190,9 @@ pub fn config(a: &RunArgs) -> Result<Config> {
     }
     if a.force {
         c.force = true;
+    }
+    if a.no_static_layer {
+        c.static_layer = false;
     }
     c.validate()?;
     if c.replay.is_none() && c.camera.is_none() {

@@ -247,7 +247,7 @@ fn box_mean(v: &[f32], w: usize, h: usize, b: usize) -> Vec<f32> {
 }
 
 /// Otsu's threshold over a 256-bin histogram of `v` (None when `v` is constant).
-fn otsu(v: &[f32]) -> Option<f32> {
+pub(crate) fn otsu(v: &[f32]) -> Option<f32> {
     let (lo, hi) = v
         .iter()
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| {
@@ -287,7 +287,7 @@ fn otsu(v: &[f32]) -> Option<f32> {
 }
 
 /// Erosion by a square of half-width `r` (the frame border does not erode).
-fn erode(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+pub(crate) fn erode(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     // separable: rows then columns, counting the run of set pixels
     let pass = |src: &[bool], w: usize, h: usize, horizontal: bool| -> Vec<bool> {
         let mut out = vec![false; w * h];

@@ -104,6 +104,8 @@ impl Spline {
         if w == 0 || h == 0 {
             return;
         }
+        self.strips.resize(w * h, 0.0);
+        self.tiles.resize(w * h, 0.0);
         self.strips
             .par_chunks_mut(STRIP * h)
             .enumerate()
@@ -140,6 +142,17 @@ impl Spline {
             });
     }
 
+    /// A copy of the coefficients alone (for sampling; fitting it again reallocates).
+    pub fn detached(&self) -> Self {
+        Self {
+            width: self.width,
+            height: self.height,
+            coef: self.coef.clone(),
+            strips: Vec::new(),
+            tiles: Vec::new(),
+        }
+    }
+
     pub fn from_image(img: &Image) -> Self {
         let mut s = Self::new(img.width, img.height);
         s.fit(img);
@@ -172,57 +185,8 @@ impl Spline {
     /// every point between is inside too). The same interpolant as [`Spline::sample`], with
     /// the row lookups of one point done through fixed-size slices.
     #[inline]
-    pub fn sample_line(
-        &self,
-        [x0, y0]: [f64; 2],
-        [dx, dy]: [f64; 2],
-        n: usize,
-        mut f: impl FnMut(usize, f32),
-    ) {
-        // Blocks of B points laid out for SIMD: positions and weights, then the 16 taps of
-        // each point gathered into lanes, then the weighted sums lane by lane.
-        const B: usize = 8;
-        let w = self.width;
-        let mut k0 = 0;
-        while k0 < n {
-            let m = B.min(n - k0);
-            let mut base = [0usize; B];
-            let (mut fx, mut fy) = ([0.0f32; B], [0.0f32; B]);
-            for j in 0..m {
-                let k = (k0 + j) as f64;
-                let (x, y) = (x0 + dx * k, y0 + dy * k);
-                // x, y >= 1 (see `inside`): truncation is the floor
-                let (xi, yi) = (x as usize, y as usize);
-                fx[j] = (x - xi as f64) as f32;
-                fy[j] = (y - yi as f64) as f32;
-                base[j] = (yi - 1) * w + xi - 1;
-            }
-            let (wx, wy) = (weights_lanes(&fx), weights_lanes(&fy));
-            let mut taps = [[0.0f32; B]; 16];
-            for j in 0..m {
-                for r in 0..4 {
-                    let o = base[j] + r * w;
-                    let row: &[f32; 4] = self.coef[o..o + 4].try_into().expect("4 taps");
-                    for c in 0..4 {
-                        taps[4 * r + c][j] = row[c];
-                    }
-                }
-            }
-            let mut v = [0.0f32; B];
-            for r in 0..4 {
-                for j in 0..B {
-                    let h = taps[4 * r][j] * wx[0][j]
-                        + taps[4 * r + 1][j] * wx[1][j]
-                        + taps[4 * r + 2][j] * wx[2][j]
-                        + taps[4 * r + 3][j] * wx[3][j];
-                    v[j] += h * wy[r][j];
-                }
-            }
-            for (j, &v) in v.iter().enumerate().take(m) {
-                f(k0 + j, v);
-            }
-            k0 += m;
-        }
+    pub fn sample_line(&self, p0: [f64; 2], d: [f64; 2], n: usize, mut f: impl FnMut(usize, f32)) {
+        sample_lines([self], p0, d, n, |k, [v]| f(k, v));
     }
 
     /// Interpolated value at (x, y); the caller guarantees [`Spline::inside`].
@@ -241,6 +205,66 @@ impl Spline {
             acc += r * wyj;
         }
         acc
+    }
+}
+
+/// [`Spline::sample_line`] on `N` splines of the same size at once: the positions and weights
+/// are computed once, `f(k, values)` gets the `N` values at point `k`.
+#[inline]
+pub fn sample_lines<const N: usize>(
+    splines: [&Spline; N],
+    [x0, y0]: [f64; 2],
+    [dx, dy]: [f64; 2],
+    n: usize,
+    mut f: impl FnMut(usize, [f32; N]),
+) {
+    // Blocks of B points laid out for SIMD: positions and weights, then the 16 taps of
+    // each point gathered into lanes, then the weighted sums lane by lane.
+    const B: usize = 8;
+    let w = splines[0].width;
+    debug_assert!(splines.iter().all(|s| s.width == w));
+    let mut k0 = 0;
+    while k0 < n {
+        let m = B.min(n - k0);
+        let mut base = [0usize; B];
+        let (mut fx, mut fy) = ([0.0f32; B], [0.0f32; B]);
+        for j in 0..m {
+            let k = (k0 + j) as f64;
+            let (x, y) = (x0 + dx * k, y0 + dy * k);
+            // x, y >= 1 (see `inside`): truncation is the floor
+            let (xi, yi) = (x as usize, y as usize);
+            fx[j] = (x - xi as f64) as f32;
+            fy[j] = (y - yi as f64) as f32;
+            base[j] = (yi - 1) * w + xi - 1;
+        }
+        let (wx, wy) = (weights_lanes(&fx), weights_lanes(&fy));
+        let mut out = [[0.0f32; B]; N];
+        for (s, v) in splines.iter().zip(out.iter_mut()) {
+            let mut taps = [[0.0f32; B]; 16];
+            for j in 0..m {
+                for r in 0..4 {
+                    let o = base[j] + r * w;
+                    let row: &[f32; 4] = s.coef[o..o + 4].try_into().expect("4 taps");
+                    for c in 0..4 {
+                        taps[4 * r + c][j] = row[c];
+                    }
+                }
+            }
+            for r in 0..4 {
+                for j in 0..B {
+                    let h = taps[4 * r][j] * wx[0][j]
+                        + taps[4 * r + 1][j] * wx[1][j]
+                        + taps[4 * r + 2][j] * wx[2][j]
+                        + taps[4 * r + 3][j] * wx[3][j];
+                    v[j] += h * wy[r][j];
+                }
+            }
+        }
+        #[allow(clippy::needless_range_loop)] // j indexes the lanes of every output
+        for j in 0..m {
+            f(k0 + j, std::array::from_fn(|i| out[i][j]));
+        }
+        k0 += m;
     }
 }
 

@@ -42,6 +42,10 @@ const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
 /// Frames held to find the moving part of a non-periodic recording (a calibration series).
 const AUTO_MASK_FRAMES: usize = 8;
+
+/// Frames of a non-periodic recording (a calibration series) that the static layer is
+/// learnt from; a strobed one uses its first cycle.
+const STATIC_LAYER_FRAMES: usize = 16;
 /// Shortest interval between two ROI state messages (displays need a few per second).
 const ROI_STATE_EVERY: Duration = Duration::from_millis(250);
 /// How long the estimator waits for the sink to subscribe.
@@ -103,12 +107,18 @@ struct Run<'a> {
     window: Option<Window>,
     report: Report,
     expected: u64,
-    /// Start without a mask: the first frames, held until the moving part is found in them.
+    /// The first frames, held until the moving part is found in them (start without a
+    /// mask) and the static layer is learnt from them.
     held: Option<Vec<(FrameHeader, Vec<u16>)>>,
     /// Frames to hold (one cycle, or the first steps of a calibration series).
     hold_count: usize,
     /// The mask found from the held frames.
     auto_mask: Option<Image>,
+}
+
+/// Whether the run learns the static layer from its first frames.
+fn learns_static(cfg: &Config) -> bool {
+    cfg.static_layer && cfg.mode == shared::config::Mode::Iterative
 }
 
 fn estimate_msg(run_id: u64, h: &FrameHeader) -> EstimateMsg {
@@ -214,11 +224,11 @@ impl<'a> Run<'a> {
             window: None,
             report: Report::default(),
             expected: 0,
-            held: (cfg.mask.is_none() && cfg.rois.is_none()).then(Vec::new),
-            hold_count: if phases >= 3 {
-                phases
-            } else {
-                AUTO_MASK_FRAMES
+            held: (cfg.mask.is_none() && cfg.rois.is_none() || learns_static(cfg)).then(Vec::new),
+            hold_count: match (phases >= 3, learns_static(cfg)) {
+                (true, _) => phases,
+                (false, true) => STATIC_LAYER_FRAMES,
+                (false, false) => AUTO_MASK_FRAMES,
             },
             auto_mask: None,
         }
@@ -236,6 +246,56 @@ impl<'a> Run<'a> {
         let keep = if h.is_bad() { &[][..] } else { px };
         held.push((*h, keep.to_vec()));
         held.len() >= n
+    }
+
+    /// The held frames, after finding the moving part in them when no mask was given.
+    fn take_held(&mut self) -> Result<Vec<(FrameHeader, Vec<u16>)>> {
+        if self.cfg.mask.is_none() && self.cfg.rois.is_none() {
+            self.find_mask()
+        } else {
+            Ok(self.held.take().unwrap_or_default())
+        }
+    }
+
+    /// Learns the static layer from the held frames that can be measured (the reference's
+    /// size and bit depth), once the plan is built from the first of them.
+    fn learn_static(&mut self, held: &[(FrameHeader, Vec<u16>)]) -> Result<()> {
+        if !learns_static(self.cfg) {
+            return Ok(());
+        }
+        let Some((h0, px0)) = held
+            .iter()
+            .find(|(h, px)| !h.is_bad() && !px.is_empty() && px.len() >= h.pixel_count())
+        else {
+            return Ok(());
+        };
+        if self.plan.is_none() {
+            self.init(h0, px0)?;
+        }
+        let frames: Vec<(&[u16], usize)> = held
+            .iter()
+            .filter(|(h, px)| {
+                !h.is_bad()
+                    && (h.width, h.height, h.bit_depth) == (h0.width, h0.height, h0.bit_depth)
+                    && px.len() >= h.pixel_count()
+            })
+            .map(|(h, px)| (&px[..], h.stride as usize))
+            .collect();
+        let plan = self.plan.as_mut().expect("initialised above");
+        match plan.learn_static(&frames, h0.bit_depth) {
+            Some(r) => tracing::info!(
+                "static layer separated from {} frames (its texture changes along the plate's \
+                 path by {:.3} DN^2, the plate's own by {:.3})",
+                r.frames,
+                r.change[0],
+                r.change[1]
+            ),
+            None => tracing::info!(
+                "no static layer inside the ROIs (or too little motion in the first {} frames)",
+                frames.len()
+            ),
+        }
+        Ok(())
     }
 
     /// Finds the moving part in the held frames (the good ones of the first good frame's
@@ -775,8 +835,9 @@ fn publish(
     Ok(())
 }
 
-/// Start without a mask: finds the moving part in the held frames, then measures and
-/// publishes them in order. `Some(stop)` when that failed.
+/// The held frames: finds the moving part in them (start without a mask), learns the
+/// static layer from them, then measures and publishes them in order. `Some(stop)` when
+/// that failed.
 fn release_held(
     ports: &mut Ports,
     run: &mut Run,
@@ -785,10 +846,14 @@ fn release_held(
     if !run.holding() {
         return Ok(None);
     }
-    let held = match run.find_mask() {
+    let held = match run.take_held() {
         Ok(h) => h,
         Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
     };
+    ports.heartbeat.beat();
+    if let Err(e) = run.learn_static(&held) {
+        return Ok(Some(Stop::Failed(format!("{e:#}"))));
+    }
     for (h, px) in held {
         ports.heartbeat.beat();
         let msg = match run.frame(&h, &px) {

@@ -79,6 +79,10 @@ pub struct Config {
     pub on_alarm: Option<String>,
     /// Worker threads of the estimator; 0 = one per core. Results do not depend on it.
     pub threads: u32,
+    /// Separate what stays still inside the mask (the substrate seen through the etch
+    /// holes) from the moving plate, learnt from the first frames (one cycle, or the first
+    /// 16 frames of a non-periodic recording); iterative mode.
+    pub static_layer: bool,
 }
 
 impl Default for Config {
@@ -105,6 +109,7 @@ impl Default for Config {
             baseline_cycles: 50,
             on_alarm: None,
             threads: 0,
+            static_layer: true,
         }
     }
 }

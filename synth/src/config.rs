@@ -125,9 +125,11 @@ impl Default for SceneParams {
             grain_rms: 0.015,
             grain_waves: 6,
             grain_wavelength_um: [6.0, 30.0],
-            substrate_texture_rms: 0.03,
-            substrate_waves: 5,
-            substrate_wavelength_um: [12.0, 60.0],
+            // in focus, at the scale of the holes, with the plate grain's contrast in DN
+            // (see `with_in_focus_substrate`)
+            substrate_texture_rms: 0.015 * 720.0 / 260.0,
+            substrate_waves: 24,
+            substrate_wavelength_um: [2.0, 12.0],
             specks: 6,
             speck_sigma_px: [0.9, 1.8],
             speck_depth: [0.15, 0.45],
@@ -180,17 +182,26 @@ impl Default for CameraParams {
 }
 
 impl SceneParams {
-    /// The substrate as a real surface-micromachined device shows it through the etch holes:
-    /// about 2 um below the plate, inside the depth of field of an NA 0.4 objective, so in
-    /// focus; structure at the scale of the holes (wavelengths 2-12 um; the holes are 2.7 um
-    /// at a 6 um pitch); a contrast in DN like that of the plate's own grain. Not the
-    /// default yet: the estimator does not separate it from the moving plate (#8), and every
-    /// accuracy figure would move with it (`static_substrate_texture_inside_the_holes`).
+    /// The substrate as a real surface-micromachined device shows it through the etch holes
+    /// (the default): about 2 um below the plate, inside the depth of field of an NA 0.4
+    /// objective, so in focus; structure at the scale of the holes (wavelengths 2-12 um; the
+    /// holes are 2.7 um at a 6 um pitch); a contrast in DN like that of the plate's own grain.
     pub fn with_in_focus_substrate(self) -> Self {
         SceneParams {
             substrate_waves: 24,
             substrate_wavelength_um: [2.0, 12.0],
             substrate_texture_rms: self.grain_rms * self.plate_dn / self.substrate_dn,
+            ..self
+        }
+    }
+
+    /// The generator's earlier substrate: a faint (3 %), low-frequency texture (12-60 um),
+    /// as if far out of focus. Kept to compare against.
+    pub fn with_faint_substrate(self) -> Self {
+        SceneParams {
+            substrate_waves: 5,
+            substrate_wavelength_um: [12.0, 60.0],
+            substrate_texture_rms: 0.03,
             ..self
         }
     }

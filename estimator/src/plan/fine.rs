@@ -71,6 +71,7 @@ impl FrameEstimator {
                     // the ROIs of one sweep are independent: in parallel, each with the
                     // same arithmetic whatever the thread count (the max is order-free)
                     let (templates, spline) = (&self.templates, &self.spline);
+                    let statics = self.statics.as_ref();
                     let worst = (
                         templates.par_iter(),
                         self.t.par_iter_mut(),
@@ -87,7 +88,7 @@ impl FrameEstimator {
                             if !*valid || (*done && (angle - *done_angle).abs() * lever < tol) {
                                 return 0.0;
                             }
-                            match refine_step(tp, spline, angle, *t) {
+                            match refine_step(tp, spline, statics, angle, *t) {
                                 Some((d, s)) => {
                                     t[0] += d[0];
                                     t[1] += d[1];
@@ -158,6 +159,7 @@ impl FrameEstimator {
 pub(super) fn refine_step(
     tp: &Template,
     spline: &Spline,
+    statics: Option<&Spline>,
     angle: f64,
     t: [f64; 2],
 ) -> Option<([f64; 2], GradSums)> {
@@ -173,17 +175,11 @@ pub(super) fn refine_step(
     }
     let (mut bx, mut by) = (0.0f64, 0.0f64);
     for (row, offs) in tp.offs.chunks_exact(tp.cols).enumerate() {
-        let k0 = row * tp.cols;
-        let (refv, gx, gy) = (
-            &tp.refv[k0..k0 + tp.cols],
-            &tp.gx[k0..k0 + tp.cols],
-            &tp.gy[k0..k0 + tp.cols],
-        );
         // along a row the offset grows by one pixel in x: the point moves by (c, -s)
-        spline.sample_line(at(offs[0]), [c, -s], tp.cols, |k, v| {
-            let r = (v - refv[k]) as f64;
-            bx += gx[k] as f64 * r;
-            by += gy[k] as f64 * r;
+        tp.residuals_line(spline, statics, row, at(offs[0]), [c, -s], |k, r| {
+            let r = r as f64;
+            bx += tp.gx[k] as f64 * r;
+            by += tp.gy[k] as f64 * r;
         });
     }
     let sums = GradSums {
@@ -278,7 +274,7 @@ mod tests {
         let mut t = [truth[0] - 0.4, truth[1] + 0.4];
         let mut steps = 0;
         loop {
-            let (d, _) = refine_step(&tp, &spline, 0.0, t).expect("inside the frame");
+            let (d, _) = refine_step(&tp, &spline, None, 0.0, t).expect("inside the frame");
             t = [t[0] + d[0], t[1] + d[1]];
             steps += 1;
             if d[0].abs().max(d[1].abs()) < 1e-5 || steps == 20 {
@@ -291,6 +287,6 @@ mod tests {
             "{t:?} vs {truth:?}"
         );
         // a ROI pushed out of the frame is refused, not extrapolated
-        assert!(refine_step(&tp, &spline, 0.0, [100.0, 0.0]).is_none());
+        assert!(refine_step(&tp, &spline, None, 0.0, [100.0, 0.0]).is_none());
     }
 }

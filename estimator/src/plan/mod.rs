@@ -52,6 +52,7 @@ pub use track::track_translation;
 mod coarse;
 mod fine;
 mod fit;
+pub mod layers;
 mod periods;
 #[cfg(test)]
 mod scene;
@@ -220,6 +221,18 @@ pub struct StageTimes {
     pub periods_us: f64,
 }
 
+/// What [`FrameEstimator::learn_static`] fitted the layers to.
+#[derive(Debug, Clone)]
+pub struct StaticReport {
+    /// Frames measured `ok` and used.
+    pub frames: usize,
+    /// The largest displacement of a frame corner among them, px.
+    pub reach_px: f64,
+    /// The texture variance along the plate's path of the class that shows the static
+    /// layer, and of the plate's own class (DN^2).
+    pub change: [f64; 2],
+}
+
 /// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
 pub struct FrameEstimator {
     width: usize,
@@ -232,6 +245,10 @@ pub struct FrameEstimator {
     sigma_f2: Vec<f64>,
     weights: Vec<f64>,
     gain: Option<Vec<f32>>,
+    /// The reference as measured against (flat-fielded).
+    refimg: Image,
+    /// The static layer's spline once separated ([`FrameEstimator::learn_static`]).
+    statics: Option<Spline>,
     o: [f64; 2],
     levels: Vec<Level>,
     /// Candidate periods of the reference (content shifts, px, reference axes).
@@ -352,6 +369,8 @@ impl FrameEstimator {
             sigma_f2,
             weights,
             gain,
+            refimg,
+            statics: None,
             o,
             levels,
             periods,
@@ -447,6 +466,97 @@ impl FrameEstimator {
         self.direct = false;
     }
 
+    /// Separates the static layer (the substrate through the holes) from the moving plate
+    /// with the two-layer model of [`layers`], from `frames` (u16 buffers with their
+    /// strides, of this plan's size; the reference may be one of them): each is measured
+    /// with the model so far, then the layers are fitted to those that came out `ok`, and
+    /// every later frame is measured against the plate layer alone. Iterative mode only;
+    /// None (nothing changed) with fewer than 3 `ok` frames or a plate that did not move.
+    pub fn learn_static(
+        &mut self,
+        frames: &[(&[u16], usize)],
+        bit_depth: u32,
+    ) -> Option<StaticReport> {
+        if self.settings.mode != Mode::Iterative {
+            return None;
+        }
+        let mut measured = Vec::with_capacity(frames.len());
+        let mut reach = 0.0f64;
+        let (w, h) = (self.width, self.height);
+        let corners = [
+            [0.0, 0.0],
+            [w as f64, 0.0],
+            [0.0, h as f64],
+            [w as f64, h as f64],
+        ];
+        for &(px, stride) in frames {
+            let e = self.estimate(px, stride, bit_depth);
+            if e.status != Status::Ok {
+                continue;
+            }
+            let pose = Pose {
+                angle: e.angle_deg.to_radians(),
+                t: [e.tx_px, e.ty_px],
+            };
+            for c in corners {
+                let r = crate::rigid::rotate(pose.angle, [c[0] - self.o[0], c[1] - self.o[1]]);
+                let d = [
+                    r[0] + self.o[0] + pose.t[0] - c[0],
+                    r[1] + self.o[1] + pose.t[1] - c[1],
+                ];
+                reach = reach.max(d[0].hypot(d[1]));
+            }
+            measured.push((self.spline.detached(), pose));
+        }
+        self.reset_warm_start();
+        if measured.len() < 3 || reach < 0.1 {
+            return None;
+        }
+        let mut region = vec![false; w * h];
+        for tp in &self.templates {
+            for p in &tp.px {
+                region[p[1] as usize * w + p[0] as usize] = true;
+            }
+        }
+        let frames: Vec<(&Spline, Pose)> = measured.iter().map(|(s, p)| (s, *p)).collect();
+        let fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
+        let change = fit.change;
+        self.install_layers(&fit.plate, &fit.hole, fit.statics);
+        Some(StaticReport {
+            frames: measured.len(),
+            reach_px: reach,
+            change,
+        })
+    }
+
+    /// Measures every later frame with the two-layer model of [`layers`]: `plate` (the
+    /// plate's own appearance) and `hole` (its transmission of the static layer) on the
+    /// reference's pixel grid, `statics` (the static layer) on the sensor's, all
+    /// full-frame and in the reference's (flat-fielded) units.
+    pub fn install_layers(&mut self, plate: &[f32], hole: &[f32], statics: Vec<f32>) {
+        let (w, h) = (self.width, self.height);
+        assert!(plate.len() == w * h && hole.len() == w * h && statics.len() == w * h);
+        for tp in &mut self.templates {
+            tp.refv.clear();
+            tp.hole.clear();
+            for p in &tp.px {
+                let k = p[1] as usize * w + p[0] as usize;
+                tp.refv.push(plate[k]);
+                tp.hole.push(hole[k]);
+            }
+            tp.hole_rows = tp
+                .hole
+                .chunks_exact(tp.cols)
+                .map(|r| r.iter().any(|v| v.abs() > 1e-3))
+                .collect();
+        }
+        self.statics = Some(Spline::from_image(&Image {
+            width: w,
+            height: h,
+            data: statics,
+        }));
+    }
+
     /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
     pub fn estimate(&mut self, px: &[u16], stride: usize, bit_depth: u32) -> FrameEstimate {
         self.times = StageTimes::default();
@@ -528,6 +638,7 @@ impl FrameEstimator {
                 &self.periods,
                 &self.templates,
                 &self.spline,
+                self.statics.as_ref(),
                 angle,
                 &self.t,
                 &self.keep,

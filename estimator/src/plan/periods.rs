@@ -161,6 +161,7 @@ pub(super) enum Verdict {
 fn ssd_after_step(
     templates: &[Template],
     spline: &Spline,
+    statics: Option<&Spline>,
     angle: f64,
     t: &[[f64; 2]],
     valid: &[bool],
@@ -177,14 +178,14 @@ fn ssd_after_step(
         let ti = [t[i][0] + extra[0], t[i][1] + extra[1]];
         let at = |q| tp.point(ti, (s, c), q);
         // every STRIDE-th row of the ROI, whole: contiguous lines of points
-        for k0 in (0..tp.offs.len()).step_by(tp.cols * STRIDE) {
+        for row in (0..tp.offs.len() / tp.cols).step_by(STRIDE) {
+            let k0 = row * tp.cols;
             let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
             if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
                 return None;
             }
-            spline.sample_line(p0, [c, -s], tp.cols, |j, v| {
-                let k = k0 + j;
-                let r = (v - tp.refv[k]) as f64;
+            tp.residuals_line(spline, statics, row, p0, [c, -s], |k, r| {
+                let r = r as f64;
                 let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
                 ss += r * r;
                 bx += gx * r;
@@ -210,11 +211,13 @@ pub(super) fn check(
     periods: &[[f64; 2]],
     templates: &[Template],
     spline: &Spline,
+    statics: Option<&Spline>,
     angle: f64,
     t: &[[f64; 2]],
     valid: &[bool],
 ) -> Verdict {
-    let Some((s0, n)) = ssd_after_step(templates, spline, angle, t, valid, [0.0, 0.0]) else {
+    let Some((s0, n)) = ssd_after_step(templates, spline, statics, angle, t, valid, [0.0, 0.0])
+    else {
         return Verdict::Distinct(f64::INFINITY);
     };
     let var_r = (s0 / n as f64).max(1e-12);
@@ -227,7 +230,7 @@ pub(super) fn check(
     fits.par_iter_mut().zip(periods).for_each(|(f, p)| {
         // a period of the content in reference axes moves with the plate's rotation
         let d = rotate(angle, *p);
-        *f = ssd_after_step(templates, spline, angle, t, valid, d).map(|(sj, _)| (sj, d));
+        *f = ssd_after_step(templates, spline, statics, angle, t, valid, d).map(|(sj, _)| (sj, d));
     });
     for &(sj, d) in fits.iter().flatten() {
         // (a hypothesis that leaves the frame cannot be the pose)

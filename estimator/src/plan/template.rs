@@ -3,7 +3,7 @@
 
 use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable};
 use crate::image::Image;
-use crate::interp::Spline;
+use crate::interp::{Spline, sample_lines};
 
 /// Per-ROI data fixed at plan time.
 pub(super) struct Template {
@@ -12,7 +12,15 @@ pub(super) struct Template {
     pub(super) offs: Vec<[f32; 2]>,
     /// Pixels per row of the rectangle (`offs.len()` is a multiple of it).
     pub(super) cols: usize,
+    /// The reference's values; once the static layer is separated
+    /// ([`super::layers`]), the moving plate's own appearance (the reference less the
+    /// static layer it shows there).
     pub(super) refv: Vec<f32>,
+    /// How much of the static layer each pixel shows (the plate's transmission: 1 in an
+    /// etch hole, 0 on the plate), empty while no static layer is separated.
+    pub(super) hole: Vec<f32>,
+    /// Per ROI row: whether any pixel of it shows the static layer.
+    pub(super) hole_rows: Vec<bool>,
     pub(super) gx: Vec<f32>,
     pub(super) gy: Vec<f32>,
     /// Prefiltered reference (thesis mode).
@@ -39,6 +47,35 @@ impl Template {
             self.centre[0] + t[0] + c * qx + s * qy,
             self.centre[1] + t[1] - s * qx + c * qy,
         ]
+    }
+}
+
+impl Template {
+    /// The residuals of ROI row `row` against the frame's spline, the row's first point at
+    /// `p0` and the next ones `dir` apart: `f(k, r)` for each pixel index `k` of the row,
+    /// with `r = frame - refv` or, with a static layer, `r = frame - hole * static - refv`
+    /// (the two-layer model: the plate moves with the pose, the static layer does not).
+    #[inline]
+    pub(super) fn residuals_line(
+        &self,
+        frame: &Spline,
+        statics: Option<&Spline>,
+        row: usize,
+        p0: [f64; 2],
+        dir: [f64; 2],
+        mut f: impl FnMut(usize, f32),
+    ) {
+        let k0 = row * self.cols;
+        let refv = &self.refv[k0..k0 + self.cols];
+        match statics {
+            Some(st) if self.hole_rows.get(row).copied().unwrap_or(false) => {
+                let hole = &self.hole[k0..k0 + self.cols];
+                sample_lines([frame, st], p0, dir, self.cols, |j, [v, s]| {
+                    f(k0 + j, v - hole[j] * s - refv[j])
+                });
+            }
+            _ => frame.sample_line(p0, dir, self.cols, |j, v| f(k0 + j, v - refv[j])),
+        }
     }
 }
 
@@ -85,6 +122,8 @@ pub(super) fn make_template(
         offs: Vec::new(),
         cols: r.w,
         refv: Vec::new(),
+        hole: Vec::new(),
+        hole_rows: Vec::new(),
         gx: Vec::new(),
         gy: Vec::new(),
         refp: Vec::new(),

@@ -44,7 +44,7 @@ pub fn track_translation(
             let spline = Spline::from_image(frame);
             let mut t = start;
             for it in 1..=max_iter {
-                let (d, _) = refine_step(&tp, &spline, 0.0, t)?;
+                let (d, _) = refine_step(&tp, &spline, None, 0.0, t)?;
                 t[0] += d[0];
                 t[1] += d[1];
                 if d[0].abs().max(d[1].abs()) < tol_px {

@@ -1,0 +1,385 @@
+//! Static content inside the mask: the two-layer model of the image.
+//!
+//! The substrate seen through the etch holes, in focus under a surface-micromachined plate,
+//! stays still while the plate moves. Compared pixel by pixel with the reference, it pulls
+//! every ROI towards zero motion. Weights fixed to the reference cannot remove it: at the
+//! hole edges the point-spread function mixes the moving edge with the static substrate.
+//!
+//! The model: at sensor pixel `x` of frame `k` with pose `T_k`, plate point `u = T_k^-1 x`,
+//!
+//! ```text
+//! I_k(x) = A(u) + H(u) S(x)
+//! ```
+//!
+//! `A` is the plate's own appearance and `H` how much of the static layer it lets through
+//! (its blurred transmission: 1 inside a hole, 0 on the plate, in between at the edges);
+//! both move with the plate. `S` is the static layer on the sensor. The reference frame is
+//! `A + H S` at the identity, so the residual the gradient method drives to zero becomes
+//! `I_k(T_k q) - H(q) S(T_k q) - A(q)`, exact at the true pose.
+//!
+//! The layers come from frames with known poses (the first frames of a run, measured
+//! without the model):
+//! 1. **Two classes.** Otsu's threshold splits the reference over the ROIs; each class's
+//!    interior is the class eroded by [`EDGE_PX`]. The class that shows the static layer is
+//!    the one whose values change along the plate's path, measured as the correlation of
+//!    neighbouring pixels' changes (white noise does not correlate; a texture does). When
+//!    neither class changes clearly more than the other, there is no static layer to take
+//!    out and nothing is separated.
+//! 2. **The static layer `S`** at a sensor pixel is the mean of the frames in which a hole
+//!    interior lies over it; pixels never seen so are filled from their neighbours.
+//! 3. **The transmission `H`**: 1 in the hole interiors, 0 in the plate interiors, and at
+//!    the edges the mixing ratio of the reference, `H = (B - Ref) / (B - S)` (alpha
+//!    matting), with `B` the plate's brightness filled in from the plate interior.
+//! 4. **The plate** `A = Ref - H S`.
+//!
+//! Measured on the generator's in-focus substrate (noise-free +/-1 deg calibration, see the
+//! accuracy tests): with the true layers the error is that of a uniform substrate.
+
+use super::Pose;
+use crate::automask::{erode, otsu};
+use crate::image::Image;
+use crate::interp::Spline;
+use crate::rigid::rotate;
+use rayon::prelude::*;
+
+/// The width of the band around a class boundary where the point-spread function mixes the
+/// two layers, px (a well-focused objective sampled at about 2 px per resolution element).
+pub const EDGE_PX: usize = 2;
+
+/// Plate pixels beyond the ROIs that enter the model (the spline of `A` and `H` reaches 2 px).
+const MARGIN: usize = 4;
+
+/// The static class's texture must change along the plate's path this many times more than
+/// the plate's own class does. The plate is rigid, but what is fixed on the sensor over it
+/// (dust on the optics, vignetting, pixel gain without a flat field) changes along its path
+/// too: measured 3.7 DN^2 on the plate against 14.6 through the holes on the generator's
+/// noisy sinusoid (0.4 deg p-p), 0 against 65 on its noise-free calibration (+/-1 deg).
+const STATIC_RATIO: f64 = 2.0;
+
+/// The separated layers, on full-frame grids (`plate` and `hole` in reference coordinates,
+/// `statics` on the sensor).
+pub struct Layers {
+    pub plate: Vec<f32>,
+    pub hole: Vec<f32>,
+    pub statics: Vec<f32>,
+    /// The texture variance seen along the plate's path by the static class and the plate's
+    /// class (DN^2; see step 1 of the module's description).
+    pub change: [f64; 2],
+    /// Whether the static class is the bright one.
+    pub bright_static: bool,
+}
+
+/// Where plate point `q` lies in a frame with pose `p` about `o`.
+#[inline]
+fn forward(p: &Pose, o: [f64; 2], q: [f64; 2]) -> [f64; 2] {
+    let r = rotate(p.angle, [q[0] - o[0], q[1] - o[1]]);
+    [r[0] + o[0] + p.t[0], r[1] + o[1] + p.t[1]]
+}
+
+/// The plate point seen at sensor point `x` in a frame with pose `p` about `o`.
+#[inline]
+fn backward(p: &Pose, o: [f64; 2], x: [f64; 2]) -> [f64; 2] {
+    let r = rotate(-p.angle, [x[0] - o[0] - p.t[0], x[1] - o[1] - p.t[1]]);
+    [r[0] + o[0], r[1] + o[1]]
+}
+
+/// `region` (w*h) grown by `m` pixels (square element).
+fn dilate(region: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
+    let inverse: Vec<bool> = region.iter().map(|v| !v).collect();
+    erode(&inverse, w, h, m).iter().map(|v| !v).collect()
+}
+
+/// Fills the pixels of `v` not `known` (and inside `within`) from their known 8-neighbours,
+/// ring by ring, for at most `passes` rings; what is left gets `fallback`.
+fn fill(
+    v: &mut [f32],
+    known: &mut [bool],
+    within: &[bool],
+    w: usize,
+    h: usize,
+    passes: usize,
+    fallback: f32,
+) {
+    for _ in 0..passes {
+        let mut next = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let k = y * w + x;
+                if known[k] || !within[k] {
+                    continue;
+                }
+                let (mut s, mut n) = (0.0f32, 0u32);
+                for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                    for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                        if known[yy * w + xx] {
+                            s += v[yy * w + xx];
+                            n += 1;
+                        }
+                    }
+                }
+                if n > 0 {
+                    next.push((k, s / n as f32));
+                }
+            }
+        }
+        if next.is_empty() {
+            break;
+        }
+        for (k, val) in next {
+            v[k] = val;
+            known[k] = true;
+        }
+    }
+    for ((val, k), inside) in v.iter_mut().zip(known.iter()).zip(within) {
+        if *inside && !*k {
+            *val = fallback;
+        }
+    }
+}
+
+/// How much the values along the plate's path change together at neighbouring pixels:
+/// the mean over `pixels` of the frames' covariance of the changes at `q` and `q + (1, 0)`.
+fn path_change(pixels: &[usize], w: usize, frames: &[(&Spline, Pose)], o: [f64; 2]) -> f64 {
+    let (s, n) = pixels
+        .par_iter()
+        .map(|&k| {
+            let q = [(k % w) as f64, (k / w) as f64];
+            let mut vals = [[0.0f64; 2]; 64];
+            let mut m = 0;
+            for (spl, p) in frames.iter().take(64) {
+                let a = forward(p, o, q);
+                let b = forward(p, o, [q[0] + 1.0, q[1]]);
+                if spl.inside(a[0], a[1]) && spl.inside(b[0], b[1]) {
+                    vals[m] = [spl.sample(a[0], a[1]) as f64, spl.sample(b[0], b[1]) as f64];
+                    m += 1;
+                }
+            }
+            if m < 3 {
+                return (0.0, 0.0);
+            }
+            let mean = vals[..m]
+                .iter()
+                .fold([0.0; 2], |a, v| [a[0] + v[0], a[1] + v[1]]);
+            let mean = [mean[0] / m as f64, mean[1] / m as f64];
+            let c = vals[..m]
+                .iter()
+                .map(|v| (v[0] - mean[0]) * (v[1] - mean[1]))
+                .sum::<f64>()
+                / (m - 1) as f64;
+            (c, 1.0)
+        })
+        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if n > 0.0 { s / n } else { 0.0 }
+}
+
+/// Separates the static layer from the plate (see the module's description). `reference`
+/// is the (flat-fielded) reference, `region` the plate pixels to model (the ROIs), `frames`
+/// the splines of frames measured at `Pose`s about `o` (the reference may be one of them,
+/// at the identity). None when no class shows a static layer.
+pub fn separate(
+    reference: &Image,
+    region: &[bool],
+    frames: &[(&Spline, Pose)],
+    o: [f64; 2],
+) -> Option<Layers> {
+    let (w, h) = (reference.width, reference.height);
+    let plate_px = dilate(region, w, h, MARGIN);
+    let rv = &reference.data;
+    let values: Vec<f32> = rv
+        .iter()
+        .zip(&plate_px)
+        .filter(|(_, p)| **p)
+        .map(|(v, _)| *v)
+        .collect();
+    let t = otsu(&values)?;
+    let bright: Vec<bool> = rv
+        .iter()
+        .zip(&plate_px)
+        .map(|(v, p)| *p && *v > t)
+        .collect();
+    let dark: Vec<bool> = rv
+        .iter()
+        .zip(&plate_px)
+        .map(|(v, p)| *p && *v <= t)
+        .collect();
+    let (bi, di) = (erode(&bright, w, h, EDGE_PX), erode(&dark, w, h, EDGE_PX));
+    let sample = |m: &[bool]| -> Vec<usize> {
+        (0..w * h)
+            .filter(|&k| m[k] && (k % w) % 2 == 0 && (k / w) % 2 == 0 && k % w + 1 < w)
+            .collect()
+    };
+    let (cb, cd) = (
+        path_change(&sample(&bi), w, frames, o),
+        path_change(&sample(&di), w, frames, o),
+    );
+    let (bright_static, change) = if cb > cd {
+        (true, [cb, cd])
+    } else {
+        (false, [cd, cb])
+    };
+    if !(change[0] > STATIC_RATIO * change[1].max(0.0) && change[0] > 1e-6) {
+        return None;
+    }
+    let (hole_in, plate_in) = if bright_static { (bi, di) } else { (di, bi) };
+    // the sensor pixels that some frame's plate region covers
+    let mut sensor_px = vec![false; w * h];
+    for (_, p) in frames {
+        for y in 0..h {
+            for x in 0..w {
+                if !plate_px[y * w + x] {
+                    continue;
+                }
+                let [fx, fy] = forward(p, o, [x as f64, y as f64]);
+                let (xi, yi) = (fx.floor() as i64, fy.floor() as i64);
+                for yy in yi - 1..=yi + 2 {
+                    for xx in xi - 1..=xi + 2 {
+                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                            sensor_px[yy as usize * w + xx as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // 2. the static layer: the mean of the frames that show it through a hole interior
+    let mut known = vec![false; w * h];
+    let mut statics = vec![0.0f32; w * h];
+    statics
+        .par_chunks_exact_mut(w)
+        .zip(known.par_chunks_exact_mut(w))
+        .enumerate()
+        .for_each(|(y, (srow, krow))| {
+            for x in 0..w {
+                if !sensor_px[y * w + x] {
+                    continue;
+                }
+                let xs = [x as f64, y as f64];
+                let (mut s, mut n) = (0.0f64, 0u32);
+                for (spl, p) in frames {
+                    let u = backward(p, o, xs);
+                    let (ui, vi) = (u[0].round(), u[1].round());
+                    if ui < 0.0 || vi < 0.0 || ui >= w as f64 || vi >= h as f64 {
+                        continue;
+                    }
+                    if hole_in[vi as usize * w + ui as usize] && spl.inside(xs[0], xs[1]) {
+                        s += spl.sample(xs[0], xs[1]) as f64;
+                        n += 1;
+                    }
+                }
+                if n > 0 {
+                    srow[x] = (s / n as f64) as f32;
+                    krow[x] = true;
+                }
+            }
+        });
+    let level = {
+        let (mut s, mut n) = (0.0f64, 0.0f64);
+        for (v, k) in statics.iter().zip(&known) {
+            if *k {
+                s += *v as f64;
+                n += 1.0;
+            }
+        }
+        if n == 0.0 {
+            return None;
+        }
+        (s / n) as f32
+    };
+    fill(
+        &mut statics,
+        &mut known,
+        &sensor_px,
+        w,
+        h,
+        2 * EDGE_PX + 2,
+        level,
+    );
+    // 3. the plate's brightness near the edges, from its interior
+    let mut bplate = rv.clone();
+    let mut bknown = plate_in.clone();
+    let plate_level = {
+        let (mut s, mut n) = (0.0f64, 0.0f64);
+        for (v, k) in rv.iter().zip(&plate_in) {
+            if *k {
+                s += *v as f64;
+                n += 1.0;
+            }
+        }
+        if n == 0.0 {
+            return None;
+        }
+        (s / n) as f32
+    };
+    fill(
+        &mut bplate,
+        &mut bknown,
+        &plate_px,
+        w,
+        h,
+        2 * EDGE_PX + 2,
+        plate_level,
+    );
+    let mut hole = vec![0.0f32; w * h];
+    matte(
+        &mut hole,
+        rv,
+        &bplate,
+        &statics,
+        &plate_px,
+        &hole_in,
+        &plate_in,
+        t,
+        bright_static,
+    );
+    // 4. the plate
+    let plate: Vec<f32> = rv
+        .iter()
+        .zip(&hole)
+        .zip(&statics)
+        .map(|((r, hv), sv)| r - hv * sv)
+        .collect();
+    Some(Layers {
+        plate,
+        hole,
+        statics,
+        change,
+        bright_static,
+    })
+}
+
+/// Step 3 of the module's description: the transmission from the two classes' interiors
+/// and, at the edges, the reference's mixing ratio of the plate's brightness `b` and the
+/// static layer `s`.
+#[allow(clippy::too_many_arguments)]
+fn matte(
+    hole: &mut [f32],
+    rv: &[f32],
+    b: &[f32],
+    s: &[f32],
+    plate_px: &[bool],
+    hole_in: &[bool],
+    plate_in: &[bool],
+    t: f32,
+    bright_static: bool,
+) {
+    for k in 0..hole.len() {
+        if !plate_px[k] {
+            continue;
+        }
+        hole[k] = if hole_in[k] {
+            1.0
+        } else if plate_in[k] {
+            0.0
+        } else {
+            let (bv, sv) = (b[k], s[k]);
+            let contrast = bv - sv;
+            if contrast.abs() > 1e-3 * (bv.abs() + sv.abs()) {
+                ((bv - rv[k]) / contrast).clamp(0.0, 1.0)
+            } else if (rv[k] > t) == bright_static {
+                1.0
+            } else {
+                0.0
+            }
+        };
+    }
+}

@@ -240,7 +240,9 @@ fn a_new_run_after_a_crash_starts_cleanly() {
         1,
         &tmp.path().join("crashed"),
     );
-    args.extend(["--roi-size", "32", "--fps", "5"].map(String::from));
+    // rows must appear while the run is going: no frames held at the start to learn the
+    // static layer from (this recording has fewer frames than are held)
+    args.extend(["--roi-size", "32", "--fps", "5", "--no-static-layer"].map(String::from));
     let run = spawn_microvision(&args);
     let launcher = run.id();
     let t0 = Instant::now();

@@ -116,6 +116,13 @@ struct Run<'a> {
     auto_mask: Option<Image>,
 }
 
+/// Whether a held frame is whole and of the first good frame's size and bit depth.
+fn like_the_first((h, px): &&(FrameHeader, Vec<u16>), h0: &FrameHeader) -> bool {
+    !h.is_bad()
+        && (h.width, h.height, h.bit_depth) == (h0.width, h0.height, h0.bit_depth)
+        && px.len() >= h.pixel_count()
+}
+
 /// Whether the run learns the static layer from its first frames.
 fn learns_static(cfg: &Config) -> bool {
     cfg.static_layer && cfg.mode == shared::config::Mode::Iterative
@@ -274,11 +281,7 @@ impl<'a> Run<'a> {
         }
         let frames: Vec<(&[u16], usize)> = held
             .iter()
-            .filter(|(h, px)| {
-                !h.is_bad()
-                    && (h.width, h.height, h.bit_depth) == (h0.width, h0.height, h0.bit_depth)
-                    && px.len() >= h.pixel_count()
-            })
+            .filter(|f| like_the_first(f, h0))
             .map(|(h, px)| (&px[..], h.stride as usize))
             .collect();
         let plan = self.plan.as_mut().expect("initialised above");
@@ -308,11 +311,7 @@ impl<'a> Run<'a> {
         let (w, hh, stride) = (h0.width as usize, h0.height as usize, h0.stride as usize);
         let frames: Vec<Vec<u16>> = held
             .iter()
-            .filter(|(h, px)| {
-                !h.is_bad()
-                    && (h.width, h.height, h.bit_depth) == (h0.width, h0.height, h0.bit_depth)
-                    && px.len() >= h.pixel_count()
-            })
+            .filter(|f| like_the_first(f, h0))
             .map(|(_, px)| {
                 (0..hh)
                     .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
@@ -610,11 +609,12 @@ fn roi_state(out: &mut RoiStateMsg, run_id: u64, plan: &FrameEstimator, msg: &Es
     for (i, ((r, &c), &ti)) in rois.take(n).enumerate() {
         let measured = ok && valid.get(i).copied().unwrap_or(false);
         // predicted translation of the centre under the frame's rigid motion
-        let p = crate::rigid::rotate(a, [c[0] - o[0], c[1] - o[1]]);
-        let pred = [
-            p[0] + o[0] + msg.tx_px - c[0],
-            p[1] + o[1] + msg.ty_px - c[1],
-        ];
+        let pose = crate::plan::Pose {
+            angle: a,
+            t: [msg.tx_px, msg.ty_px],
+        };
+        let p = pose.apply(o, c);
+        let pred = [p[0] - c[0], p[1] - c[1]];
         let nan = f32::NAN;
         out.rois[i] = wire::RoiState {
             x: r.x as u32,

@@ -52,11 +52,17 @@ fn run(
 ) -> Vec<(f64, estimator::plan::FrameEstimate)> {
     let mut fe = estimator_for(rec, settings, roi);
     learn_static_as_the_pipeline_does(&mut fe, rec);
-    let w = rec.width();
+    measure_every_frame(&mut fe, rec)
+}
+
+/// (truth, estimate) of every frame of `rec`, in order.
+fn measure_every_frame(
+    fe: &mut FrameEstimator,
+    rec: &Recording,
+) -> Vec<(f64, estimator::plan::FrameEstimate)> {
     (0..rec.frame_count())
         .map(|i| {
-            let px = rec.render_frame(i);
-            let est = fe.estimate(&px, w, 10);
+            let est = fe.estimate(&rec.render_frame(i), rec.width(), 10);
             (rec.truth(i).angle_deg, est)
         })
         .collect()
@@ -598,15 +604,7 @@ fn static_substrate_texture_inside_the_holes() {
         if separate {
             learn_static_as_the_pipeline_does(&mut fe, &rec);
         }
-        let w = rec.width();
-        let res: Vec<_> = (0..rec.frame_count())
-            .map(|i| {
-                (
-                    rec.truth(i).angle_deg,
-                    fe.estimate(&rec.render_frame(i), w, 10),
-                )
-            })
-            .collect();
+        let res = measure_every_frame(&mut fe, &rec);
         let m = max_err_mdeg(&res);
         let mean = res
             .iter()
@@ -638,8 +636,6 @@ fn static_substrate_texture_inside_the_holes() {
 /// rendered apart (substrate off, plate off), the static layer with the plate out of view.
 #[test]
 fn separated_layers_match_the_rendered_ones() {
-    use estimator::interp::Spline;
-    use estimator::plan::Pose as EPose;
     let c = cfg(Scenario::calibration(), 7, false);
     let rec = Recording::new(c.clone()).unwrap();
     let (w, h) = (rec.width(), rec.height());
@@ -668,45 +664,23 @@ fn separated_layers_match_the_rendered_ones() {
     // with the true layers the estimator measures as on a uniform substrate
     let mut fe = estimator_for_quiet(&rec, Settings::default(), 64);
     fe.install_layers(&true_a, &true_h, true_s.clone());
-    let res: Vec<_> = (0..rec.frame_count())
-        .map(|i| {
-            (
-                rec.truth(i).angle_deg,
-                fe.estimate(&rec.render_frame(i), w, 10),
-            )
-        })
-        .collect();
+    let res = measure_every_frame(&mut fe, &rec);
     let with_true = max_err_mdeg(&res);
     // the separation from the frames, at the poses measured without it
     let mut fe = estimator_for_quiet(&rec, Settings::default(), 64);
     let frames: Vec<Vec<u16>> = (0..rec.frame_count())
         .map(|i| rec.render_frame(i))
         .collect();
-    let splines: Vec<(Spline, EPose)> = frames
-        .iter()
-        .map(|px| {
-            let e = fe.estimate(px, w, 10);
-            let pose = EPose {
-                angle: e.angle_deg.to_radians(),
-                t: [e.tx_px, e.ty_px],
-            };
-            (Spline::from_image(&to_image(w, h, px)), pose)
-        })
-        .collect();
+    let refs: Vec<(&[u16], usize)> = frames.iter().map(|f| (&f[..], w)).collect();
+    let (fit, _) = fe
+        .separate_static(&refs, 10)
+        .expect("the in-focus substrate is found");
     let mut region = vec![false; w * h];
     for r in &fe.layout().rois {
         for y in r.y..r.y + r.h {
             region[y * w + r.x..y * w + r.x + r.w].fill(true);
         }
     }
-    let refs: Vec<(&Spline, EPose)> = splines.iter().map(|(s, p)| (s, *p)).collect();
-    let fit = estimator::plan::layers::separate(
-        &to_image(w, h, &frames[0]),
-        &region,
-        &refs,
-        fe.reference_point(),
-    )
-    .expect("the in-focus substrate is found");
     assert!(!fit.bright_static, "the substrate is the darker class");
     let rms = |pick: &dyn Fn(usize) -> bool, a: &[f32], b: &[f32]| {
         let (mut s, mut n) = (0.0f64, 0usize);

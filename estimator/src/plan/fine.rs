@@ -27,11 +27,8 @@ impl FrameEstimator {
         let mut angle = pose.angle;
         for i in 0..n {
             let c = self.templates[i].centre;
-            let r = rotate(angle, [c[0] - self.o[0], c[1] - self.o[1]]);
-            self.t[i] = [
-                r[0] + self.o[0] + pose.t[0] - c[0],
-                r[1] + self.o[1] + pose.t[1] - c[1],
-            ];
+            let p = pose.apply(self.o, c);
+            self.t[i] = [p[0] - c[0], p[1] - c[1]];
         }
         let mut iterations = 0;
         match self.settings.mode {

@@ -39,7 +39,6 @@ use super::Pose;
 use crate::automask::{erode, otsu};
 use crate::image::Image;
 use crate::interp::Spline;
-use crate::rigid::rotate;
 use rayon::prelude::*;
 
 /// The width of the band around a class boundary where the point-spread function mixes the
@@ -69,18 +68,14 @@ pub struct Layers {
     pub bright_static: bool,
 }
 
-/// Where plate point `q` lies in a frame with pose `p` about `o`.
-#[inline]
-fn forward(p: &Pose, o: [f64; 2], q: [f64; 2]) -> [f64; 2] {
-    let r = rotate(p.angle, [q[0] - o[0], q[1] - o[1]]);
-    [r[0] + o[0] + p.t[0], r[1] + o[1] + p.t[1]]
-}
-
-/// The plate point seen at sensor point `x` in a frame with pose `p` about `o`.
-#[inline]
-fn backward(p: &Pose, o: [f64; 2], x: [f64; 2]) -> [f64; 2] {
-    let r = rotate(-p.angle, [x[0] - o[0] - p.t[0], x[1] - o[1] - p.t[1]]);
-    [r[0] + o[0], r[1] + o[1]]
+/// The mean of `v` over the pixels of `m`, None when `m` has none.
+fn mean_where(v: &[f32], m: &[bool]) -> Option<f32> {
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for (x, _) in v.iter().zip(m).filter(|(_, k)| **k) {
+        s += *x as f64;
+        n += 1;
+    }
+    (n > 0).then(|| (s / n as f64) as f32)
 }
 
 /// `region` (w*h) grown by `m` pixels (square element).
@@ -147,8 +142,8 @@ fn path_change(pixels: &[usize], w: usize, frames: &[(&Spline, Pose)], o: [f64; 
             let mut vals = [[0.0f64; 2]; 64];
             let mut m = 0;
             for (spl, p) in frames.iter().take(64) {
-                let a = forward(p, o, q);
-                let b = forward(p, o, [q[0] + 1.0, q[1]]);
+                let a = p.apply(o, q);
+                let b = p.apply(o, [q[0] + 1.0, q[1]]);
                 if spl.inside(a[0], a[1]) && spl.inside(b[0], b[1]) {
                     vals[m] = [spl.sample(a[0], a[1]) as f64, spl.sample(b[0], b[1]) as f64];
                     m += 1;
@@ -229,7 +224,7 @@ pub fn separate(
                 if !plate_px[y * w + x] {
                     continue;
                 }
-                let [fx, fy] = forward(p, o, [x as f64, y as f64]);
+                let [fx, fy] = p.apply(o, [x as f64, y as f64]);
                 let (xi, yi) = (fx.floor() as i64, fy.floor() as i64);
                 for yy in yi - 1..=yi + 2 {
                     for xx in xi - 1..=xi + 2 {
@@ -256,7 +251,7 @@ pub fn separate(
                 let xs = [x as f64, y as f64];
                 let (mut s, mut n) = (0.0f64, 0u32);
                 for (spl, p) in frames {
-                    let u = backward(p, o, xs);
+                    let u = p.unapply(o, xs);
                     let (ui, vi) = (u[0].round(), u[1].round());
                     if ui < 0.0 || vi < 0.0 || ui >= w as f64 || vi >= h as f64 {
                         continue;
@@ -272,19 +267,7 @@ pub fn separate(
                 }
             }
         });
-    let level = {
-        let (mut s, mut n) = (0.0f64, 0.0f64);
-        for (v, k) in statics.iter().zip(&known) {
-            if *k {
-                s += *v as f64;
-                n += 1.0;
-            }
-        }
-        if n == 0.0 {
-            return None;
-        }
-        (s / n) as f32
-    };
+    let level = mean_where(&statics, &known)?;
     fill(
         &mut statics,
         &mut known,
@@ -294,22 +277,10 @@ pub fn separate(
         2 * EDGE_PX + 2,
         level,
     );
-    // 3. the plate's brightness near the edges, from its interior
+    // the plate's brightness near the edges, from its interior
     let mut bplate = rv.clone();
     let mut bknown = plate_in.clone();
-    let plate_level = {
-        let (mut s, mut n) = (0.0f64, 0.0f64);
-        for (v, k) in rv.iter().zip(&plate_in) {
-            if *k {
-                s += *v as f64;
-                n += 1.0;
-            }
-        }
-        if n == 0.0 {
-            return None;
-        }
-        (s / n) as f32
-    };
+    let plate_level = mean_where(rv, &plate_in)?;
     fill(
         &mut bplate,
         &mut bknown,
@@ -319,18 +290,26 @@ pub fn separate(
         2 * EDGE_PX + 2,
         plate_level,
     );
+    // 3. the transmission: 1 and 0 in the two classes' interiors; at the edges the
+    // reference's mixing ratio of the plate's brightness and the static layer
     let mut hole = vec![0.0f32; w * h];
-    matte(
-        &mut hole,
-        rv,
-        &bplate,
-        &statics,
-        &plate_px,
-        &hole_in,
-        &plate_in,
-        t,
-        bright_static,
-    );
+    for k in (0..w * h).filter(|&k| plate_px[k]) {
+        hole[k] = if hole_in[k] {
+            1.0
+        } else if plate_in[k] {
+            0.0
+        } else {
+            let (bv, sv) = (bplate[k], statics[k]);
+            let contrast = bv - sv;
+            if contrast.abs() > 1e-3 * (bv.abs() + sv.abs()) {
+                ((bv - rv[k]) / contrast).clamp(0.0, 1.0)
+            } else if (rv[k] > t) == bright_static {
+                1.0
+            } else {
+                0.0
+            }
+        };
+    }
     // 4. the plate
     let plate: Vec<f32> = rv
         .iter()
@@ -345,41 +324,4 @@ pub fn separate(
         change,
         bright_static,
     })
-}
-
-/// Step 3 of the module's description: the transmission from the two classes' interiors
-/// and, at the edges, the reference's mixing ratio of the plate's brightness `b` and the
-/// static layer `s`.
-#[allow(clippy::too_many_arguments)]
-fn matte(
-    hole: &mut [f32],
-    rv: &[f32],
-    b: &[f32],
-    s: &[f32],
-    plate_px: &[bool],
-    hole_in: &[bool],
-    plate_in: &[bool],
-    t: f32,
-    bright_static: bool,
-) {
-    for k in 0..hole.len() {
-        if !plate_px[k] {
-            continue;
-        }
-        hole[k] = if hole_in[k] {
-            1.0
-        } else if plate_in[k] {
-            0.0
-        } else {
-            let (bv, sv) = (b[k], s[k]);
-            let contrast = bv - sv;
-            if contrast.abs() > 1e-3 * (bv.abs() + sv.abs()) {
-                ((bv - rv[k]) / contrast).clamp(0.0, 1.0)
-            } else if (rv[k] > t) == bright_static {
-                1.0
-            } else {
-                0.0
-            }
-        };
-    }
 }

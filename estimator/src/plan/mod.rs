@@ -153,6 +153,25 @@ pub struct Pose {
     pub t: [f64; 2],
 }
 
+impl Pose {
+    /// Where point `p` goes: R(angle)(p - o) + o + t.
+    #[inline]
+    pub fn apply(&self, o: [f64; 2], p: [f64; 2]) -> [f64; 2] {
+        let r = crate::rigid::rotate(self.angle, [p[0] - o[0], p[1] - o[1]]);
+        [r[0] + o[0] + self.t[0], r[1] + o[1] + self.t[1]]
+    }
+
+    /// The point that goes to `x` (the inverse of [`Pose::apply`]).
+    #[inline]
+    pub fn unapply(&self, o: [f64; 2], x: [f64; 2]) -> [f64; 2] {
+        let r = crate::rigid::rotate(
+            -self.angle,
+            [x[0] - o[0] - self.t[0], x[1] - o[1] - self.t[1]],
+        );
+        [r[0] + o[0], r[1] + o[1]]
+    }
+}
+
 /// The estimate of one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameEstimate {
@@ -477,6 +496,18 @@ impl FrameEstimator {
         frames: &[(&[u16], usize)],
         bit_depth: u32,
     ) -> Option<StaticReport> {
+        let (fit, report) = self.separate_static(frames, bit_depth)?;
+        self.install_layers(&fit.plate, &fit.hole, fit.statics);
+        Some(report)
+    }
+
+    /// The first half of [`FrameEstimator::learn_static`]: measures `frames` with the model
+    /// so far and separates the layers, without installing them.
+    pub fn separate_static(
+        &mut self,
+        frames: &[(&[u16], usize)],
+        bit_depth: u32,
+    ) -> Option<(layers::Layers, StaticReport)> {
         if self.settings.mode != Mode::Iterative {
             return None;
         }
@@ -499,12 +530,8 @@ impl FrameEstimator {
                 t: [e.tx_px, e.ty_px],
             };
             for c in corners {
-                let r = crate::rigid::rotate(pose.angle, [c[0] - self.o[0], c[1] - self.o[1]]);
-                let d = [
-                    r[0] + self.o[0] + pose.t[0] - c[0],
-                    r[1] + self.o[1] + pose.t[1] - c[1],
-                ];
-                reach = reach.max(d[0].hypot(d[1]));
+                let d = pose.apply(self.o, c);
+                reach = reach.max((d[0] - c[0]).hypot(d[1] - c[1]));
             }
             measured.push((self.spline.detached(), pose));
         }
@@ -520,13 +547,12 @@ impl FrameEstimator {
         }
         let frames: Vec<(&Spline, Pose)> = measured.iter().map(|(s, p)| (s, *p)).collect();
         let fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
-        let change = fit.change;
-        self.install_layers(&fit.plate, &fit.hole, fit.statics);
-        Some(StaticReport {
+        let report = StaticReport {
             frames: measured.len(),
             reach_px: reach,
-            change,
-        })
+            change: fit.change,
+        };
+        Some((fit, report))
     }
 
     /// Measures every later frame with the two-layer model of [`layers`]: `plate` (the

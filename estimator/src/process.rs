@@ -287,11 +287,18 @@ impl<'a> Run<'a> {
         let plan = self.plan.as_mut().expect("initialised above");
         match plan.learn_static(&frames, h0.bit_depth) {
             Some(r) => tracing::info!(
-                "static layer separated from {} frames (its texture changes along the plate's \
-                 path by {:.3} DN^2, the plate's own by {:.3})",
+                "static layer separated from {} frames: the {} class shows it (its texture \
+                 changes along the plate's path by {:.3} DN^2, the plate's own by {:.3}; on \
+                 the sensor it changes by {:.3})",
                 r.frames,
+                if r.bright_static {
+                    "brighter"
+                } else {
+                    "darker"
+                },
                 r.change[0],
-                r.change[1]
+                r.change[1],
+                r.change[2]
             ),
             None => tracing::info!(
                 "no static layer inside the ROIs (or too little motion in the first {} frames)",

@@ -79,8 +79,8 @@ fn learn_static_as_the_pipeline_does(fe: &mut FrameEstimator, rec: &Recording) {
     println!(
         "static layer: {}",
         r.map_or("none".into(), |r| format!(
-            "{} frames, change {:.3} / {:.3} DN^2",
-            r.frames, r.change[0], r.change[1]
+            "{} frames, change {:.3} / {:.3} DN^2, {:.3} on the sensor",
+            r.frames, r.change[0], r.change[1], r.change[2]
         ))
     );
 }
@@ -700,12 +700,40 @@ fn separated_layers_match_the_rendered_ones() {
     let a_plate = rms(&|k| true_h[k] < 0.1, &fit.plate, &true_a);
     println!(
         "layers: with the true ones {with_true:.4} mdeg; H rms error {h_all:.4} ({h_edges:.4} at the edges), \
-         S {s_holes:.2} DN in the holes, A {a_plate:.2} DN on the plate (texture change {:.1} / {:.3} DN^2)",
-        fit.change[0], fit.change[1]
+         S {s_holes:.2} DN in the holes, A {a_plate:.2} DN on the plate (texture change {:.1} / {:.3} DN^2, {:.3} on the sensor)",
+        fit.change[0], fit.change[1], fit.change[2]
     );
     // guards at about 1.5x the measured figures (0.185 mdeg, H 0.006 / 0.010, S 3.4 DN, A 1.3 DN)
     assert!(with_true <= 0.28, "{with_true}");
     assert!(h_all <= 0.015 && h_edges <= 0.02, "H {h_all} {h_edges}");
     assert!(s_holes <= 5.0, "S {s_holes}");
     assert!(a_plate <= 2.0, "A {a_plate}");
+}
+
+/// Dust on the optics over a bright plate is static too and changes along the plate's path:
+/// with the faint substrate of `microvision demo` (seed 1, 16-phase sinusoid) it changed
+/// more there than the substrate did, the plate was taken for the static layer, and 21 of
+/// 64 frames came out `ambiguous`. The static class must also stay still on the sensor.
+#[test]
+fn dust_over_the_plate_is_not_taken_for_the_static_layer() {
+    for seed in [1, 5] {
+        let mut c = cfg(Scenario::sinusoid(), seed, true);
+        c.scene = c.scene.with_faint_substrate();
+        let rec = Recording::new(c).unwrap();
+        let mut fe = estimator_for_quiet(&rec, Settings::default(), 64);
+        let phases = rec.config().scenario.phases() as usize;
+        let frames: Vec<Vec<u16>> = (0..phases).map(|i| rec.render_frame(i)).collect();
+        let refs: Vec<(&[u16], usize)> = frames.iter().map(|f| (&f[..], rec.width())).collect();
+        let r = fe.learn_static(&refs, 10);
+        println!(
+            "faint substrate, seed {seed}: {:?}",
+            r.as_ref().map(|r| (r.bright_static, r.change))
+        );
+        assert!(
+            r.is_none_or(|r| !r.bright_static),
+            "seed {seed}: the bright plate was taken for the static layer"
+        );
+        let m = max_err_mdeg(&measure_every_frame(&mut fe, &rec));
+        println!("faint substrate, seed {seed}: every frame ok, max error {m:.4} mdeg");
+    }
 }

@@ -22,9 +22,11 @@
 //! 1. **Two classes.** Otsu's threshold splits the reference over the ROIs; each class's
 //!    interior is the class eroded by [`EDGE_PX`]. The class that shows the static layer is
 //!    the one whose values change along the plate's path, measured as the correlation of
-//!    neighbouring pixels' changes (white noise does not correlate; a texture does). When
-//!    neither class changes clearly more than the other, there is no static layer to take
-//!    out and nothing is separated.
+//!    neighbouring pixels' changes (white noise does not correlate; a texture does). It must
+//!    change there clearly more than the other class does, and clearly more than it changes
+//!    at fixed sensor pixels (dust on the optics over a bright plate changes along the
+//!    plate's path too, but the plate's grain then changes under the sensor's pixels).
+//!    Otherwise there is no static layer to take out and nothing is separated.
 //! 2. **The static layer `S`** at a sensor pixel is the mean of the frames in which a hole
 //!    interior lies over it; pixels never seen so are filled from their neighbours.
 //! 3. **The transmission `H`**: 1 in the hole interiors, 0 in the plate interiors, and at
@@ -53,6 +55,10 @@ const MARGIN: usize = 4;
 /// (dust on the optics, vignetting, pixel gain without a flat field) changes along its path
 /// too: measured 3.7 DN^2 on the plate against 14.6 through the holes on the generator's
 /// noisy sinusoid (0.4 deg p-p), 0 against 65 on its noise-free calibration (+/-1 deg).
+/// It must also change along the path this many times more than on the sensor: with the
+/// faint substrate of the demo, the bright plate (dust over it) changes by 4.7 DN^2 along
+/// its path against 1.0 through the holes, but by 3.3 on the sensor; the in-focus
+/// substrate changes by 14-86 along the path and by -4..18 on the sensor.
 const STATIC_RATIO: f64 = 2.0;
 
 /// The separated layers, on full-frame grids (`plate` and `hole` in reference coordinates,
@@ -62,8 +68,9 @@ pub struct Layers {
     pub hole: Vec<f32>,
     pub statics: Vec<f32>,
     /// The texture variance seen along the plate's path by the static class and the plate's
-    /// class (DN^2; see step 1 of the module's description).
-    pub change: [f64; 2],
+    /// class, and by the static class on the sensor (DN^2; see step 1 of the module's
+    /// description).
+    pub change: [f64; 3],
     /// Whether the static class is the bright one.
     pub bright_static: bool,
 }
@@ -132,18 +139,41 @@ fn fill(
     }
 }
 
-/// How much the values along the plate's path change together at neighbouring pixels:
-/// the mean over `pixels` of the frames' covariance of the changes at `q` and `q + (1, 0)`.
-fn path_change(pixels: &[usize], w: usize, frames: &[(&Spline, Pose)], o: [f64; 2]) -> f64 {
+/// How much a class's values change together at neighbouring pixels over the frames: the
+/// mean over `pixels` of the frames' covariance of the values at `q` and `q + (1, 0)`.
+/// `along_path`: at the plate points `q` (where the frames show them); otherwise at the
+/// sensor pixels `q`, in the frames where the plate points seen there lie in `class` (a
+/// static layer does not change there, a moving one does).
+fn change(
+    pixels: &[usize],
+    w: usize,
+    frames: &[(&Spline, Pose)],
+    o: [f64; 2],
+    along_path: bool,
+    class: &[bool],
+) -> f64 {
+    let in_class = |p: [f64; 2]| {
+        let (x, y) = (p[0].round(), p[1].round());
+        x >= 0.0
+            && y >= 0.0
+            && (x as usize) < w
+            && class.get(y as usize * w + x as usize) == Some(&true)
+    };
     let (s, n) = pixels
         .par_iter()
         .map(|&k| {
             let q = [(k % w) as f64, (k / w) as f64];
+            let q1 = [q[0] + 1.0, q[1]];
             let mut vals = [[0.0f64; 2]; 64];
             let mut m = 0;
             for (spl, p) in frames.iter().take(64) {
-                let a = p.apply(o, q);
-                let b = p.apply(o, [q[0] + 1.0, q[1]]);
+                let (a, b) = if along_path {
+                    (p.apply(o, q), p.apply(o, q1))
+                } else if in_class(p.unapply(o, q)) && in_class(p.unapply(o, q1)) {
+                    (q, q1)
+                } else {
+                    continue;
+                };
                 if spl.inside(a[0], a[1]) && spl.inside(b[0], b[1]) {
                     vals[m] = [spl.sample(a[0], a[1]) as f64, spl.sample(b[0], b[1]) as f64];
                     m += 1;
@@ -203,19 +233,24 @@ pub fn separate(
             .filter(|&k| m[k] && (k % w) % 2 == 0 && (k / w) % 2 == 0 && k % w + 1 < w)
             .collect()
     };
+    let (pb, pd) = (sample(&bi), sample(&di));
     let (cb, cd) = (
-        path_change(&sample(&bi), w, frames, o),
-        path_change(&sample(&di), w, frames, o),
+        change(&pb, w, frames, o, true, &bi),
+        change(&pd, w, frames, o, true, &di),
     );
-    let (bright_static, change) = if cb > cd {
-        (true, [cb, cd])
-    } else {
-        (false, [cd, cb])
-    };
-    if !(change[0] > STATIC_RATIO * change[1].max(0.0) && change[0] > 1e-6) {
+    let bright_static = cb > cd;
+    let (hole_in, plate_in) = if bright_static { (bi, di) } else { (di, bi) };
+    let (path, other) = if bright_static { (cb, cd) } else { (cd, cb) };
+    // the static class must also stay still on the sensor (see STATIC_RATIO)
+    let on_sensor = if bright_static { &pb } else { &pd };
+    let still = change(on_sensor, w, frames, o, false, &hole_in);
+    let change = [path, other, still];
+    if !(path > STATIC_RATIO * other.max(0.0)
+        && path > STATIC_RATIO * still.max(0.0)
+        && path > 1e-6)
+    {
         return None;
     }
-    let (hole_in, plate_in) = if bright_static { (bi, di) } else { (di, bi) };
     // the sensor pixels that some frame's plate region covers
     let mut sensor_px = vec![false; w * h];
     for (_, p) in frames {

@@ -248,8 +248,10 @@ pub struct StaticReport {
     /// The largest displacement of a frame corner among them, px.
     pub reach_px: f64,
     /// The texture variance along the plate's path of the class that shows the static
-    /// layer, and of the plate's own class (DN^2).
-    pub change: [f64; 2],
+    /// layer and of the plate's own class, and of the static class on the sensor (DN^2).
+    pub change: [f64; 3],
+    /// Whether the brighter of the reference's two classes shows the static layer.
+    pub bright_static: bool,
 }
 
 /// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
@@ -551,6 +553,7 @@ impl FrameEstimator {
             frames: measured.len(),
             reach_px: reach,
             change: fit.change,
+            bright_static: fit.bright_static,
         };
         Some((fit, report))
     }

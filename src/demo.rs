@@ -2,7 +2,7 @@
 //! sinusoidal recording, run the whole pipeline on it, compare with the truth).
 
 use crate::launch::{self, Outcome};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use synth::{Format, Recording, Scenario, SynthConfig};
@@ -166,6 +166,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
     let mut rd = csv::Reader::from_path(results.join("harmonics.csv"))?;
     let truth = rec.truth_harmonics();
     let mut worst = 0.0f64;
+    let mut cycles = 0usize;
     for r in rd.records() {
         let r = r?;
         let (cycle, k, pp): (u32, u32, f64) = (r[0].parse()?, r[1].parse()?, r[2].parse()?);
@@ -174,14 +175,23 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         {
             let e = (pp - t.pp_deg).abs() * 1000.0;
             worst = worst.max(e);
+            cycles += 1;
             println!(
                 "cycle {cycle}: p-p {pp:.5} deg, truth {:.5} deg, error {e:.3} millidegrees",
                 t.pp_deg
             );
         }
     }
+    // a cycle with a frame not measured has no harmonics: say so, never a worst of 0
+    let expected = truth.iter().filter(|t| t.harmonic == 1).count();
+    if cycles < expected {
+        bail!(
+            "demo: only {cycles} of {expected} cycles were measured whole; see {}",
+            results.join("rotation.csv").display()
+        );
+    }
     println!(
-        "demo: worst p-p error {worst:.3} millidegrees; results in {}",
+        "demo: worst p-p error {worst:.3} millidegrees over {cycles} cycles; results in {}",
         results.display()
     );
     Ok(outcome)

@@ -3,11 +3,23 @@
 //! phase of a cycle arrives the cycle closes, and a cycle whose N phases were all measured
 //! gives its harmonics (per-cycle DFT with propagated errors, [`crate::harmonics`]).
 //!
+//! The harmonics' standard errors are the larger of two estimates: the propagation of the
+//! per-phase standard errors (A.13-A.15, which takes the phases' errors as independent), and,
+//! with at least [`JACKKNIFE_MIN_ROIS`] ROIs, the delete-one-ROI jackknife of the cycle
+//! ([`harmonics::jackknife`]), which keeps the errors a ROI makes alike in every phase (a
+//! static pattern it sees, a flaw in its template): those move the p-p of every cycle the
+//! same way and are invisible to the propagation. Neither sees an error that all ROIs share.
+//!
 //! Policy: a cycle closes at its last phase (N - 1). A frame of another cycle than the open
 //! one starts that cycle afresh, so a cycle with a lost or unmeasured phase gives no
 //! harmonics (its row in rotation.csv still says why), and never mixes phases of two cycles.
 
 use crate::harmonics::{self, Harmonic, HarmonicsPlan};
+use rustfft::num_complex::Complex64;
+
+/// Fewest ROIs for the jackknife's standard errors (with fewer its own scatter is too large
+/// to lean on).
+pub const JACKKNIFE_MIN_ROIS: usize = 8;
 
 /// What a closed cycle gives.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +36,10 @@ pub struct CycleTracker {
     angles: Vec<f64>,
     ses: Vec<f64>,
     measured: Vec<bool>,
+    /// ROIs of the leave-one-out replicates (0 until a frame brings them).
+    rois: usize,
+    /// Per ROI, per phase: the change of the phase's angle with that ROI left out.
+    leave_out: Vec<f64>,
     /// Harmonics reported per cycle (0 when N < 3).
     reportable: usize,
     plan: Option<HarmonicsPlan>,
@@ -42,6 +58,8 @@ impl CycleTracker {
             angles: vec![f64::NAN; phases],
             ses: vec![f64::NAN; phases],
             measured: vec![false; phases],
+            rois: 0,
+            leave_out: Vec::new(),
             reportable,
             plan: (reportable > 0).then(|| HarmonicsPlan::new(phases)),
             out: vec![Harmonic::default(); reportable],
@@ -59,13 +77,14 @@ impl CycleTracker {
         self.closed
     }
 
-    /// Takes one frame's result: `measured` = (angle, standard error), degrees, or None.
+    /// Takes one frame's result: `measured` = (angle, standard error, and per ROI the change
+    /// of the angle with that ROI left out, empty if not known), degrees, or None.
     /// Returns the cycle this frame closed, if it was the last phase.
     pub fn push(
         &mut self,
         cycle: u64,
         phase: usize,
-        measured: Option<(f64, f64)>,
+        measured: Option<(f64, f64, &[f64])>,
     ) -> Option<ClosedCycle<'_>> {
         let phase = phase % self.phases;
         if cycle != self.cycle {
@@ -73,10 +92,18 @@ impl CycleTracker {
             self.measured.iter_mut().for_each(|m| *m = false);
         }
         match measured {
-            Some((a, se)) => {
+            Some((a, se, leave_out)) => {
                 self.angles[phase] = a;
                 self.ses[phase] = se;
                 self.measured[phase] = true;
+                if !leave_out.is_empty() && leave_out.len() != self.rois {
+                    self.rois = leave_out.len();
+                    self.leave_out = vec![0.0; self.rois * self.phases];
+                }
+                for i in 0..self.rois {
+                    self.leave_out[i * self.phases + phase] =
+                        leave_out.get(i).copied().unwrap_or(0.0);
+                }
             }
             None => self.measured[phase] = false,
         }
@@ -88,11 +115,32 @@ impl CycleTracker {
         let harmonics = match (&mut self.plan, complete) {
             (Some(plan), true) => {
                 let mean = plan.analyze(&self.angles, &self.ses, &mut self.out);
+                widen_by_jackknife(&mut self.out, self.phases, &self.leave_out);
                 Some((&self.out[..], mean))
             }
             _ => None,
         };
         Some(ClosedCycle { cycle, harmonics })
+    }
+}
+
+/// Raises each harmonic's standard errors to the delete-one-ROI jackknife's where that is
+/// larger (see the module's description), with at least [`JACKKNIFE_MIN_ROIS`] ROIs.
+/// `leave_out` holds, ROI after ROI, each phase's change of angle with that ROI left out
+/// (`phases` values per ROI; empty: nothing to do).
+pub fn widen_by_jackknife(out: &mut [Harmonic], phases: usize, leave_out: &[f64]) {
+    if phases == 0 || leave_out.len() < JACKKNIFE_MIN_ROIS * phases {
+        return;
+    }
+    for h in out.iter_mut() {
+        let xk = Complex64::from_polar(h.pp * phases as f64 / 4.0, h.phase);
+        let reps = leave_out.chunks_exact(phases);
+        if let Some((pp_se, phase_se, used)) = harmonics::jackknife(xk, h.k, phases, reps)
+            && used >= JACKKNIFE_MIN_ROIS
+        {
+            h.pp_se = h.pp_se.max(pp_se);
+            h.phase_se = h.phase_se.max(phase_se);
+        }
     }
 }
 
@@ -144,9 +192,11 @@ mod tests {
         assert_eq!(t.reportable(), 3);
         let a = sine(n, 0.4, 0.3);
         for (k, &v) in a.iter().enumerate().take(n - 1) {
-            assert!(t.push(5, k, Some((v, 1e-3))).is_none());
+            assert!(t.push(5, k, Some((v, 1e-3, &[]))).is_none());
         }
-        let c = t.push(5, n - 1, Some((a[n - 1], 1e-3))).expect("closes");
+        let c = t
+            .push(5, n - 1, Some((a[n - 1], 1e-3, &[])))
+            .expect("closes");
         assert_eq!(c.cycle, 5);
         let (h, mean) = c.harmonics.expect("complete");
         assert!((h[0].pp - 0.4).abs() < 1e-12, "pp {}", h[0].pp);
@@ -159,16 +209,21 @@ mod tests {
     fn an_unmeasured_phase_closes_the_cycle_without_harmonics() {
         let n = 4;
         let mut t = CycleTracker::new(n, 3);
-        t.push(0, 0, Some((0.1, 1e-3)));
+        t.push(0, 0, Some((0.1, 1e-3, &[])));
         t.push(0, 1, None);
-        t.push(0, 2, Some((0.1, 1e-3)));
-        let c = t.push(0, 3, Some((0.1, 1e-3))).unwrap();
+        t.push(0, 2, Some((0.1, 1e-3, &[])));
+        let c = t.push(0, 3, Some((0.1, 1e-3, &[]))).unwrap();
         assert_eq!(c.harmonics, None);
         // the next cycle is complete again: the gap does not carry over
         for k in 0..3 {
-            t.push(1, k, Some((0.0, 1e-3)));
+            t.push(1, k, Some((0.0, 1e-3, &[])));
         }
-        assert!(t.push(1, 3, Some((0.0, 1e-3))).unwrap().harmonics.is_some());
+        assert!(
+            t.push(1, 3, Some((0.0, 1e-3, &[])))
+                .unwrap()
+                .harmonics
+                .is_some()
+        );
     }
 
     #[test]
@@ -176,10 +231,10 @@ mod tests {
         // cycle 2 loses its last phase; cycle 3 starts: cycle 2's phases must not count
         let n = 3;
         let mut t = CycleTracker::new(n, 3);
-        t.push(2, 0, Some((1.0, 1e-3)));
-        t.push(2, 1, Some((1.0, 1e-3)));
+        t.push(2, 0, Some((1.0, 1e-3, &[])));
+        t.push(2, 1, Some((1.0, 1e-3, &[])));
         let c = t
-            .push(3, 2, Some((1.0, 1e-3)))
+            .push(3, 2, Some((1.0, 1e-3, &[])))
             .expect("phase 2 closes cycle 3");
         assert_eq!((c.cycle, c.harmonics), (3, None));
         assert_eq!(t.closed(), 1);
@@ -189,7 +244,7 @@ mod tests {
     fn fewer_than_three_phases_close_cycles_without_harmonics() {
         let mut t = CycleTracker::new(1, 3);
         assert_eq!(t.reportable(), 0);
-        let c = t.push(0, 0, Some((0.2, 1e-3))).unwrap();
+        let c = t.push(0, 0, Some((0.2, 1e-3, &[]))).unwrap();
         assert_eq!(c.harmonics, None);
     }
 }

@@ -90,6 +90,59 @@ impl HarmonicsPlan {
     }
 }
 
+/// The delete-one jackknife's standard errors of harmonic `k`'s p-p and phase (radians)
+/// for a cycle of `n` phases whose DFT coefficient is `xk` (the cycle's X[k]).
+/// `replicates` yields, per left-out unit (a ROI), the change of each phase's angle when
+/// that unit is left out (`n` values; see [`crate::rigid::leave_one_out_angles`]); units
+/// with no change in any phase (not used) are not counted. Returns (p-p SE, phase SE, units
+/// counted), or None with fewer than 2 units.
+///
+/// Unlike the propagation of A.13-A.15, which takes the phases' errors as independent, the
+/// replicates keep what a ROI contributes alike to every phase of the cycle: a ROI whose
+/// errors scale with the angle (a static pattern it sees, a flaw in its template) moves
+/// the p-p, not just one phase, and a constant offset of a ROI moves only the mean.
+pub fn jackknife<'a>(
+    xk: Complex64,
+    k: usize,
+    n: usize,
+    replicates: impl Iterator<Item = &'a [f64]>,
+) -> Option<(f64, f64, usize)> {
+    let nf = n as f64;
+    let (mag, ph) = (xk.norm(), xk.im.atan2(xk.re));
+    let (mut m, mut s_pp, mut s_pp2, mut s_ph, mut s_ph2) = (0usize, 0.0, 0.0, 0.0, 0.0);
+    for d in replicates {
+        if d.iter().all(|&v| v == 0.0) {
+            continue;
+        }
+        let mut delta = Complex64::new(0.0, 0.0);
+        for (j, &v) in d.iter().enumerate() {
+            let arg = 2.0 * std::f64::consts::PI * (k * j) as f64 / nf;
+            let (sn, cs) = arg.sin_cos();
+            delta += Complex64::new(v * cs, -v * sn);
+        }
+        let y = xk + delta;
+        // changes against the full cycle's values: small numbers, no cancellation
+        let dpp = 4.0 * (y.norm() - mag) / nf;
+        let mut dph = y.im.atan2(y.re) - ph;
+        if dph > std::f64::consts::PI {
+            dph -= 2.0 * std::f64::consts::PI;
+        } else if dph < -std::f64::consts::PI {
+            dph += 2.0 * std::f64::consts::PI;
+        }
+        m += 1;
+        s_pp += dpp;
+        s_pp2 += dpp * dpp;
+        s_ph += dph;
+        s_ph2 += dph * dph;
+    }
+    if m < 2 {
+        return None;
+    }
+    let mf = m as f64;
+    let var = |s: f64, s2: f64| ((mf - 1.0) / mf * (s2 - s * s / mf)).max(0.0);
+    Some((var(s_pp, s_pp2).sqrt(), var(s_ph, s_ph2).sqrt(), m))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -193,6 +246,73 @@ mod tests {
             out[0].pp_se
         );
         assert!((sd(&phs) / out[0].phase_se - 1.0).abs() < 0.1);
+    }
+
+    /// A cycle measured by m ROIs, each with its own error that scales with the angle (the
+    /// same in every phase) plus independent noise; the frame angle is their mean. Over many
+    /// draws the jackknife's p-p SE must match the actual spread, where the propagation from
+    /// the per-phase SEs (the ROIs' scatter in each frame, taken as independent across
+    /// phases) covers about a third of it.
+    #[test]
+    fn jackknife_covers_errors_a_roi_makes_in_every_phase() {
+        let (n, m) = (16usize, 20usize);
+        let clean: Vec<f64> = (0..n)
+            .map(|i| 0.2 * (2.0 * std::f64::consts::PI * i as f64 / n as f64 + 0.3).cos())
+            .collect();
+        let mut state = 7u64;
+        let mut gauss = move || {
+            let mut u = || {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos()
+        };
+        let mut plan = HarmonicsPlan::new(n);
+        let mut out = vec![Harmonic::default(); 1];
+        let (mut errs, mut jk, mut prop) = (Vec::new(), Vec::new(), Vec::new());
+        let mut a = vec![vec![0.0; n]; m];
+        for _ in 0..1000 {
+            for roi in a.iter_mut() {
+                let scale = 0.01 * gauss();
+                for (j, v) in roi.iter_mut().enumerate() {
+                    *v = clean[j] * (1.0 + scale) + 0.0005 * gauss();
+                }
+            }
+            let x: Vec<f64> = (0..n)
+                .map(|j| a.iter().map(|r| r[j]).sum::<f64>() / m as f64)
+                .collect();
+            let se: Vec<f64> = (0..n)
+                .map(|j| {
+                    let v = a.iter().map(|r| (r[j] - x[j]).powi(2)).sum::<f64>() / (m - 1) as f64;
+                    (v / m as f64).sqrt()
+                })
+                .collect();
+            plan.analyze(&x, &se, &mut out);
+            let xk = Complex64::from_polar(out[0].pp * n as f64 / 4.0, out[0].phase);
+            let reps: Vec<Vec<f64>> = a
+                .iter()
+                .map(|r| {
+                    (0..n)
+                        .map(|j| (x[j] * m as f64 - r[j]) / (m - 1) as f64 - x[j])
+                        .collect()
+                })
+                .collect();
+            let (pp_se, _, used) = jackknife(xk, 1, n, reps.iter().map(|r| &r[..])).unwrap();
+            assert_eq!(used, m);
+            errs.push(out[0].pp - 0.4);
+            jk.push(pp_se);
+            prop.push(out[0].pp_se);
+        }
+        let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (jk, prop) = (mean(&jk), mean(&prop));
+        assert!(
+            (jk / rms - 1.0).abs() < 0.15,
+            "jackknife {jk} vs actual {rms}"
+        );
+        assert!(prop / rms < 0.5, "propagated {prop} vs actual {rms}");
     }
 
     #[test]

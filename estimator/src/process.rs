@@ -505,7 +505,11 @@ impl<'a> Run<'a> {
                 ok.then(|| (plan.roi_sums(), plan.roi_used())),
             );
         }
-        let measured = ok.then_some((msg.angle_deg, msg.angle_se_deg));
+        let leave_out = self
+            .plan
+            .as_ref()
+            .map_or(&[][..], |p| p.leave_one_out_deg());
+        let measured = ok.then_some((msg.angle_deg, msg.angle_se_deg, leave_out));
         let Some(closed) = self.cycles.push(msg.cycle, phase, measured) else {
             return;
         };

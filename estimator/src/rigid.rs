@@ -160,6 +160,72 @@ pub fn fit_rigid_subset(
     })
 }
 
+/// The angle of [`fit_rigid_subset`] with each kept ROI left out in turn: `out[i]` for a
+/// kept ROI `i` (the full fit's angle for the others, and for all when fewer than 4 are
+/// kept). O(1) per ROI from the fit's moments. These are the delete-one jackknife's
+/// replicates: [`crate::cycle`] turns them into the standard errors of a cycle's harmonics
+/// that also cover the errors a ROI makes alike in every frame. Returns the full angle.
+pub fn leave_one_out_angles(
+    c: &[[f64; 2]],
+    d: &[[f64; 2]],
+    w: &[f64],
+    keep: &[bool],
+    out: &mut [f64],
+) -> Option<f64> {
+    // moments about the kept centres' mean, so that no large coordinate cancels
+    let used = keep.iter().filter(|&&k| k).count();
+    if used < 3 {
+        return None;
+    }
+    let mut p0 = [0.0; 2];
+    for i in (0..c.len()).filter(|&i| keep[i]) {
+        p0[0] += c[i][0] / used as f64;
+        p0[1] += c[i][1] / used as f64;
+    }
+    // per ROI: w, w u, w v, w (u . v), w (v x u) with u = c - p0, v = u + d
+    let term = |i: usize| {
+        let u = [c[i][0] - p0[0], c[i][1] - p0[1]];
+        let v = [u[0] + d[i][0], u[1] + d[i][1]];
+        let wi = w[i];
+        [
+            wi,
+            wi * u[0],
+            wi * u[1],
+            wi * v[0],
+            wi * v[1],
+            wi * (u[0] * v[0] + u[1] * v[1]),
+            wi * (v[0] * u[1] - v[1] * u[0]),
+        ]
+    };
+    let mut sum = [0.0f64; 7];
+    for i in (0..c.len()).filter(|&i| keep[i]) {
+        for (s, t) in sum.iter_mut().zip(term(i)) {
+            *s += t;
+        }
+    }
+    let angle = |m: &[f64; 7]| {
+        let [sw, ux, uy, vx, vy, dot, cross] = *m;
+        let sdot = dot - (ux * vx + uy * vy) / sw;
+        let scross = cross - (vx * uy - vy * ux) / sw;
+        scross.atan2(sdot)
+    };
+    let full = angle(&sum);
+    for i in 0..c.len() {
+        out[i] = full;
+        if keep[i] && used > 3 {
+            let t = term(i);
+            let mut m = sum;
+            for (s, t) in m.iter_mut().zip(t) {
+                *s -= t;
+            }
+            if m[0] > 0.0 {
+                out[i] = angle(&m);
+            }
+        }
+    }
+    Some(full)
+}
+
 /// When a ROI counts as an outlier of the rigid fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OutlierRule {
@@ -317,6 +383,34 @@ mod tests {
             // the small-angle thesis estimate is biased at 5 degrees; the sign is opposite
             let th = thesis_lsq(&c, &d, &w).unwrap();
             assert!(th.theta.signum() == -a.signum());
+        }
+    }
+
+    #[test]
+    fn leave_one_out_angles_are_the_fits_without_each_roi() {
+        let c = grid();
+        let mut d = moved(&c, 0.004, [-300.0, 900.0], [0.7, -0.3]);
+        for (i, di) in d.iter_mut().enumerate() {
+            di[0] += 0.03 * noise(i, 0);
+            di[1] += 0.03 * noise(i, 1);
+        }
+        let w: Vec<f64> = (0..c.len()).map(|i| 1.0 + (i % 3) as f64).collect();
+        let mut keep = vec![true; c.len()];
+        keep[5] = false;
+        let mut out = vec![0.0; c.len()];
+        let full = leave_one_out_angles(&c, &d, &w, &keep, &mut out).unwrap();
+        let fit = fit_rigid_subset(&c, &d, &w, &keep, [0.0, 0.0]).unwrap();
+        assert!((full - fit.angle).abs() < 1e-13);
+        assert_eq!(out[5], full, "a ROI not kept changes nothing");
+        for i in (0..c.len()).filter(|&i| keep[i]) {
+            let mut k = keep.clone();
+            k[i] = false;
+            let want = fit_rigid_subset(&c, &d, &w, &k, [0.0, 0.0]).unwrap().angle;
+            assert!(
+                (out[i] - want).abs() < 1e-12,
+                "ROI {i}: {} vs {want}",
+                out[i]
+            );
         }
     }
 

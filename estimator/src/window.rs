@@ -54,6 +54,10 @@ pub struct Window {
     scratch: Vec<f64>,
     angles: Vec<f64>,
     ses: Vec<f64>,
+    /// ROI after ROI, each phase's change of angle with that ROI left out (the jackknife
+    /// replicates of [`crate::cycle::widen_by_jackknife`]), and one phase's scratch.
+    leave_out: Vec<f64>,
+    loo: Vec<f64>,
     plan: Option<HarmonicsPlan>,
 }
 
@@ -88,6 +92,8 @@ impl Window {
             scratch: Vec::with_capacity(rois),
             angles: vec![0.0; phases],
             ses: vec![0.0; phases],
+            leave_out: vec![0.0; rois * phases],
+            loo: vec![0.0; rois],
             plan: (phases >= 3).then(|| HarmonicsPlan::new(phases)),
         }
     }
@@ -186,6 +192,17 @@ impl Window {
                     // the fit's residual SE already reflects the averaged translations.
                     self.angles[p] = fit.angle.to_degrees();
                     self.ses[p] = fit.angle_se.to_degrees();
+                    let full = crate::rigid::leave_one_out_angles(
+                        centres,
+                        &d,
+                        weights,
+                        &self.keep,
+                        &mut self.loo,
+                    )
+                    .unwrap_or(fit.angle);
+                    for (i, v) in self.loo.iter().enumerate() {
+                        self.leave_out[i * phases + p] = (v - full).to_degrees();
+                    }
                 }
                 None => ok = false,
             }
@@ -198,7 +215,11 @@ impl Window {
         let cycles = (0..phases).map(|p| self.rings[p].filled).min().unwrap_or(0);
         let mut hs = vec![Harmonic::default(); harmonics];
         let mean = match &mut self.plan {
-            Some(plan) if harmonics > 0 => plan.analyze(&self.angles, &self.ses, &mut hs),
+            Some(plan) if harmonics > 0 => {
+                let mean = plan.analyze(&self.angles, &self.ses, &mut hs);
+                crate::cycle::widen_by_jackknife(&mut hs, phases, &self.leave_out);
+                mean
+            }
             _ => self.angles.iter().sum::<f64>() / phases as f64,
         };
         Some(WindowResult {

@@ -4,6 +4,7 @@
 //! Run with `cargo test --release -p estimator --test accuracy -- --nocapture` to see the
 //! figures quoted in the README.
 
+use estimator::cycle::CycleTracker;
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Mode, Settings, Status, track_translation};
 use estimator::roi::{Roi, RoiLayout};
@@ -191,8 +192,8 @@ fn calibration_over_one_degree_is_within_one_millidegree() {
         }
         let m = max_err_mdeg(&res);
         println!("calibration noise={noise}: max |error| {m:.4} mdeg");
-        // measured 0.39 / 0.88 mdeg with the in-focus substrate separated (goal with
-        // noise: 0.35); the uniform substrate gives 0.19 / 0.78
+        // measured 0.397 / 0.891 mdeg with the in-focus substrate separated (goal with
+        // noise: 0.35); the uniform substrate gives 0.06 / 0.78
         assert!(m <= if noise { 1.3 } else { 0.6 }, "max error {m} mdeg");
     }
 }
@@ -203,8 +204,8 @@ fn large_angles_within_five_millidegrees() {
     let res = run(&rec, Settings::default(), 64);
     let m = max_err_mdeg(&res);
     println!("large angles: max |error| {m:.4} mdeg");
-    // measured 0.98 mdeg with the in-focus substrate separated (0.27 on the earlier faint
-    // one; goal 1 mdeg)
+    // measured 0.924 mdeg with the in-focus substrate separated (0.98 before the smoothed
+    // residual weights; goal 1 mdeg)
     assert!(m <= 1.5, "max error {m} mdeg");
 }
 
@@ -225,72 +226,130 @@ fn thesis_mode_is_measured_too() {
     assert!(m <= 4.0, "thesis mode max error {m} mdeg");
 }
 
-#[test]
-fn sinusoid_pp_and_phase_match_the_truth() {
-    use estimator::harmonics::{Harmonic, HarmonicsPlan};
-    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
-    let n = rec.truth(0).phase as usize; // 0
-    let _ = n;
+/// One cycle's harmonics against the truth, as the pipeline reports them.
+struct CycleFigures {
+    pp_err_mdeg: f64,
+    pp_se_mdeg: f64,
+    phase_err_deg: f64,
+    phase_se_deg: f64,
+    /// The second harmonic's p-p error, mdeg.
+    pp2_err_mdeg: f64,
+}
+
+/// Measures every frame of a periodic recording as the pipeline does (static layer from the
+/// first cycle) and closes its cycles with [`CycleTracker`], the jackknife included.
+fn sinusoid_cycles(rec: &Recording, settings: Settings) -> Vec<CycleFigures> {
     let phases = rec.config().scenario.phases() as usize;
-    let res = run(&rec, Settings::default(), 64);
+    let mut fe = estimator_for(rec, settings, 64);
+    learn_static_as_the_pipeline_does(&mut fe, rec);
     let truth = rec.truth_harmonics();
-    let mut plan = HarmonicsPlan::new(phases);
-    let mut out = vec![Harmonic::default(); 3];
-    let (mut worst_pp, mut worst_ph) = (0.0f64, 0.0f64);
-    for (cycle, chunk) in res.chunks(phases).enumerate() {
-        let x: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_deg).collect();
-        let se: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_se_deg).collect();
-        plan.analyze(&x, &se, &mut out);
-        for h in &out[..2] {
-            let t = truth
-                .iter()
-                .find(|t| t.cycle as usize == cycle && t.harmonic as usize == h.k)
-                .unwrap();
-            let pp_err = (h.pp - t.pp_deg).abs() * 1000.0;
-            let mut ph_err = (h.phase.to_degrees() - t.phase_deg).abs();
-            if ph_err > 180.0 {
-                ph_err = 360.0 - ph_err;
+    let find = |c: u64, k: usize| {
+        truth
+            .iter()
+            .find(|t| u64::from(t.cycle) == c && t.harmonic as usize == k)
+            .unwrap()
+    };
+    let mut tracker = CycleTracker::new(phases, 3);
+    let mut out = Vec::new();
+    for i in 0..rec.frame_count() {
+        let t = rec.truth(i);
+        let e = fe.estimate(&rec.render_frame(i), rec.width(), 10);
+        assert_eq!(e.status, Status::Ok, "frame {i}: {}", e.reason);
+        let m = (e.angle_deg, e.angle_se_deg, fe.leave_one_out_deg());
+        if let Some(closed) = tracker.push(u64::from(t.cycle), t.phase as usize, Some(m)) {
+            let (h, _) = closed.harmonics.expect("every phase measured");
+            let t1 = find(closed.cycle, 1);
+            let mut ph = (h[0].phase.to_degrees() - t1.phase_deg).abs();
+            if ph > 180.0 {
+                ph = 360.0 - ph;
             }
-            println!(
-                "cycle {cycle} k={}: pp {:.6} (truth {:.6}, se {:.4} mdeg) err {pp_err:.4} mdeg, phase err {ph_err:.4} deg",
-                h.k,
-                h.pp,
-                t.pp_deg,
-                h.pp_se * 1000.0
-            );
-            if h.k == 1 {
-                worst_pp = worst_pp.max(pp_err);
-                worst_ph = worst_ph.max(ph_err);
-            }
+            out.push(CycleFigures {
+                pp_err_mdeg: (h[0].pp - t1.pp_deg) * 1000.0,
+                pp_se_mdeg: h[0].pp_se * 1000.0,
+                phase_err_deg: ph,
+                phase_se_deg: h[0].phase_se.to_degrees(),
+                pp2_err_mdeg: (h[1].pp - find(closed.cycle, 2).pp_deg) * 1000.0,
+            });
         }
     }
+    out
+}
+
+#[test]
+fn sinusoid_pp_and_phase_match_the_truth() {
+    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    let (mut worst_pp, mut worst_ph) = (0.0f64, 0.0f64);
+    for (cycle, c) in sinusoid_cycles(&rec, Settings::default())
+        .iter()
+        .enumerate()
+    {
+        println!(
+            "cycle {cycle}: p-p error {:+.4} mdeg (se {:.4}), phase error {:.4} deg (se {:.4}), 2nd harmonic p-p error {:+.4} mdeg",
+            c.pp_err_mdeg, c.pp_se_mdeg, c.phase_err_deg, c.phase_se_deg, c.pp2_err_mdeg
+        );
+        worst_pp = worst_pp.max(c.pp_err_mdeg.abs());
+        worst_ph = worst_ph.max(c.phase_err_deg);
+    }
     println!("sinusoid: worst p-p error {worst_pp:.4} mdeg, worst phase error {worst_ph:.4} deg");
-    // measured 0.75 mdeg / 0.015 deg with the in-focus substrate separated (0.80 without
-    // it, 0.34 on the earlier faint substrate); goal 0.2 mdeg / 0.02 deg
-    assert!(worst_pp <= 1.1, "p-p error {worst_pp} mdeg");
-    assert!(worst_ph <= 0.025, "phase error {worst_ph} deg");
+    // measured 0.451 mdeg / 0.0078 deg with the in-focus substrate separated (0.754 / 0.0154
+    // before the smoothed residual weights); goal 0.2 mdeg / 0.02 deg
+    assert!(worst_pp <= 0.7, "p-p error {worst_pp} mdeg");
+    assert!(worst_ph <= 0.012, "phase error {worst_ph} deg");
+}
+
+/// The cycles' standard errors must cover the error of each recording, which is mostly
+/// the recording's own (its static layer's and fixed pattern's: the four cycles of a seed
+/// err alike): over eight seeds, the share of cycles whose p-p and phase errors lie within
+/// 2 SE, and the mean |error| / SE (0.80 for an exact Gaussian SE; much lower means the SE
+/// is inflated).
+#[test]
+fn cycle_standard_errors_cover_the_recordings_own_error() {
+    let (mut pp_in, mut ph_in, mut n) = (0usize, 0usize, 0usize);
+    let (mut pp_ratio, mut ph_ratio) = (0.0, 0.0);
+    for seed in 1..=8u64 {
+        let rec = Recording::new(cfg(Scenario::sinusoid(), seed, true)).unwrap();
+        for c in sinusoid_cycles(&rec, Settings::default()) {
+            println!(
+                "seed {seed}: p-p error {:+.4} mdeg (se {:.4}), phase error {:.4} deg (se {:.4})",
+                c.pp_err_mdeg, c.pp_se_mdeg, c.phase_err_deg, c.phase_se_deg
+            );
+            n += 1;
+            pp_in += (c.pp_err_mdeg.abs() <= 2.0 * c.pp_se_mdeg) as usize;
+            ph_in += (c.phase_err_deg <= 2.0 * c.phase_se_deg) as usize;
+            pp_ratio += c.pp_err_mdeg.abs() / c.pp_se_mdeg;
+            ph_ratio += c.phase_err_deg / c.phase_se_deg;
+        }
+    }
+    let (pp_ratio, ph_ratio) = (pp_ratio / n as f64, ph_ratio / n as f64);
+    println!(
+        "cycle SE honesty: p-p {pp_in}/{n} within 2 SE, mean |err|/SE {pp_ratio:.3}; phase {ph_in}/{n}, {ph_ratio:.3}"
+    );
+    // Measured: p-p 32/32, 0.708; phase 32/32, 0.409 (the phase's propagated SE is the larger
+    // one there). The propagated SE alone: p-p 23/32 within 2 SE, mean |err|/SE 1.48.
+    assert!(
+        pp_in * 10 >= n * 9 && ph_in * 10 >= n * 9,
+        "too few cycles within 2 SE"
+    );
+    // not inflated either: an SE 3x too large gives about 0.27
+    assert!(
+        pp_ratio >= 0.3 && ph_ratio >= 0.3,
+        "SE inflated: {pp_ratio:.3} / {ph_ratio:.3}"
+    );
 }
 
 /// Worst harmonic-1 p-p error (mdeg) over the cycles of a sinusoid recording.
 fn sinusoid_worst_pp(rec: &Recording, settings: Settings) -> f64 {
-    use estimator::harmonics::{Harmonic, HarmonicsPlan};
-    let phases = rec.config().scenario.phases() as usize;
-    let res = run(rec, settings, 64);
-    let truth = rec.truth_harmonics();
-    let mut plan = HarmonicsPlan::new(phases);
-    let mut out = vec![Harmonic::default(); 1];
-    let mut worst = 0.0f64;
-    for (cycle, chunk) in res.chunks(phases).enumerate() {
-        let x: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_deg).collect();
-        let se: Vec<f64> = chunk.iter().map(|(_, e)| e.angle_se_deg).collect();
-        plan.analyze(&x, &se, &mut out);
-        let t = truth
-            .iter()
-            .find(|t| t.cycle as usize == cycle && t.harmonic == 1)
-            .unwrap();
-        worst = worst.max((out[0].pp - t.pp_deg).abs() * 1000.0);
-    }
-    worst
+    sinusoid_pp_errors(rec, settings)
+        .iter()
+        .fold(0.0f64, |m, e| m.max(e.abs()))
+}
+
+/// The first harmonic's p-p error of every cycle, mdeg.
+fn sinusoid_pp_errors(rec: &Recording, settings: Settings) -> Vec<f64> {
+    sinusoid_cycles(rec, settings)
+        .iter()
+        .map(|c| c.pp_err_mdeg)
+        .collect()
 }
 
 #[test]
@@ -317,8 +376,9 @@ fn flat_field_needs_an_averaged_background() {
     println!(
         "sinusoid worst p-p error: flat field off {off:.3} mdeg, on with one exposure {single:.3}, on with 16 {stack:.3}"
     );
-    // measured 0.62 / 0.75 mdeg with the in-focus substrate (0.30 / 0.34 on the faint one)
-    assert!(stack <= 0.95 && off <= 1.1, "off {off} stack {stack}");
+    // measured 0.485 / 0.451 mdeg with the in-focus substrate (0.62 / 0.75 before the
+    // smoothed residual weights)
+    assert!(stack <= 0.75 && off <= 0.7, "off {off} stack {stack}");
     assert!(
         stack < single,
         "an averaged background must beat a single exposure"
@@ -442,6 +502,8 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
         sx / crb_x,
         sy / crb_y
     );
+    // measured 1.39 / 1.38 (1.17 / 1.40 with the unsmoothed weights, which are matched to
+    // white noise but weight the near-Nyquist content where the interpolation is biased)
     assert!(sx <= 1.5 * crb_x && sy <= 1.5 * crb_y);
     // no unbiased estimator beats the bound: 80 trials give the spread to about +/-8 %
     assert!(sx >= 0.8 * crb_x && sy >= 0.8 * crb_y);
@@ -451,24 +513,49 @@ fn noisy_translation_spread_is_near_the_cramer_rao_bound() {
 fn flat_field_default_is_chosen_by_measurement() {
     // The automatic default (`Settings::flat_field_default`, used by the pipeline) must pick,
     // for one mirror exposure and for a 16-exposure stack, the setting that measures better
-    // on the sinusoid.
-    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    // on a sinusoid: the rms p-p error over the 16 cycles of four 320x240 recordings with a
+    // uniform substrate (so that the fixed-pattern noise is what differs, not the static
+    // layer). A single recording's worst cycle is a coin flip between the settings.
+    // Measured: one exposure 0.610 (off) / 0.614 (on) mdeg, a tie (the smoothed gain of
+    // one exposure corrects vignetting and dust, not the pixel gain); 16 exposures 0.618
+    // (off) / 0.407 (on) mdeg: the stack's gain removes the pixel-gain pattern's pull.
+    let recs: Vec<Recording> = [5u64, 6, 7, 8]
+        .iter()
+        .map(|&seed| {
+            let mut c = cfg(Scenario::sinusoid(), seed, true);
+            c.width = 320;
+            c.height = 240;
+            c.substrate_texture = false;
+            Recording::new(c).unwrap()
+        })
+        .collect();
     for exposures in [1usize, 16] {
-        let with = |flat_field| Settings {
-            flat_field,
-            background_exposures: exposures,
-            ..Settings::default()
+        let rms = |flat_field| {
+            let errs: Vec<f64> = recs
+                .iter()
+                .flat_map(|rec| {
+                    sinusoid_pp_errors(
+                        rec,
+                        Settings {
+                            flat_field,
+                            background_exposures: exposures,
+                            ..Settings::default()
+                        },
+                    )
+                })
+                .collect();
+            (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt()
         };
-        let on = sinusoid_worst_pp(&rec, with(true));
-        let off = sinusoid_worst_pp(&rec, with(false));
+        let (on, off) = (rms(true), rms(false));
         let chosen = Settings::flat_field_default(exposures);
         println!(
-            "{exposures} exposure(s): flat field on {on:.4} mdeg, off {off:.4} mdeg; default {}",
+            "{exposures} exposure(s): rms p-p error with flat field {on:.4} mdeg, without {off:.4} mdeg; default {}",
             if chosen { "on" } else { "off" }
         );
         let (picked, other) = if chosen { (on, off) } else { (off, on) };
+        // the better one, or a tie within 5 %
         assert!(
-            picked <= other,
+            picked <= 1.05 * other,
             "{exposures} exposure(s): the default ({chosen}) measures {picked:.4} mdeg, the other {other:.4}"
         );
     }
@@ -540,8 +627,8 @@ fn wide_periodic_plate_at_five_degrees_is_measured_without_period_slips() {
         println!(
             "wide periodic seed {seed}: max |angle error| {worst_a:.4} mdeg, max translation error {worst_t:.4} px"
         );
-        // measured 0.41 / 0.55 mdeg (seeds 21 / 22) with the in-focus substrate separated,
-        // 0.28 / 0.31 on the faint one; goal 0.5 mdeg
+        // measured 0.49 / 0.53 mdeg (seeds 21 / 22) with the in-focus substrate separated
+        // (0.41 / 0.55 before the smoothed residual weights); goal 0.5 mdeg
         assert!(worst_a <= 0.8, "angle error {worst_a} mdeg");
         assert!(worst_t <= 0.02, "translation error {worst_t} px");
     }
@@ -617,10 +704,12 @@ fn static_substrate_texture_inside_the_holes() {
         );
         figures.push(m);
     }
-    // Regression guards at about 1.5x the measured figures (0.19, 0.24, 3.06, 0.39 mdeg).
-    // The goal, within 0.05 mdeg of the uniform substrate, holds for the faint texture; for
-    // the in-focus one the separated layers leave 0.2 mdeg (3.06 without them).
-    assert!(figures[0] <= 0.3, "uniform: {figures:?}");
+    // Regression guards at about 1.5x the measured figures (0.0615, 0.1075, 3.42, 0.397
+    // mdeg; before the smoothed residual weights 0.1855, 0.235, 3.06, 0.385). The goal,
+    // within 0.05 mdeg of the uniform substrate, holds for the faint texture; for the
+    // in-focus one the separated layers leave 0.34 mdeg (with the true layers installed the
+    // same render measures 0.056, see `separated_layers_match_the_rendered_ones`).
+    assert!(figures[0] <= 0.1, "uniform: {figures:?}");
     assert!(
         figures[1] - figures[0] <= 0.08,
         "faint vs uniform: {figures:?}"
@@ -703,8 +792,8 @@ fn separated_layers_match_the_rendered_ones() {
          S {s_holes:.2} DN in the holes, A {a_plate:.2} DN on the plate (texture change {:.1} / {:.3} DN^2, {:.3} on the sensor)",
         fit.change[0], fit.change[1], fit.change[2]
     );
-    // guards at about 1.5x the measured figures (0.185 mdeg, H 0.006 / 0.010, S 3.4 DN, A 1.3 DN)
-    assert!(with_true <= 0.28, "{with_true}");
+    // guards at about 1.5x the measured figures (0.056 mdeg, H 0.007 / 0.011, S 3.4 DN, A 1.3 DN)
+    assert!(with_true <= 0.09, "{with_true}");
     assert!(h_all <= 0.015 && h_edges <= 0.02, "H {h_all} {h_edges}");
     assert!(s_holes <= 5.0, "S {s_holes}");
     assert!(a_plate <= 2.0, "A {a_plate}");

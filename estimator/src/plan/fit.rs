@@ -26,6 +26,17 @@ impl FrameEstimator {
             e.iterations = iterations;
             return e;
         };
+        let full = crate::rigid::leave_one_out_angles(
+            &self.centres,
+            &self.t,
+            &self.weights,
+            &self.keep,
+            &mut self.leave_out,
+        )
+        .unwrap_or(fit.angle);
+        for v in &mut self.leave_out {
+            *v = (*v - full).to_degrees();
+        }
         // thesis estimators on the kept ROIs
         let lsq = thesis_subset(&self.centres, &self.t, &self.keep, None, &mut self.wbuf);
         let wlsq = thesis_subset(

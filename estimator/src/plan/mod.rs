@@ -42,7 +42,10 @@ use crate::interp::Spline;
 use crate::roi::RoiLayout;
 use coarse::{Level, build_frame_levels, build_levels, coarse_refine, coarse_search};
 use rayon::prelude::*;
-use template::{Template, calibrate_bias, make_template, reference_gradients, spline_gradients};
+use template::{
+    Template, calibrate_bias, make_template, reference_gradients, residual_weights,
+    spline_gradients,
+};
 
 pub use crate::pairs::PairsEstimate;
 pub use shared::config::Mode;
@@ -287,6 +290,9 @@ pub struct FrameEstimator {
     done: Vec<bool>,
     done_angle: Vec<f64>,
     keep: Vec<bool>,
+    /// Per ROI: the change of the frame's angle, degrees, when that ROI is left out of the
+    /// rigid fit (0 for ROIs not used).
+    leave_out: Vec<f64>,
     scratch: Vec<f64>,
     /// Per-ROI weights of the thesis subset fits.
     wbuf: Vec<f64>,
@@ -359,7 +365,10 @@ impl FrameEstimator {
             smooth(&mut refimg, &mut vec![0.0; w * h], &mut vec![0.0; w * h]);
         }
         let ref_spline = Spline::from_image(&refimg);
-        let (gx, gy) = reference_gradients(&refimg);
+        let (gx, gy) = match settings.mode {
+            Mode::Iterative => residual_weights(&refimg),
+            Mode::Thesis => reference_gradients(&refimg),
+        };
         let (sx, sy) = spline_gradients(&ref_spline);
         let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
         let mut templates = Vec::with_capacity(layout.rois.len());
@@ -406,6 +415,7 @@ impl FrameEstimator {
             done: vec![false; n],
             done_angle: vec![0.0; n],
             keep: Vec::with_capacity(n),
+            leave_out: vec![0.0; n],
             scratch: Vec::with_capacity(n),
             wbuf: Vec::with_capacity(n),
             prev: Pose::default(),
@@ -447,6 +457,13 @@ impl FrameEstimator {
         &self.valid
     }
     /// Whether each ROI was used by the last rigid fit (not an outlier).
+    /// Per ROI: how much the last frame's angle (degrees) moves when that ROI is left out of
+    /// its rigid fit, 0 for the ROIs it did not use: the delete-one jackknife replicates
+    /// behind the cycles' standard errors ([`crate::cycle`]).
+    pub fn leave_one_out_deg(&self) -> &[f64] {
+        &self.leave_out
+    }
+
     pub fn roi_used(&self) -> &[bool] {
         &self.keep
     }

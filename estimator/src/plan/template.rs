@@ -1,7 +1,7 @@
 //! Per-ROI data fixed at plan time: the reference's values and gradient weights, the
 //! Newton matrix of the iterative mode, and the thesis's linear bias compensation.
 
-use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable};
+use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable, filter_separable_into};
 use crate::image::Image;
 use crate::interp::{Spline, sample_lines};
 
@@ -90,6 +90,40 @@ pub(super) fn reference_gradients(refimg: &Image) -> (Vec<f32>, Vec<f32>) {
         filter_separable(&refimg.data, w, h, &DERIVATIVE, &PREFILTER),
         filter_separable(&refimg.data, w, h, &PREFILTER, &DERIVATIVE),
     )
+}
+
+/// The iterative mode's residual weights: the Farid-Simoncelli gradient (as in
+/// [`reference_gradients`]) of the reference smoothed twice more with PREFILTER along both
+/// axes (K^2). Since K is symmetric, `sum g r = 0` with these weights is `sum grad(R) (K^2 *
+/// r) = 0`: the residual is low-passed before it counts, so its near-Nyquist part, where
+/// the cubic B-spline's interpolation error depends on the sub-pixel position (pixel
+/// locking), hardly counts. Smoothing the frames themselves does the same for a plain plate
+/// but breaks the two-layer model at the hole edges (K * (H S) is not (K * H)(K * S)); here
+/// the residual `frame - hole * static - plate` stays exact.
+///
+/// Measured on the noise-free +/-1 deg calibration with a uniform substrate: 0.1855 mdeg with
+/// the plain weights, 0.0955 with K, 0.0615 with K^2 (frames smoothed with K instead: 0.0508,
+/// but 0.59 instead of 0.39 over the in-focus substrate). On the noisy 16-phase sinusoid over
+/// eight seeds the p-p error's mean goes from +0.42 to +0.09 mdeg (rms 0.61 to 0.49); one
+/// ROI's translation spread from 1.17 / 1.40 to 1.39 / 1.38 times the Cramer-Rao bound.
+pub(super) fn residual_weights(refimg: &Image) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (refimg.width, refimg.height);
+    let mut tmp = vec![0.0f32; w * h];
+    let mut smooth = refimg.clone();
+    for _ in 0..2 {
+        let src = smooth.data.clone();
+        // the 2-pixel border keeps its values
+        filter_separable_into(
+            &src,
+            w,
+            h,
+            &PREFILTER,
+            &PREFILTER,
+            &mut tmp,
+            &mut smooth.data,
+        );
+    }
+    reference_gradients(&smooth)
 }
 
 /// The exact gradient of the reference's B-spline interpolant at every pixel: the Jacobian

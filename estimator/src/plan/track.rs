@@ -3,7 +3,9 @@
 
 use super::Mode;
 use super::fine::{refine_step, thesis_step};
-use super::template::{calibrate_bias, make_template, reference_gradients, spline_gradients};
+use super::template::{
+    calibrate_bias, make_template, reference_gradients, residual_weights, spline_gradients,
+};
 use crate::gradient::{PREFILTER, filter_separable};
 use crate::image::Image;
 use crate::interp::Spline;
@@ -23,7 +25,10 @@ pub fn track_translation(
     max_iter: usize,
 ) -> Option<([f64; 2], usize)> {
     let (w, h) = (reference.width, reference.height);
-    let (gx, gy) = reference_gradients(reference);
+    let (gx, gy) = match mode {
+        Mode::Iterative => residual_weights(reference),
+        Mode::Thesis => reference_gradients(reference),
+    };
     let (sx, sy) = spline_gradients(&Spline::from_image(reference));
     let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
     let mut tp = make_template(reference, [&gx, &gy], [&sx, &sy], &pp, &roi);

@@ -1,8 +1,10 @@
 //! Per-stage time of the per-frame estimate (prepare + flat field, spline prefilter,
 //! pyramid, coarse stage, fine sweeps with the rigid fits, period check), median and p99
 //! over consecutive frames of a sinusoid at 320x240 (32-px ROIs), 640x480 and 1534x1024
-//! (64-px ROIs), warm-started as in a run. A plain table on stdout (a bench binary: the
-//! stages are timed inside one call, which criterion cannot split).
+//! (64-px ROIs), warm-started as in a run, without and with the static layer learnt from
+//! the first cycle as the pipeline does (`layer`; `learn ms` is that step's time). A plain
+//! table on stdout (a bench binary: the stages are timed inside one call, which criterion
+//! cannot split).
 //!
 //!     cargo bench -p estimator --bench stages
 
@@ -57,10 +59,11 @@ fn main() {
     // `cargo bench` passes --bench; nothing else is read
     let frames_per_size = 48;
     println!(
-        "{:>3} {:>10} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} | {:>7}",
+        "{:>3} {:>10} {:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} | {:>7} | {:>8}",
         "thr",
         "frame",
         "rois",
+        "layer",
         "prepare",
         "prefilter",
         "pyramid",
@@ -69,7 +72,8 @@ fn main() {
         "periods",
         "whole p50/p99 us",
         "sweeps",
-        "plan ms"
+        "plan ms",
+        "learn ms"
     );
     let threads = [
         1,
@@ -97,7 +101,7 @@ fn main() {
             RoiLayout::from_mask(&mask, roi, std::path::Path::new("mask")).expect("ROIs fit");
         let n = layout.rois.len();
         let reference = Image::from_u16(wu, hu, wu, &frames[0]);
-        for &nt in &threads {
+        for (nt, layer) in threads.iter().flat_map(|&nt| [(nt, false), (nt, true)]) {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(nt)
                 .build()
@@ -114,6 +118,14 @@ fn main() {
                 .expect("plan")
             });
             let plan_ms = t_plan.elapsed().as_secs_f64() * 1e3;
+            let t_learn = Instant::now();
+            if layer {
+                let held: Vec<(&[u16], usize)> =
+                    frames[..PHASES].iter().map(|f| (&f[..], wu)).collect();
+                pool.install(|| fe.learn_static(&held, 10))
+                    .expect("the in-focus substrate is separated");
+            }
+            let learn_ms = t_learn.elapsed().as_secs_f64() * 1e3;
             let (stages, whole, sweeps) = pool.install(|| run(&mut fe, &frames, wu));
             let col = |f: fn(&StageTimes) -> f64| {
                 let (p50, p99) = quantiles(stages.iter().map(f).collect());
@@ -122,8 +134,9 @@ fn main() {
             let mean_sweeps = sweeps as f64 / whole.len() as f64;
             let (p50, p99) = quantiles(whole);
             println!(
-                "{nt:>3} {:>10} {n:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2} | {plan_ms:>7.1}",
+                "{nt:>3} {:>10} {n:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2} | {plan_ms:>7.1} | {learn_ms:>8.1}",
                 format!("{w}x{h}"),
+                if layer { "on" } else { "off" },
                 col(|s| s.prepare_us),
                 col(|s| s.prefilter_us),
                 col(|s| s.pyramid_us),

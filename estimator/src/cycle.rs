@@ -205,6 +205,37 @@ mod tests {
         assert_eq!(t.closed(), 1);
     }
 
+    /// ROIs that each err alike in every phase (here: each one's leave-out change scales
+    /// with the angle) widen the reported SEs; the noise SEs stay the propagated ones.
+    #[test]
+    fn the_jackknife_widens_the_whole_se_and_keeps_the_noise_se() {
+        let (n, rois) = (8, 12);
+        let a = sine(n, 0.4, 0.3);
+        let mut t = CycleTracker::new(n, 1);
+        let mut closed = None;
+        for (k, &v) in a.iter().enumerate() {
+            // ROI i left out moves the angle by (i - 5.5) * 1e-3 of itself
+            let loo: Vec<f64> = (0..rois).map(|i| (i as f64 - 5.5) * 1e-3 * v).collect();
+            closed = t
+                .push(0, k, Some((v, 1e-6, &loo)))
+                .map(|c| c.harmonics.expect("complete").0[0]);
+        }
+        let h = closed.expect("closes");
+        assert!(h.pp_noise_se < 1e-5, "{h:?}");
+        // jackknife: sqrt((m-1)/m sum d_i^2) with d_i = (i - 5.5) 1e-3 pp
+        let want = (11.0 / 12.0
+            * (0..rois)
+                .map(|i| ((i as f64 - 5.5) * 1e-3 * 0.4).powi(2))
+                .sum::<f64>())
+        .sqrt();
+        assert!(
+            (h.pp_se - want).abs() < 0.02 * want,
+            "{} vs {want}",
+            h.pp_se
+        );
+        assert!(h.phase_noise_se <= h.phase_se);
+    }
+
     #[test]
     fn an_unmeasured_phase_closes_the_cycle_without_harmonics() {
         let n = 4;

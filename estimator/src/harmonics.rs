@@ -15,6 +15,10 @@ pub struct Harmonic {
     pub pp_se: f64,
     pub phase: f64,
     pub phase_se: f64,
+    /// The standard errors propagated from the phases' (A.13-A.15): what varies from cycle
+    /// to cycle. `pp_se` and `phase_se` may be wider ([`crate::cycle::widen_by_jackknife`]).
+    pub pp_noise_se: f64,
+    pub phase_noise_se: f64,
 }
 
 /// Harmonics that can be reported for N phases: k < N/2, at most `max` (1..3 by default).
@@ -74,16 +78,20 @@ impl HarmonicsPlan {
                 vim += s * s * sn * sn; // A.15
             }
             let (sp, cp) = phase.sin_cos();
+            let pp_se = 4.0 / nf * (vre * cp * cp + vim * sp * sp).sqrt(); // A.13
+            let phase_se = if mag > 0.0 {
+                (vre * sp * sp + vim * cp * cp).sqrt() / mag
+            } else {
+                f64::INFINITY
+            };
             *h = Harmonic {
                 k,
-                pp: 4.0 * mag / nf,                                       // A.6
-                pp_se: 4.0 / nf * (vre * cp * cp + vim * sp * sp).sqrt(), // A.13
+                pp: 4.0 * mag / nf, // A.6
+                pp_se,
                 phase,
-                phase_se: if mag > 0.0 {
-                    (vre * sp * sp + vim * cp * cp).sqrt() / mag
-                } else {
-                    f64::INFINITY
-                },
+                phase_se,
+                pp_noise_se: pp_se,
+                phase_noise_se: phase_se,
             };
         }
         self.buf[0].re / nf

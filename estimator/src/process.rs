@@ -212,6 +212,8 @@ fn harmonics_msg(
         m.pp_se_deg[j] = h.pp_se;
         m.phase_deg[j] = h.phase.to_degrees();
         m.phase_se_deg[j] = h.phase_se.to_degrees();
+        m.pp_noise_se_deg[j] = h.pp_noise_se;
+        m.phase_noise_se_deg[j] = h.phase_noise_se.to_degrees();
     }
     m
 }

@@ -7,7 +7,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this wire format. A receiver refuses messages of another version.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Length of the fixed text field carried by messages (bytes, UTF-8, NUL padded).
 pub const TEXT_LEN: usize = 160;
@@ -252,7 +252,10 @@ pub mod harmonics_kind {
 }
 
 /// Harmonics of one cycle (or of the running window): peak-to-peak amplitude and phase per
-/// harmonic k = 1..=count, with propagated standard errors.
+/// harmonic k = 1..=count, with their standard errors: the whole one (`pp_se_deg`,
+/// `phase_se_deg`: propagated, widened by the ROI jackknife, see `estimator::cycle`) and
+/// the part that varies from cycle to cycle (`*_noise_se_deg`: propagated from the frames'
+/// SEs), which is what a change between cycles is measured against.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("MvHarmonicsMsg")]
 #[repr(C)]
@@ -272,6 +275,8 @@ pub struct HarmonicsMsg {
     pub pp_se_deg: [f64; MAX_HARMONICS],
     pub phase_deg: [f64; MAX_HARMONICS],
     pub phase_se_deg: [f64; MAX_HARMONICS],
+    pub pp_noise_se_deg: [f64; MAX_HARMONICS],
+    pub phase_noise_se_deg: [f64; MAX_HARMONICS],
     /// Mean angle over the cycle (DC term), degrees.
     pub mean_deg: f64,
 }
@@ -291,6 +296,8 @@ impl Default for HarmonicsMsg {
             pp_se_deg: [f64::NAN; MAX_HARMONICS],
             phase_deg: [f64::NAN; MAX_HARMONICS],
             phase_se_deg: [f64::NAN; MAX_HARMONICS],
+            pp_noise_se_deg: [f64::NAN; MAX_HARMONICS],
+            phase_noise_se_deg: [f64::NAN; MAX_HARMONICS],
             mean_deg: f64::NAN,
         }
     }

@@ -17,7 +17,9 @@
 //! the trend's prediction for it, in units of its noise:
 //!
 //! `z = (x - prediction) / sigma`, `sigma = max(reported SE, scatter of the baseline about
-//! its trend)`.
+//! its trend)`. The reported SE here is the cycle's noise SE (`pp_noise_se_deg`, propagated
+//! from the frames), not the whole one the ROI jackknife widens: what the recording errs
+//! alike in every cycle does not hide a step between cycles.
 //!
 //! The `max` guards against SEs that are too small (an SE that misses a noise source, e.g.
 //! fixed-pattern noise that moves with the drift): the series' own cycle-to-cycle scatter
@@ -577,12 +579,16 @@ impl Detector {
             return Vec::new();
         }
         let n = (m.count as usize).min(MAX_HARMONICS);
+        // a step between cycles is measured against what varies from cycle to cycle: an
+        // error the recording makes alike in every cycle (the jackknife's part of the whole
+        // SE) does not hide it
+        let noise = |n: f64, whole: f64| if n.is_finite() { n } else { whole };
         let hs: Vec<Measurement> = (0..n)
             .map(|k| Measurement {
                 pp_deg: m.pp_deg[k],
-                pp_se_deg: m.pp_se_deg[k],
+                pp_se_deg: noise(m.pp_noise_se_deg[k], m.pp_se_deg[k]),
                 phase_deg: m.phase_deg[k],
-                phase_se_deg: m.phase_se_deg[k],
+                phase_se_deg: noise(m.phase_noise_se_deg[k], m.phase_se_deg[k]),
             })
             .collect();
         self.push(m.cycle, &hs)
@@ -843,6 +849,45 @@ mod tests {
         assert!((200..=203).contains(&cycles[1]), "{alarms:?}");
         assert!(alarms.iter().all(|a| a.direction == Direction::Down));
         assert!((alarms[1].size + 0.02 * 0.95 * PP).abs() < 3.0 * PP_SE);
+    }
+
+    /// A cycle message carries the whole SE (widened by the ROI jackknife for errors alike in
+    /// every cycle) and the noise SE; a step is measured against the noise SE. The same
+    /// messages without the noise SE fall back to the whole one, under which the step hides.
+    #[test]
+    fn a_step_is_measured_against_the_noise_se_not_the_whole_one() {
+        let msg = |c: u64, with_noise: bool| {
+            // a small scatter (0.3 noise SE), then a drop of 6 noise SE (0.6 whole SE)
+            let u = ((c * 7919) % 101) as f64 / 50.5 - 1.0;
+            let mut m = HarmonicsMsg {
+                kind: harmonics_kind::CYCLE,
+                cycle: c,
+                count: 1,
+                ..Default::default()
+            };
+            m.pp_deg[0] = if c < 40 { 0.4 } else { 0.4 - 6e-4 } + 0.3e-4 * u;
+            m.pp_se_deg[0] = 1e-3;
+            m.phase_deg[0] = 30.0 + 0.01 * u;
+            m.phase_se_deg[0] = 0.05;
+            if with_noise {
+                m.pp_noise_se_deg[0] = 1e-4;
+                m.phase_noise_se_deg[0] = 0.02;
+            }
+            m
+        };
+        for with_noise in [true, false] {
+            let mut d = Detector::new(Settings::new(20));
+            let alarms: Vec<Alarm> = (0..60)
+                .flat_map(|c| d.push_msg(&msg(c, with_noise)))
+                .collect();
+            if with_noise {
+                assert_eq!(alarms.len(), 1, "{alarms:?}");
+                assert!((40..=42).contains(&alarms[0].cycle), "{alarms:?}");
+                assert_eq!(alarms[0].direction, Direction::Down);
+            } else {
+                assert!(alarms.is_empty(), "{alarms:?}");
+            }
+        }
     }
 
     #[test]

@@ -599,9 +599,21 @@ fn window_of_one_frame_agrees_with_the_frame_in_both_modes() {
 /// degrees (35-60 px). Every frame must be `ok`, with the angle and the translation right.
 #[test]
 fn wide_periodic_plate_at_five_degrees_is_measured_without_period_slips() {
-    for seed in [21u64, 22] {
+    // 640x480 as the generator's default; at 800x600 and 1024x768 the plate's motion
+    // between frames spans 5 or more hole pitches (seeds 5 and 7 came out `ok` 65-68 px
+    // off, a lattice point 5 pitches along the rows and 1 across, before the check tested
+    // the lattice within the frame's move; seed 8 93 px)
+    for (seed, width, height) in [
+        (21u64, 640, 480),
+        (22, 640, 480),
+        (5, 800, 600),
+        (7, 800, 600),
+        (8, 1024, 768),
+    ] {
         let c = SynthConfig {
             seed,
+            width,
+            height,
             ..SynthConfig::wide_periodic()
         };
         let rec = Recording::new(c).unwrap();

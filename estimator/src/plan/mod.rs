@@ -304,6 +304,11 @@ pub struct FrameEstimator {
     /// Confirmed same-phase starts since the last period check, and that check's z.
     unchecked: usize,
     last_z: f64,
+    /// The period check's shifts and their fits (scratch), and the largest move of a
+    /// frame from its start in this run, px.
+    shifts: Vec<[f64; 2]>,
+    fits: Vec<Option<(f64, [f64; 2])>>,
+    max_move: f64,
 }
 
 impl FrameEstimator {
@@ -422,6 +427,9 @@ impl FrameEstimator {
             direct: false,
             unchecked: 0,
             last_z: f64::INFINITY,
+            shifts: Vec::with_capacity(periods::MAX_HYPOTHESES),
+            fits: vec![None; periods::MAX_HYPOTHESES],
+            max_move: 0.0,
             settings,
         })
     }
@@ -673,22 +681,55 @@ impl FrameEstimator {
     /// The period check of an `ok` estimate: when a neighbouring period fits better, the
     /// fine stage restarts there (once); when one fits about as well, the frame is
     /// `ambiguous`.
-    fn settle_period(&mut self, est: FrameEstimate) -> FrameEstimate {
+    fn settle_period(&mut self, est: FrameEstimate, confirmed: bool) -> FrameEstimate {
         if self.periods.is_empty() || self.settings.mode != Mode::Iterative {
             return est;
         }
         let mut est = est;
+        // how far the estimate may have slipped: as far as it moved from its start, or as
+        // far as any frame of this run moved (a start that stopped short of the truth), and
+        // twice that when the coarse stage found it; nothing beyond the candidate periods
+        // for a confirmed same-phase start
+        let moved = if confirmed {
+            0.0
+        } else {
+            let to = Pose {
+                angle: est.angle_deg.to_radians(),
+                t: [est.tx_px, est.ty_px],
+            };
+            let m = self
+                .centres
+                .iter()
+                .map(|c| {
+                    let (a, b) = (self.prev.apply(self.o, *c), to.apply(self.o, *c));
+                    (a[0] - b[0]).hypot(a[1] - b[1])
+                })
+                .fold(0.0, f64::max);
+            self.max_move = self.max_move.max(m);
+            (2.0 * m).max(self.max_move)
+        };
+        periods::lattice(&self.periods, moved, &mut self.shifts);
         for restart in 0..2 {
             let angle = est.angle_deg.to_radians();
-            let verdict = periods::check(
-                &self.periods,
-                &self.templates,
-                &self.spline,
-                self.statics.as_ref(),
-                angle,
-                &self.t,
-                &self.keep,
-            );
+            let (shifts, fits) = (&self.shifts, &mut self.fits);
+            let mut check = |every_row| {
+                periods::check(
+                    shifts,
+                    fits,
+                    &self.templates,
+                    &self.spline,
+                    self.statics.as_ref(),
+                    angle,
+                    &self.t,
+                    &self.keep,
+                    every_row,
+                )
+            };
+            // a sixteenth of the rows first; every row before calling a frame ambiguous
+            let verdict = match check(false) {
+                periods::Verdict::Ambiguous(_) => check(true),
+                v => v,
+            };
             match verdict {
                 periods::Verdict::Distinct(z) => {
                     est.period_z = z;
@@ -718,7 +759,7 @@ impl FrameEstimator {
             }
         }
         est.status = Status::Ambiguous;
-        est.reason = "periodic structure: a pose one period away fits the frame about as well \
+        est.reason = "periodic structure: a pose shifted by whole periods fits the frame about as well \
                       (within 5 sigma); the estimate may be off by a whole period";
         est
     }
@@ -785,7 +826,7 @@ impl FrameEstimator {
                 // cannot have slipped one. So the check runs on every RECHECK_EVERY-th such
                 // frame only (the others report that check's z).
                 let check = self.unchecked + 1 >= RECHECK_EVERY;
-                if let Some(done) = self.settle(est, attempts, check) {
+                if let Some(done) = self.settle(est, attempts, check, true) {
                     return done;
                 }
             }
@@ -819,7 +860,7 @@ impl FrameEstimator {
             let t = std::time::Instant::now();
             let est = self.fine(pose);
             self.times.fine_us += micros(t);
-            match self.settle(est, attempts, true) {
+            match self.settle(est, attempts, true, false) {
                 Some(done) => return done,
                 None => last = est,
             }
@@ -837,11 +878,12 @@ impl FrameEstimator {
         mut est: FrameEstimate,
         attempts: usize,
         check_periods: bool,
+        confirmed: bool,
     ) -> Option<FrameEstimate> {
         est.attempts = attempts;
         if est.status == Status::Ok && check_periods {
             let t = std::time::Instant::now();
-            est = self.settle_period(est);
+            est = self.settle_period(est, confirmed);
             self.times.periods_us += micros(t);
             self.last_z = est.period_z;
             self.unchecked = 0;

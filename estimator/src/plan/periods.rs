@@ -43,7 +43,10 @@ const ALIKE: f64 = 0.35;
 /// lines) enters the per-frame check: the periods' separation z grows as the square root
 /// of the pixels compared, and on the project's recordings it is 50-100 at every second
 /// pixel, so a sixteenth of them (z 17.6 or more) keeps a wide margin over [`AMBIGUITY_Z`] at
-/// an eighth of the cost.
+/// an eighth of the cost. A frame found ambiguous so is checked again on every row
+/// ([`check`]'s `every_row`), which has 4x the z: a plate with little non-periodic content
+/// (the generator's wide periodic plate at 800x600, seed 5: 3 of 11 frames) is told apart
+/// there.
 const STRIDE: usize = 16;
 
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
@@ -158,6 +161,7 @@ pub(super) enum Verdict {
 /// Sum of squared residuals over every STRIDE-th pixel of the ROIs at translations `t` (with
 /// `extra` added to each) and rotation `angle`, after one linear translation step; with
 /// the number of pixels. None when a ROI leaves the frame.
+#[allow(clippy::too_many_arguments)]
 fn ssd_after_step(
     templates: &[Template],
     spline: &Spline,
@@ -166,6 +170,7 @@ fn ssd_after_step(
     t: &[[f64; 2]],
     valid: &[bool],
     extra: [f64; 2],
+    stride: usize,
 ) -> Option<(f64, usize)> {
     let (s, c) = angle.sin_cos();
     let (mut ss, mut bx, mut by) = (0.0f64, 0.0f64, 0.0f64);
@@ -178,7 +183,7 @@ fn ssd_after_step(
         let ti = [t[i][0] + extra[0], t[i][1] + extra[1]];
         let at = |q| tp.point(ti, (s, c), q);
         // every STRIDE-th row of the ROI, whole: contiguous lines of points
-        for row in (0..tp.offs.len() / tp.cols).step_by(STRIDE) {
+        for row in (0..tp.offs.len() / tp.cols).step_by(stride) {
             let k0 = row * tp.cols;
             let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
             if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
@@ -206,31 +211,103 @@ fn ssd_after_step(
     Some(((ss - drop).max(0.0), n))
 }
 
-/// Checks the converged per-ROI translations `t` (rotation `angle`) against every period.
+/// Most hypotheses one check scores (the lattice of [`lattice`] is cut to the nearest).
+pub(super) const MAX_HYPOTHESES: usize = 256;
+
+/// The shifts to test against an estimate that may have slipped by up to `reach` px: every
+/// combination `i p1 + j p2` of the two shortest independent candidate periods within
+/// `reach` (at least the candidates themselves), nearest first, into `out` (cleared; at
+/// most [`MAX_HYPOTHESES`], the reach shrunk to fit). The coarse stage can land several periods off when the plate
+/// moved far since the warm start (the generator's wide periodic plate at 800x600: 5 hole
+/// pitches along the rows and 1 across, 68 px), where the nearest periods are as wrong as
+/// the estimate and only the true lattice point fits.
+pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>) {
+    out.clear();
+    let norm = |p: &[f64; 2]| p[0].hypot(p[1]);
+    let Some(p1) = periods
+        .iter()
+        .copied()
+        .min_by(|a, b| norm(a).total_cmp(&norm(b)))
+    else {
+        return;
+    };
+    // the shortest one not along p1 (a comb alone has one direction)
+    let p2 = periods
+        .iter()
+        .copied()
+        .filter(|p| (p1[0] * p[1] - p1[1] * p[0]).abs() > 0.3 * norm(&p1) * norm(p))
+        .min_by(|a, b| norm(a).total_cmp(&norm(b)));
+    let reach = periods.iter().map(norm).fold(reach, f64::max);
+    // about pi reach^2 / cell lattice points (2 reach / |p1| along a comb): the nearest fit
+    let cell = p2.map(|p| (p1[0] * p[1] - p1[1] * p[0]).abs());
+    let room = 0.8 * (MAX_HYPOTHESES - periods.len()) as f64;
+    let reach = match cell {
+        Some(a) => reach.min((room * a / std::f64::consts::PI).sqrt()),
+        None => reach.min(0.5 * room * norm(&p1)),
+    };
+    let n1 = (reach / norm(&p1)).ceil() as i64 + 1;
+    let n2 = p2.map_or(0, |p| (reach / norm(&p)).ceil() as i64 + 1);
+    let q2 = p2.unwrap_or([0.0; 2]);
+    for i in -n1..=n1 {
+        for j in -n2..=n2 {
+            let d = [
+                i as f64 * p1[0] + j as f64 * q2[0],
+                j as f64 * q2[1] + i as f64 * p1[1],
+            ];
+            if (i, j) != (0, 0) && norm(&d) <= reach + 1e-9 && out.len() < MAX_HYPOTHESES {
+                out.push(d);
+            }
+        }
+    }
+    // the candidates themselves, where the lattice does not hold them (a period that is
+    // not a lattice point: two structures of different pitch)
+    for p in periods {
+        if !out.iter().any(|d| (d[0] - p[0]).hypot(d[1] - p[1]) < 0.5) && out.len() < MAX_HYPOTHESES
+        {
+            out.push(*p);
+        }
+    }
+    out.sort_by(|a, b| norm(a).total_cmp(&norm(b)));
+}
+
+/// Checks the converged per-ROI translations `t` (rotation `angle`) against every shift in
+/// `shifts` (reference axes; `fits` is scratch of at least their length).
+#[allow(clippy::too_many_arguments)]
 pub(super) fn check(
-    periods: &[[f64; 2]],
+    shifts: &[[f64; 2]],
+    fits: &mut [Option<(f64, [f64; 2])>],
     templates: &[Template],
     spline: &Spline,
     statics: Option<&Spline>,
     angle: f64,
     t: &[[f64; 2]],
     valid: &[bool],
+    every_row: bool,
 ) -> Verdict {
-    let Some((s0, n)) = ssd_after_step(templates, spline, statics, angle, t, valid, [0.0, 0.0])
-    else {
+    let stride = if every_row { 1 } else { STRIDE };
+    let Some((s0, n)) = ssd_after_step(
+        templates,
+        spline,
+        statics,
+        angle,
+        t,
+        valid,
+        [0.0, 0.0],
+        stride,
+    ) else {
         return Verdict::Distinct(f64::INFINITY);
     };
     let var_r = (s0 / n as f64).max(1e-12);
     let mut worst_z = f64::INFINITY;
     let mut better: Option<(f64, [f64; 2])> = None;
-    // one hypothesis per period, independent of each other: in parallel; the verdict is
-    // then taken in the periods' order
-    let mut fits = [None; MAX_PERIODS];
-    let fits = &mut fits[..periods.len().min(MAX_PERIODS)];
-    fits.par_iter_mut().zip(periods).for_each(|(f, p)| {
+    // one hypothesis per shift, independent of each other: in parallel; the verdict is
+    // then taken in the shifts' order
+    let fits = &mut fits[..shifts.len()];
+    fits.par_iter_mut().zip(shifts).for_each(|(f, p)| {
         // a period of the content in reference axes moves with the plate's rotation
         let d = rotate(angle, *p);
-        *f = ssd_after_step(templates, spline, statics, angle, t, valid, d).map(|(sj, _)| (sj, d));
+        *f = ssd_after_step(templates, spline, statics, angle, t, valid, d, stride)
+            .map(|(sj, _)| (sj, d));
     });
     for &(sj, d) in fits.iter().flatten() {
         // (a hypothesis that leaves the frame cannot be the pose)
@@ -251,5 +328,58 @@ pub(super) fn check(
         Verdict::Ambiguous(worst_z)
     } else {
         Verdict::Distinct(worst_z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn has(out: &[[f64; 2]], p: [f64; 2]) -> bool {
+        out.iter().any(|d| (d[0] - p[0]).hypot(d[1] - p[1]) < 1e-9)
+    }
+
+    /// The lattice of a hole grid within a reach: every combination of the two shortest
+    /// independent periods out to the reach, nearest first, never the zero shift.
+    #[test]
+    fn lattice_holds_every_combination_within_the_reach_nearest_first() {
+        let (p1, p2) = ([13.3, 0.4], [-0.3, 13.1]);
+        let candidates = [p1, p2, [p1[0] + p2[0], p1[1] + p2[1]], [-p1[0], -p1[1]]];
+        let mut out = Vec::with_capacity(MAX_HYPOTHESES);
+        lattice(&candidates, 70.0, &mut out);
+        // (5, 1) pitches: the slip seen on the wide periodic plate at 800x600
+        let far = [5.0 * p1[0] + p2[0], 5.0 * p1[1] + p2[1]];
+        assert!(has(&out, far), "{far:?} missing");
+        assert!(has(&out, [-2.0 * p2[0], -2.0 * p2[1]]));
+        assert!(!has(&out, [0.0, 0.0]));
+        let norms: Vec<f64> = out.iter().map(|d| d[0].hypot(d[1])).collect();
+        assert!(norms.windows(2).all(|w| w[0] <= w[1]), "not nearest first");
+        assert!(norms.iter().all(|n| *n <= 70.0 + 1e-9));
+        // about pi r^2 / cell points
+        let expected = std::f64::consts::PI * 70.0 * 70.0 / (13.3 * 13.1);
+        assert!(
+            (out.len() as f64 - expected).abs() < 0.15 * expected,
+            "{}",
+            out.len()
+        );
+        // a reach below the candidates' own still holds them
+        lattice(&candidates, 0.0, &mut out);
+        for c in candidates {
+            assert!(has(&out, c), "{c:?} missing at reach 0");
+        }
+    }
+
+    /// A comb alone repeats along one direction; a huge reach is cut to the nearest
+    /// MAX_HYPOTHESES; no periods, no shifts.
+    #[test]
+    fn lattice_of_a_comb_and_its_limits() {
+        let mut out = Vec::with_capacity(MAX_HYPOTHESES);
+        lattice(&[[9.0, 0.0], [-9.0, 0.0]], 40.0, &mut out);
+        assert_eq!(out.len(), 8, "{out:?}");
+        assert!(out.iter().all(|d| d[1] == 0.0));
+        lattice(&[[9.0, 0.0], [0.0, 9.0]], 1e6, &mut out);
+        assert!(out.len() <= MAX_HYPOTHESES && out.len() > MAX_HYPOTHESES / 2);
+        lattice(&[], 50.0, &mut out);
+        assert!(out.is_empty());
     }
 }

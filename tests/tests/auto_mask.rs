@@ -203,3 +203,56 @@ fn long_run_without_a_mask() {
         "long run worst p-p error",
     );
 }
+
+/// The wide periodic plate without a mask: the automatic mask takes in the band the
+/// plate's top edge swept over and the comb, whose ROIs repeat along the rows, and from
+/// frame 5 on both starts (the warm start and the search) converged 160 px off (seed 26),
+/// where the ROIs agree with each other but the frame does not match the reference: those
+/// frames came out `ok`. What is `ok` must be right; the others must say why not.
+#[test]
+fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    synth(
+        &rec_dir,
+        SynthConfig {
+            seed: 26,
+            ..SynthConfig::wide_periodic()
+        },
+        Format::Png,
+    );
+    let out = tmp.path().join("auto");
+    let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, 1, &out));
+    let o = run_microvision(&a);
+    assert!(
+        o.status.code() == Some(0) || o.status.code() == Some(1),
+        "{}",
+        describe(&o)
+    );
+    let truth = read_truth(&rec_dir);
+    let rows = read_rotation(&out);
+    let mut ok = 0;
+    for (r, t) in rows.iter().zip(&truth) {
+        let reason = r.reason.clone().unwrap_or_default();
+        println!("frame {}: {} {reason}", r.frame, r.status);
+        if r.status != "ok" {
+            assert!(!reason.is_empty(), "frame {} says why not", r.frame);
+            continue;
+        }
+        ok += 1;
+        let (e, et) = (
+            (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3,
+            (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px),
+        );
+        println!("  angle error {e:.4} mdeg, translation error {et:.4} px");
+        assert!(
+            e <= 2.0 && et <= 0.02,
+            "frame {} ok but wrong: {e} mdeg, {et} px",
+            r.frame
+        );
+    }
+    // measured: frames 0, 7 and 9 ok (within 0.11 mdeg, 0.006 px), 6 untrusted for ROIs
+    // that disagree, 2 for the residual's structure, 1 not converged
+    assert!(ok >= 2, "only {ok} frames ok");
+}

@@ -67,6 +67,28 @@ mod track;
 /// method's capture range, and far below a period of the structures it could confuse.
 pub const DIRECT_CONFIRM_PX: f64 = 0.5;
 
+/// A residual whose neighbours correlate more than this along the rows has structure in
+/// it: the warm start's answer is compared with the exhaustive search's (see
+/// [`periods::whiteness`]: measured at most 0.18 at the right pose, at least 0.48 on the
+/// wrong part of a repeating structure).
+pub const STRUCTURED_RHO: f64 = 0.35;
+
+/// The correlation of neighbouring residuals that noise alone gives (the resampling's
+/// interpolation correlates the frame's noise; measured at most 0.18 at the right pose).
+pub const NOISE_RHO: f64 = 0.2;
+
+/// A residual whose structure (its neighbour covariance beyond [`NOISE_RHO`]) exceeds what
+/// a misalignment by this many px would leave, at a pose the search did not confirm, makes
+/// the frame `untrusted`. Measured as that misalignment: at most 0.05 px at the right pose
+/// (noise-free renders, the in-focus substrate not yet separated; 0 with noise), 0.135-0.143
+/// px on the wrong part of a repeating structure. The search's own answer, with no warm
+/// start's to compare it with, is held to the same.
+pub const MISMATCH_PX: f64 = 0.09;
+
+/// The search's answer replaces the warm start's when its residual variance is below this
+/// fraction of the other's.
+pub const SEARCH_BETTER: f64 = 0.8;
+
 /// Of the frames started from a confirmed same-phase pose, every RECHECK_EVERY-th goes
 /// through the period check (see `estimate_prepared`).
 pub const RECHECK_EVERY: usize = 8;
@@ -307,8 +329,13 @@ pub struct FrameEstimator {
     /// The period check's shifts and their fits (scratch), and the largest move of a
     /// frame from its start in this run, px.
     shifts: Vec<[f64; 2]>,
-    fits: Vec<Option<(f64, [f64; 2])>>,
+    close: Vec<[f64; 2]>,
+    z: Vec<f64>,
+    roi_fits: Vec<Option<periods::RoiFit>>,
     max_move: f64,
+    /// The mean squared gradient of the reference's spline over the ROI pixels (DN^2/px^2):
+    /// a residual of `grad_energy * d^2` per pixel is what a misalignment by d px leaves.
+    grad_energy: f64,
 }
 
 impl FrameEstimator {
@@ -385,6 +412,17 @@ impl FrameEstimator {
             t.bias = calibrate_bias(&t, &ref_spline);
             templates.push(t);
         }
+        let grad_energy = {
+            let (mut e, mut n) = (0.0f64, 0usize);
+            for t in &templates {
+                for p in &t.px {
+                    let k = p[1] as usize * w + p[0] as usize;
+                    e += (sx[k] as f64).powi(2) + (sy[k] as f64).powi(2);
+                    n += 1;
+                }
+            }
+            e / n.max(1) as f64
+        };
         let o = settings
             .reference_point
             .unwrap_or([(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0]);
@@ -428,8 +466,11 @@ impl FrameEstimator {
             unchecked: 0,
             last_z: f64::INFINITY,
             shifts: Vec::with_capacity(periods::MAX_HYPOTHESES),
-            fits: vec![None; periods::MAX_HYPOTHESES],
+            close: Vec::with_capacity(periods::MAX_HYPOTHESES),
+            z: vec![0.0; periods::MAX_HYPOTHESES],
+            roi_fits: vec![None; n],
             max_move: 0.0,
+            grad_energy,
             settings,
         })
     }
@@ -711,25 +752,31 @@ impl FrameEstimator {
         periods::lattice(&self.periods, moved, &mut self.shifts);
         for restart in 0..2 {
             let angle = est.angle_deg.to_radians();
-            let (shifts, fits) = (&self.shifts, &mut self.fits);
-            let mut check = |every_row| {
-                periods::check(
-                    shifts,
-                    fits,
-                    &self.templates,
-                    &self.spline,
-                    self.statics.as_ref(),
-                    angle,
-                    &self.t,
-                    &self.keep,
-                    every_row,
-                )
+            let mut fr = periods::Frame {
+                templates: &self.templates,
+                spline: &self.spline,
+                statics: self.statics.as_ref(),
+                stride: if self.shifts.len() > periods::DENSE_MAX {
+                    periods::SPARSE
+                } else {
+                    periods::STRIDE
+                },
             };
-            // a sixteenth of the rows first; every row before calling a frame ambiguous
-            let verdict = match check(false) {
-                periods::Verdict::Ambiguous(_) => check(true),
-                v => v,
-            };
+            let (roi_fits, z) = (&mut self.roi_fits, &mut self.z);
+            let mut verdict =
+                periods::check(&fr, &self.shifts, angle, &self.t, &self.keep, roi_fits, z);
+            // before calling a frame ambiguous: the shifts that fit about as well, again on
+            // every row (4x the z of a sixteenth)
+            if let periods::Verdict::Ambiguous(_) = verdict {
+                self.close.clear();
+                for (p, zj) in self.shifts.iter().zip(z.iter()) {
+                    if *zj < periods::AMBIGUITY_Z {
+                        self.close.push(*p);
+                    }
+                }
+                fr.stride = 1;
+                verdict = periods::check(&fr, &self.close, angle, &self.t, &self.keep, roi_fits, z);
+            }
             match verdict {
                 periods::Verdict::Distinct(z) => {
                     est.period_z = z;
@@ -839,6 +886,8 @@ impl FrameEstimator {
         build_frame_levels(&self.frame, &mut self.levels);
         self.times.pyramid_us = micros(t);
         let mut last = FrameEstimate::failed(Status::NotConverged, "coarse stage found no start");
+        let mut first: Option<(FrameEstimate, f64, f64)> = None;
+        let prev = self.prev;
         for start in 0..2 {
             attempts += 1;
             let t_coarse = std::time::Instant::now();
@@ -861,12 +910,116 @@ impl FrameEstimator {
             let est = self.fine(pose);
             self.times.fine_us += micros(t);
             match self.settle(est, attempts, true, false) {
-                Some(done) => return done,
+                Some(done) if done.status == Status::Ok && start == 0 => {
+                    // the warm start's answer; a residual with structure in it (a pose on
+                    // the wrong part of a repeating structure) looks again by the search
+                    match self.whiteness(&done) {
+                        Some((var, lag)) if lag > STRUCTURED_RHO * var => {
+                            first = Some((done, var, lag));
+                        }
+                        _ => return done,
+                    }
+                }
+                Some(done) => {
+                    let Some((f, var0, lag0)) = first else {
+                        // the search's own answer, with nothing to compare it with
+                        return match self.whiteness(&done) {
+                            Some((var, lag)) if done.status == Status::Ok => {
+                                self.mismatch(done, var, lag, prev)
+                            }
+                            _ => done,
+                        };
+                    };
+                    if done.status == Status::Ok && self.same_pose(&f, &done) {
+                        return done;
+                    }
+                    // elsewhere: the search's answer stands where it fits clearly better
+                    if done.status == Status::Ok
+                        && self
+                            .whiteness(&done)
+                            .is_some_and(|(var1, _)| var1 < SEARCH_BETTER * var0)
+                    {
+                        return done;
+                    }
+                    return self.unconfirmed(f, var0, lag0, attempts, prev);
+                }
                 None => last = est,
             }
         }
+        if let Some((f, var0, lag0)) = first {
+            return self.unconfirmed(f, var0, lag0, attempts, prev);
+        }
         last.attempts = attempts;
         last
+    }
+
+    /// The residual's variance and neighbour correlation at `est` (see
+    /// [`periods::whiteness`]).
+    fn whiteness(&self, est: &FrameEstimate) -> Option<(f64, f64)> {
+        periods::whiteness(
+            &self.templates,
+            &self.spline,
+            self.statics.as_ref(),
+            est.angle_deg.to_radians(),
+            &self.t,
+            &self.keep,
+        )
+    }
+
+    /// Whether two estimates put every ROI within [`DIRECT_CONFIRM_PX`] of each other.
+    fn same_pose(&self, a: &FrameEstimate, b: &FrameEstimate) -> bool {
+        let pose = |e: &FrameEstimate| Pose {
+            angle: e.angle_deg.to_radians(),
+            t: [e.tx_px, e.ty_px],
+        };
+        let (pa, pb) = (pose(a), pose(b));
+        self.centres.iter().all(|c| {
+            let (u, v) = (pa.apply(self.o, *c), pb.apply(self.o, *c));
+            (u[0] - v[0]).hypot(u[1] - v[1]) < DIRECT_CONFIRM_PX
+        })
+    }
+
+    /// The warm start's answer `f` (residual variance `var` and neighbour covariance `lag`
+    /// there), which the search did not confirm: measured again from its pose, so that the
+    /// per-ROI state matches it, and `untrusted` when its residual's structure exceeds what
+    /// a misalignment by [`MISMATCH_PX`] would leave (`prev`: the warm start before this
+    /// frame, which an untrusted frame leaves as it was).
+    fn unconfirmed(
+        &mut self,
+        f: FrameEstimate,
+        var: f64,
+        lag: f64,
+        attempts: usize,
+        prev: Pose,
+    ) -> FrameEstimate {
+        let pose = Pose {
+            angle: f.angle_deg.to_radians(),
+            t: [f.tx_px, f.ty_px],
+        };
+        let est = self.fine(pose);
+        let est = self.settle(est, attempts + 1, true, false).unwrap_or(est);
+        self.mismatch(est, var, lag, prev)
+    }
+
+    /// `est` made `untrusted` when its residual (variance `var`, neighbour covariance
+    /// `lag`) holds more structure than a misalignment by [`MISMATCH_PX`] would leave; the
+    /// warm start is then put back to `prev`.
+    fn mismatch(
+        &mut self,
+        mut est: FrameEstimate,
+        var: f64,
+        lag: f64,
+        prev: Pose,
+    ) -> FrameEstimate {
+        let excess = (lag - NOISE_RHO * var).max(0.0) / self.grad_energy.max(1e-12);
+        if est.status == Status::Ok && excess > MISMATCH_PX * MISMATCH_PX {
+            est.status = Status::Untrusted;
+            est.reason = "the frame does not match the reference at the pose found (structure \
+                          left in the residual, not confirmed by another start): a repeating \
+                          structure matched at the wrong place?";
+            self.prev = prev;
+        }
+        est
     }
 
     /// The end of one start: the period check of an ok estimate, then the answer (an ok

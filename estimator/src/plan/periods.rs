@@ -47,7 +47,13 @@ const ALIKE: f64 = 0.35;
 /// ([`check`]'s `every_row`), which has 4x the z: a plate with little non-periodic content
 /// (the generator's wide periodic plate at 800x600, seed 5: 3 of 11 frames) is told apart
 /// there.
-const STRIDE: usize = 16;
+pub(super) const STRIDE: usize = 16;
+
+/// With more than [`DENSE_MAX`] shifts to score (a plate that moved far), a first pass
+/// takes every SPARSE-th row: z falls by half, and the hypotheses that pass it are scored
+/// again on every row.
+pub(super) const SPARSE: usize = 64;
+pub(super) const DENSE_MAX: usize = 64;
 
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
 const MIN_PERIOD_PX: f64 = 4.0;
@@ -158,61 +164,106 @@ pub(super) enum Verdict {
     Better([f64; 2]),
 }
 
-/// Sum of squared residuals over every STRIDE-th pixel of the ROIs at translations `t` (with
-/// `extra` added to each) and rotation `angle`, after one linear translation step; with
-/// the number of pixels. None when a ROI leaves the frame.
-#[allow(clippy::too_many_arguments)]
-fn ssd_after_step(
-    templates: &[Template],
+/// One ROI's sums over the rows compared: the squared residuals, the weighted residuals
+/// `b = sum g r` and the weights' moments `A = sum g g^T`, and the pixel count; for
+/// [`whiteness`], the sums that regress the residual `r` on the plate's values `m` (a
+/// gain and an offset) and correlate neighbours `r`, `r-` along the rows.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct RoiFit {
+    pub(super) ss: f64,
+    b: [f64; 2],
+    a: [f64; 3],
+    pub(super) n: usize,
+    /// sum r, sum m, sum m^2, sum r m
+    reg: [f64; 4],
+    /// over neighbour pairs: sum r r-, sum (r m- + m r-), sum (r + r-), sum m m-,
+    /// sum (m + m-), the pair count
+    lag: [f64; 6],
+}
+impl RoiFit {
+    /// One pixel: residual `r`, plate value `m`, weight `g`; `last` is the row's previous
+    /// pixel (`None` at a row's start).
+    #[inline]
+    fn push(&mut self, r: f64, m: f64, g: [f64; 2], last: &mut Option<(f64, f64)>) {
+        self.reg[0] += r;
+        self.reg[1] += m;
+        self.reg[2] += m * m;
+        self.reg[3] += r * m;
+        if let Some((lr, lm)) = *last {
+            self.lag[0] += r * lr;
+            self.lag[1] += r * lm + m * lr;
+            self.lag[2] += r + lr;
+            self.lag[3] += m * lm;
+            self.lag[4] += m + lm;
+            self.lag[5] += 1.0;
+        }
+        *last = Some((r, m));
+        self.ss += r * r;
+        self.b[0] += g[0] * r;
+        self.b[1] += g[1] * r;
+        self.a[0] += g[0] * g[0];
+        self.a[1] += g[0] * g[1];
+        self.a[2] += g[1] * g[1];
+        self.n += 1;
+    }
+
+    fn add(&mut self, o: &RoiFit) {
+        self.ss += o.ss;
+        for (a, b) in self.reg.iter_mut().zip(&o.reg) {
+            *a += b;
+        }
+        for (a, b) in self.lag.iter_mut().zip(&o.lag) {
+            *a += b;
+        }
+        self.b = [self.b[0] + o.b[0], self.b[1] + o.b[1]];
+        self.a = [self.a[0] + o.a[0], self.a[1] + o.a[1], self.a[2] + o.a[2]];
+        self.n += o.n;
+    }
+
+    /// The squared residuals after the least-squares translation step over these sums
+    /// (the drop is `b^T A^-1 b`); None without pixels.
+    fn after_step(&self) -> Option<f64> {
+        let [axx, axy, ayy] = self.a;
+        let det = axx * ayy - axy * axy;
+        if self.n == 0 || det <= 0.0 {
+            return None;
+        }
+        let [bx, by] = self.b;
+        let drop = (ayy * bx * bx - 2.0 * axy * bx * by + axx * by * by) / det;
+        Some((self.ss - drop).max(0.0))
+    }
+}
+
+/// ROI `tp`'s sums over every `stride`-th row at translation `t` and rotation `angle`;
+/// None when it leaves the frame.
+fn roi_fit(
+    tp: &Template,
     spline: &Spline,
     statics: Option<&Spline>,
-    angle: f64,
-    t: &[[f64; 2]],
-    valid: &[bool],
-    extra: [f64; 2],
+    (s, c): (f64, f64),
+    t: [f64; 2],
     stride: usize,
-) -> Option<(f64, usize)> {
-    let (s, c) = angle.sin_cos();
-    let (mut ss, mut bx, mut by) = (0.0f64, 0.0f64, 0.0f64);
-    let (mut axx, mut axy, mut ayy) = (0.0f64, 0.0f64, 0.0f64);
-    let mut n = 0usize;
-    for (i, tp) in templates.iter().enumerate() {
-        if !valid[i] {
-            continue;
+) -> Option<RoiFit> {
+    let at = |q| tp.point(t, (s, c), q);
+    let mut f = RoiFit::default();
+    // every stride-th row of the ROI, whole: contiguous lines of points
+    for row in (0..tp.offs.len() / tp.cols).step_by(stride) {
+        let k0 = row * tp.cols;
+        let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
+        if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
+            return None;
         }
-        let ti = [t[i][0] + extra[0], t[i][1] + extra[1]];
-        let at = |q| tp.point(ti, (s, c), q);
-        // every STRIDE-th row of the ROI, whole: contiguous lines of points
-        for row in (0..tp.offs.len() / tp.cols).step_by(stride) {
-            let k0 = row * tp.cols;
-            let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
-            if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
-                return None;
-            }
-            tp.residuals_line(spline, statics, row, p0, [c, -s], |k, r| {
-                let r = r as f64;
-                let (gx, gy) = (tp.gx[k] as f64, tp.gy[k] as f64);
-                ss += r * r;
-                bx += gx * r;
-                by += gy * r;
-                axx += gx * gx;
-                axy += gx * gy;
-                ayy += gy * gy;
-                n += 1;
-            });
-        }
+        let mut last: Option<(f64, f64)> = None;
+        tp.residuals_line(spline, statics, row, p0, [c, -s], |k, r| {
+            let g = [tp.gx[k] as f64, tp.gy[k] as f64];
+            f.push(r as f64, tp.refv[k] as f64, g, &mut last);
+        });
     }
-    let det = axx * ayy - axy * axy;
-    if n == 0 || det <= 0.0 {
-        return None;
-    }
-    // least squares over a translation: the drop is b^T A^-1 b
-    let drop = (ayy * bx * bx - 2.0 * axy * bx * by + axx * by * by) / det;
-    Some(((ss - drop).max(0.0), n))
+    Some(f)
 }
 
 /// Most hypotheses one check scores (the lattice of [`lattice`] is cut to the nearest).
-pub(super) const MAX_HYPOTHESES: usize = 256;
+pub(super) const MAX_HYPOTHESES: usize = 1024;
 
 /// The shifts to test against an estimate that may have slipped by up to `reach` px: every
 /// combination `i p1 + j p2` of the two shortest independent candidate periods within
@@ -270,56 +321,139 @@ pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>)
     out.sort_by(|a, b| norm(a).total_cmp(&norm(b)));
 }
 
-/// Checks the converged per-ROI translations `t` (rotation `angle`) against every shift in
-/// `shifts` (reference axes; `fits` is scratch of at least their length).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn check(
-    shifts: &[[f64; 2]],
-    fits: &mut [Option<(f64, [f64; 2])>],
+/// How much of the residual at an estimate is structure rather than noise: the residual
+/// variance per pixel and the correlation of neighbouring residuals along the rows, over
+/// every [`STRIDE`]-th row of the `valid` ROIs. Noise in both images is white (measured
+/// -0.01..0.18 at the right pose on the generator's recordings, the resampling correlates
+/// it a little); a pose on the wrong structure leaves the mismatch of two textures, smooth
+/// at the scale of the point-spread function (0.48-0.67, with 2-5x the variance). A
+/// noise-free recording leaves only model error, structured too: this is a reason to
+/// look again, not a verdict.
+pub(super) fn whiteness(
     templates: &[Template],
     spline: &Spline,
     statics: Option<&Spline>,
     angle: f64,
     t: &[[f64; 2]],
     valid: &[bool],
-    every_row: bool,
+) -> Option<(f64, f64)> {
+    let sc = angle.sin_cos();
+    // in the ROIs' order, so that the sums are the same on any thread count
+    let mut w = RoiFit::default();
+    for ((tp, ti), v) in templates.iter().zip(t).zip(valid) {
+        if let Some(f) = v
+            .then(|| roi_fit(tp, spline, statics, sc, *ti, STRIDE))
+            .flatten()
+        {
+            w.add(&f);
+        }
+    }
+    w.structure()
+}
+
+impl RoiFit {
+    /// The residual after a gain and an offset against the plate's values are taken out
+    /// (a brighter or dimmer strobe is not a mismatch): its variance per pixel and its
+    /// neighbours' covariance per pair. None without pixels.
+    fn structure(&self) -> Option<(f64, f64)> {
+        let n = self.n as f64;
+        let [sr, sm, smm, srm] = self.reg;
+        let det = n * smm - sm * sm;
+        if self.n < 3 || det <= 0.0 || self.lag[5] < 1.0 {
+            return None;
+        }
+        let a = (n * srm - sm * sr) / det;
+        let b = (sr - a * sm) / n;
+        let ss =
+            self.ss - 2.0 * a * srm - 2.0 * b * sr + a * a * smm + 2.0 * a * b * sm + b * b * n;
+        let [rr, rm, r1, mm, m1, np] = self.lag;
+        let lag = rr - a * rm - b * r1 + a * a * mm + a * b * m1 + b * b * np;
+        Some((ss.max(0.0) / n, lag / np))
+    }
+}
+
+/// The rows compared and the frame the check runs on.
+pub(super) struct Frame<'a> {
+    pub(super) templates: &'a [Template],
+    pub(super) spline: &'a Spline,
+    pub(super) statics: Option<&'a Spline>,
+    /// Every `stride`-th ROI row enters.
+    pub(super) stride: usize,
+}
+
+/// Checks the converged per-ROI translations `t` (rotation `angle`, `valid` ROIs) against
+/// every shift in `shifts` (reference axes). Each hypothesis is compared with the estimate
+/// over the ROIs that lie inside the frame at both (a plate that moved far has ROIs out of
+/// view at one pose or the other; at least half the estimate's pixels must remain, or the
+/// hypothesis is not scored). `roi_fits` is scratch of one per ROI; `z` receives each
+/// shift's z (infinite where not scored), of at least `shifts.len()`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn check(
+    fr: &Frame<'_>,
+    shifts: &[[f64; 2]],
+    angle: f64,
+    t: &[[f64; 2]],
+    valid: &[bool],
+    roi_fits: &mut [Option<RoiFit>],
+    z: &mut [f64],
 ) -> Verdict {
-    let stride = if every_row { 1 } else { STRIDE };
-    let Some((s0, n)) = ssd_after_step(
+    let sc = angle.sin_cos();
+    let Frame {
         templates,
         spline,
         statics,
-        angle,
-        t,
-        valid,
-        [0.0, 0.0],
         stride,
-    ) else {
+    } = *fr;
+    roi_fits
+        .par_iter_mut()
+        .zip(templates.par_iter().zip(t.par_iter().zip(valid.par_iter())))
+        .for_each(|(f, (tp, (ti, v)))| {
+            *f = if *v {
+                roi_fit(tp, spline, statics, sc, *ti, stride)
+            } else {
+                None
+            }
+        });
+    let roi_fits = &*roi_fits;
+    let mut whole = RoiFit::default();
+    roi_fits.iter().flatten().for_each(|f| whole.add(f));
+    if whole.after_step().is_none() {
         return Verdict::Distinct(f64::INFINITY);
-    };
-    let var_r = (s0 / n as f64).max(1e-12);
-    let mut worst_z = f64::INFINITY;
-    let mut better: Option<(f64, [f64; 2])> = None;
+    }
     // one hypothesis per shift, independent of each other: in parallel; the verdict is
     // then taken in the shifts' order
-    let fits = &mut fits[..shifts.len()];
-    fits.par_iter_mut().zip(shifts).for_each(|(f, p)| {
+    let z = &mut z[..shifts.len()];
+    z.par_iter_mut().zip(shifts).for_each(|(zj, p)| {
         // a period of the content in reference axes moves with the plate's rotation
         let d = rotate(angle, *p);
-        *f = ssd_after_step(templates, spline, statics, angle, t, valid, d, stride)
-            .map(|(sj, _)| (sj, d));
+        let (mut hyp, mut est) = (RoiFit::default(), RoiFit::default());
+        for (i, tp) in templates.iter().enumerate() {
+            let Some(e) = &roi_fits[i] else { continue };
+            let ti = [t[i][0] + d[0], t[i][1] + d[1]];
+            if let Some(h) = roi_fit(tp, spline, statics, sc, ti, stride) {
+                hyp.add(&h);
+                est.add(e);
+            }
+        }
+        *zj = match (hyp.after_step(), est.after_step()) {
+            (Some(sj), Some(s0)) if est.n * 2 >= whole.n => {
+                let var_r = (s0 / est.n as f64).max(1e-12);
+                let excess = sj - s0;
+                excess / (4.0 * var_r * excess.abs() + 3.0 * est.n as f64 * var_r * var_r).sqrt()
+            }
+            _ => f64::INFINITY,
+        };
     });
-    for &(sj, d) in fits.iter().flatten() {
-        // (a hypothesis that leaves the frame cannot be the pose)
-        let excess = sj - s0;
-        let z = excess / (4.0 * var_r * excess.abs() + 3.0 * n as f64 * var_r * var_r).sqrt();
-        if z < -AMBIGUITY_Z {
-            if better.is_none_or(|(e, _)| excess < e) {
-                better = Some((excess, d));
+    let mut worst_z = f64::INFINITY;
+    let mut better: Option<(f64, [f64; 2])> = None;
+    for (&zj, p) in z.iter().zip(shifts) {
+        if zj < -AMBIGUITY_Z {
+            if better.is_none_or(|(b, _)| zj < b) {
+                better = Some((zj, rotate(angle, *p)));
             }
             continue;
         }
-        worst_z = worst_z.min(z);
+        worst_z = worst_z.min(zj);
     }
     if let Some((_, d)) = better {
         return Verdict::Better(d);
@@ -367,6 +501,41 @@ mod tests {
         for c in candidates {
             assert!(has(&out, c), "{c:?} missing at reach 0");
         }
+    }
+
+    /// The residual's structure after a gain and an offset: a residual that is the plate
+    /// scaled and shifted has none; white noise has variance but no neighbour covariance;
+    /// a smooth mismatch has covariance near its variance.
+    #[test]
+    fn structure_takes_out_gain_and_offset_and_sees_smooth_mismatch() {
+        let fit = |m: &dyn Fn(usize) -> f64, r: &dyn Fn(usize) -> f64| {
+            let mut f = RoiFit::default();
+            let mut last: Option<(f64, f64)> = None;
+            for k in 0..4000 {
+                f.push(r(k), m(k), [0.0; 2], &mut last);
+            }
+            f.structure().unwrap()
+        };
+        let plate = |k: usize| 500.0 + 200.0 * ((k as f64) * 0.7).sin();
+        // splitmix64 as white noise in [-0.5, 0.5)
+        let white = |k: usize| {
+            let mut z = (k as u64)
+                .wrapping_add(1)
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            (z >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let (v, l) = fit(&plate, &|k| 0.03 * plate(k) - 7.0);
+        assert!(v < 1e-6 && l.abs() < 1e-6, "gain and offset: {v} {l}");
+        let (v, l) = fit(&plate, &|k| 10.0 * white(k));
+        assert!(
+            (v - 100.0 / 12.0).abs() < 1.0 && l.abs() < 0.1 * v,
+            "white: {v} {l}"
+        );
+        let (v, l) = fit(&plate, &|k| 10.0 * ((k as f64) * 0.05).sin());
+        assert!(l > 0.95 * v && v > 40.0, "smooth: {v} {l}");
     }
 
     /// A comb alone repeats along one direction; a huge reach is cut to the nearest

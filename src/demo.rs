@@ -48,6 +48,14 @@ pub struct SynthArgs {
     /// Phases per cycle (sinusoid, long-run).
     #[arg(long)]
     pub phases: Option<u32>,
+    /// Peak-to-peak of the resonance's fundamental, degrees (sinusoid, long-run; default
+    /// 0.4291, the thesis resonance).
+    #[arg(long)]
+    pub pp_deg: Option<f64>,
+    /// Render the wide periodic plate of `wide-periodic` (hole rows and comb past both
+    /// sides of the frame, pivot outside it) with the motion of any scenario.
+    #[arg(long)]
+    pub wide_plate: bool,
     /// Render without temporal noise and fixed-pattern noise.
     #[arg(long)]
     pub no_noise: bool,
@@ -85,12 +93,25 @@ pub fn scenario(a: &SynthArgs) -> Scenario {
         ScenarioArg::WidePeriodic => Scenario::large_angles(),
     };
     match &mut s {
-        Scenario::Sinusoid { phases, cycles, .. } | Scenario::LongRun { phases, cycles, .. } => {
+        Scenario::Sinusoid {
+            phases,
+            cycles,
+            wave,
+        }
+        | Scenario::LongRun {
+            phases,
+            cycles,
+            wave,
+            ..
+        } => {
             if let Some(c) = a.cycles {
                 *cycles = c;
             }
             if let Some(p) = a.phases {
                 *phases = p;
+            }
+            if let Some(pp) = a.pp_deg {
+                wave.pp_deg = pp;
             }
         }
         _ => {}
@@ -100,6 +121,7 @@ pub fn scenario(a: &SynthArgs) -> Scenario {
 
 pub fn synth(a: SynthArgs) -> Result<Recording> {
     let base = match a.scenario {
+        _ if a.wide_plate => SynthConfig::wide_periodic(),
         ScenarioArg::WidePeriodic => SynthConfig::wide_periodic(),
         _ => SynthConfig::default(),
     };
@@ -148,6 +170,8 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         seed: 1,
         cycles: Some(4),
         phases: Some(16),
+        pp_deg: None,
+        wide_plate: false,
         no_noise: false,
         format: FormatArg::Png,
         substrate: SubstrateArg::Faint,

@@ -646,6 +646,53 @@ fn wide_periodic_plate_at_five_degrees_is_measured_without_period_slips() {
     }
 }
 
+/// The wide periodic plate resonating at 5 deg p-p, 16 phases (a strobed run on a
+/// repeating structure at large motion: 30-60 px between phases, several hole pitches; the
+/// first cycle goes through the coarse stage and the period check, the later ones start
+/// from the same phase of the cycle before).
+#[test]
+fn wide_periodic_plate_resonating_at_five_degrees() {
+    let mut c = SynthConfig {
+        seed: 51,
+        ..SynthConfig::wide_periodic()
+    };
+    c.scenario = Scenario::Sinusoid {
+        phases: 16,
+        cycles: 4,
+        wave: synth::Waveform {
+            pp_deg: 5.0,
+            ..synth::Waveform::default()
+        },
+    };
+    let rec = Recording::new(c).unwrap();
+    let res = run(&rec, Settings::default(), 64);
+    let (mut worst_a, mut worst_t) = (0.0f64, 0.0f64);
+    for (i, (t, e)) in res.iter().enumerate() {
+        let tr = rec.truth(i);
+        assert_eq!(e.status, Status::Ok, "frame {i}: {}", e.reason);
+        worst_a = worst_a.max((e.angle_deg - t).abs() * 1000.0);
+        worst_t = worst_t.max((e.tx_px - tr.tx_px).hypot(e.ty_px - tr.ty_px));
+    }
+    let cycles = sinusoid_cycles(&rec, Settings::default());
+    let worst_pp = cycles
+        .iter()
+        .fold(0.0f64, |m, c| m.max(c.pp_err_mdeg.abs()));
+    let inside = cycles
+        .iter()
+        .filter(|c| c.pp_err_mdeg.abs() <= 2.0 * c.pp_se_mdeg)
+        .count();
+    println!(
+        "wide periodic plate at 5 deg p-p: max |angle error| {worst_a:.4} mdeg, translation {worst_t:.4} px, worst p-p error {worst_pp:.4} mdeg, {inside}/{} cycles within 2 SE",
+        cycles.len()
+    );
+    // measured 0.79 mdeg, 0.0029 px, p-p 0.22 mdeg, 4/4 (CLI: synth --scenario sinusoid
+    // --wide-plate --pp-deg 5 --seed 51)
+    assert!(worst_a <= 1.2, "angle error {worst_a} mdeg");
+    assert!(worst_t <= 0.02, "translation error {worst_t} px");
+    assert!(worst_pp <= 0.35, "p-p error {worst_pp} mdeg");
+    assert_eq!(inside, cycles.len(), "cycles within 2 SE");
+}
+
 /// The same plate with nothing non-periodic along its rows: the periods truly cannot be
 /// told apart, so no frame may be `ok`, except frame 0: it is the reference itself (the
 /// same pixels, residual exactly zero at the identity), its pose is 0 by definition.

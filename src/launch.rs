@@ -360,6 +360,9 @@ fn spawn_all(pipeline: &str, run_id: u64, cfg_path: &Path) -> Result<Vec<Proc>> 
 const STOP_GRACE: Duration = Duration::from_millis(1000);
 /// ... and then SIGKILL: every run ends within 2 s of a peer's death.
 const KILL_AFTER: Duration = Duration::from_millis(1800);
+/// A child found killed by a signal this soon after a peer's error exit is named as the
+/// cause instead (well before STOP_GRACE, after which the launcher's own signals kill).
+const CAUSE_WINDOW: Duration = Duration::from_millis(500);
 /// Poll period of the supervision loop.
 const POLL: Duration = Duration::from_millis(50);
 
@@ -374,6 +377,8 @@ struct Supervisor {
     interrupted: Arc<AtomicBool>,
     forwarded: bool,
     failure: Option<(String, Instant)>,
+    /// Whether the failure so far is a child's error exit (a peer's death may be its cause).
+    failure_by_exit: bool,
     terminated: bool,
     /// The live view's state in this run (`--live`; see [`live`]).
     live: live::LiveState,
@@ -402,6 +407,7 @@ impl Supervisor {
             interrupted,
             forwarded: false,
             failure: None,
+            failure_by_exit: false,
             terminated: false,
             live: live::LiveState::default(),
         })
@@ -418,18 +424,39 @@ impl Supervisor {
     }
 
     /// Collects the exit of every child that ended; a non-zero exit is the run's failure.
+    /// A child killed by a signal is the cause over one that exited with an error: its
+    /// peers see it die and exit with their own error (`mv-producer died`), and may be
+    /// reaped first, in the same pass or the one before (within [`CAUSE_WINDOW`]).
     fn reap(&mut self) {
-        let mut failed = None;
+        let mut failed: Option<(String, bool)> = None;
         for p in self.procs.iter_mut().filter(|p| p.status.is_none()) {
             if let Ok(Some(st)) = p.child.try_wait() {
                 p.status = Some(st);
-                if !st.success() && failed.is_none() {
-                    failed = Some(format!("{} failed ({st})", p.name));
+                let killed = st.code().is_none();
+                if !st.success() && failed.as_ref().is_none_or(|(_, k)| killed && !k) {
+                    failed = Some((format!("{} failed ({st})", p.name), killed));
                 }
             }
         }
-        if let Some(f) = failed {
-            self.fail(f);
+        match failed {
+            Some((f, true))
+                if self.failure_by_exit
+                    && !self.terminated
+                    && self
+                        .failure
+                        .as_ref()
+                        .is_some_and(|(_, at)| at.elapsed() < CAUSE_WINDOW) =>
+            {
+                self.failure = Some((f, Instant::now()));
+                self.failure_by_exit = false;
+            }
+            Some((f, killed)) => {
+                if self.failure.is_none() && !self.interrupted() {
+                    self.failure_by_exit = !killed;
+                }
+                self.fail(f);
+            }
+            None => {}
         }
     }
 

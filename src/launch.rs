@@ -442,12 +442,17 @@ impl Supervisor {
             Some((f, true))
                 if self.failure_by_exit
                     && !self.terminated
+                    && !self.interrupted()
                     && self
                         .failure
                         .as_ref()
                         .is_some_and(|(_, at)| at.elapsed() < CAUSE_WINDOW) =>
             {
-                self.failure = Some((f, Instant::now()));
+                // the message only: the grace before stopping the others runs from the
+                // first exit
+                if let Some((m, _)) = &mut self.failure {
+                    *m = f;
+                }
                 self.failure_by_exit = false;
             }
             Some((f, killed)) => {

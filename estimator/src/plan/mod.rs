@@ -329,6 +329,9 @@ pub struct FrameEstimator {
     /// The period check's shifts and their fits (scratch), and the largest move of a
     /// frame from its start in this run, px.
     shifts: Vec<[f64; 2]>,
+    /// The frame's own start (the warm start before it) and the largest move before it.
+    start: Pose,
+    max_move_start: f64,
     close: Vec<[f64; 2]>,
     z: Vec<f64>,
     roi_fits: Vec<Option<periods::RoiFit>>,
@@ -466,6 +469,8 @@ impl FrameEstimator {
             unchecked: 0,
             last_z: f64::INFINITY,
             shifts: Vec::with_capacity(periods::MAX_HYPOTHESES),
+            start: Pose::default(),
+            max_move_start: 0.0,
             close: Vec::with_capacity(periods::MAX_HYPOTHESES),
             z: vec![0.0; periods::MAX_HYPOTHESES],
             roi_fits: vec![None; n],
@@ -742,7 +747,7 @@ impl FrameEstimator {
                 .centres
                 .iter()
                 .map(|c| {
-                    let (a, b) = (self.prev.apply(self.o, *c), to.apply(self.o, *c));
+                    let (a, b) = (self.start.apply(self.o, *c), to.apply(self.o, *c));
                     (a[0] - b[0]).hypot(a[1] - b[1])
                 })
                 .fold(0.0, f64::max);
@@ -769,13 +774,22 @@ impl FrameEstimator {
             // every row (4x the z of a sixteenth)
             if let periods::Verdict::Ambiguous(_) = verdict {
                 self.close.clear();
+                // the smallest z of the shifts that are not rescored
+                let mut rest = f64::INFINITY;
                 for (p, zj) in self.shifts.iter().zip(z.iter()) {
                     if *zj < periods::AMBIGUITY_Z {
                         self.close.push(*p);
+                    } else {
+                        rest = rest.min(*zj);
                     }
                 }
                 fr.stride = 1;
-                verdict = periods::check(&fr, &self.close, angle, &self.t, &self.keep, roi_fits, z);
+                verdict =
+                    match periods::check(&fr, &self.close, angle, &self.t, &self.keep, roi_fits, z)
+                    {
+                        periods::Verdict::Distinct(zr) => periods::Verdict::Distinct(zr.min(rest)),
+                        v => v,
+                    };
             }
             match verdict {
                 periods::Verdict::Distinct(z) => {
@@ -830,6 +844,7 @@ impl FrameEstimator {
     /// memory less), and `self.frame` is filled only if the coarse stage needs it.
     fn estimate_prepared(&mut self, mut raw: Option<(&[u16], usize)>) -> FrameEstimate {
         let (w, h) = (self.width, self.height);
+        (self.start, self.max_move_start) = (self.prev, self.max_move);
         let t = std::time::Instant::now();
         if let Some((px, stride)) = raw
             && (self.settings.presmooth || self.settings.mode == Mode::Thesis)
@@ -935,11 +950,10 @@ impl FrameEstimator {
                     }
                     // elsewhere: the search's answer stands where it fits clearly better
                     if done.status == Status::Ok
-                        && self
-                            .whiteness(&done)
-                            .is_some_and(|(var1, _)| var1 < SEARCH_BETTER * var0)
+                        && let Some((var1, lag1)) = self.whiteness(&done)
+                        && var1 < SEARCH_BETTER * var0
                     {
-                        return done;
+                        return self.mismatch(done, var1, lag1, prev);
                     }
                     return self.unconfirmed(f, var0, lag0, attempts, prev);
                 }
@@ -998,6 +1012,13 @@ impl FrameEstimator {
         };
         let est = self.fine(pose);
         let est = self.settle(est, attempts + 1, true, false).unwrap_or(est);
+        if est.status != Status::Ok {
+            // neither answer stands: the next frame starts where this one did
+            self.prev = prev;
+            return est;
+        }
+        // judged where it ended (the period check may have moved it)
+        let (var, lag) = self.whiteness(&est).unwrap_or((var, lag));
         self.mismatch(est, var, lag, prev)
     }
 
@@ -1018,6 +1039,7 @@ impl FrameEstimator {
                           left in the residual, not confirmed by another start): a repeating \
                           structure matched at the wrong place?";
             self.prev = prev;
+            self.max_move = self.max_move_start;
         }
         est
     }

@@ -44,7 +44,7 @@ const ALIKE: f64 = 0.35;
 /// of the pixels compared, and on the project's recordings it is 50-100 at every second
 /// pixel, so a sixteenth of them (z 17.6 or more) keeps a wide margin over [`AMBIGUITY_Z`] at
 /// an eighth of the cost. A frame found ambiguous so is checked again on every row
-/// ([`check`]'s `every_row`), which has 4x the z: a plate with little non-periodic content
+/// ([`Frame::stride`] 1), which has 4x the z: a plate with little non-periodic content
 /// (the generator's wide periodic plate at 800x600, seed 5: 3 of 11 frames) is told apart
 /// there.
 pub(super) const STRIDE: usize = 16;
@@ -296,17 +296,30 @@ pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>)
         Some(a) => reach.min((room * a / std::f64::consts::PI).sqrt()),
         None => reach.min(0.5 * room * norm(&p1)),
     };
-    let n1 = (reach / norm(&p1)).ceil() as i64 + 1;
-    let n2 = p2.map_or(0, |p| (reach / norm(&p)).ceil() as i64 + 1);
+    // |i| <= reach |p2| / cell and |j| <= reach |p1| / cell for every point within reach
+    // (a skewed basis needs more steps along each than its own length suggests)
+    let (n1, n2) = match (p2, cell) {
+        (Some(q), Some(a)) if a > 0.0 => (
+            (reach * norm(&q) / a).ceil() as i64 + 1,
+            (reach * norm(&p1) / a).ceil() as i64 + 1,
+        ),
+        _ => ((reach / norm(&p1)).ceil() as i64 + 1, 0),
+    };
     let q2 = p2.unwrap_or([0.0; 2]);
-    for i in -n1..=n1 {
-        for j in -n2..=n2 {
-            let d = [
-                i as f64 * p1[0] + j as f64 * q2[0],
-                j as f64 * q2[1] + i as f64 * p1[1],
-            ];
-            if (i, j) != (0, 0) && norm(&d) <= reach + 1e-9 && out.len() < MAX_HYPOTHESES {
-                out.push(d);
+    // shell by shell (max(|i|, |j|) = r), so that a cut at the cap drops the farthest
+    for r in 1..=n1.max(n2) {
+        for i in -r.min(n1)..=r.min(n1) {
+            for j in -r.min(n2)..=r.min(n2) {
+                if i.abs().max(j.abs()) != r {
+                    continue;
+                }
+                let d = [
+                    i as f64 * p1[0] + j as f64 * q2[0],
+                    i as f64 * p1[1] + j as f64 * q2[1],
+                ];
+                if norm(&d) <= reach + 1e-9 && out.len() < MAX_HYPOTHESES {
+                    out.push(d);
+                }
             }
         }
     }
@@ -318,7 +331,13 @@ pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>)
             out.push(*p);
         }
     }
-    out.sort_by(|a, b| norm(a).total_cmp(&norm(b)));
+    // unstable (in place, no allocation), ties broken by the components: a fixed order
+    out.sort_unstable_by(|a, b| {
+        norm(a)
+            .total_cmp(&norm(b))
+            .then(a[0].total_cmp(&b[0]))
+            .then(a[1].total_cmp(&b[1]))
+    });
 }
 
 /// How much of the residual at an estimate is structure rather than noise: the residual
@@ -386,7 +405,8 @@ pub(super) struct Frame<'a> {
 /// over the ROIs that lie inside the frame at both (a plate that moved far has ROIs out of
 /// view at one pose or the other; at least half the estimate's pixels must remain, or the
 /// hypothesis is not scored). `roi_fits` is scratch of one per ROI; `z` receives each
-/// shift's z (infinite where not scored), of at least `shifts.len()`.
+/// shift's z (infinite where not scored), of at least `shifts.len()`; it is left as it
+/// was when the estimate itself has no pixels to compare (`Distinct(inf)`).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn check(
     fr: &Frame<'_>,
@@ -496,6 +516,13 @@ mod tests {
             "{}",
             out.len()
         );
+        // a skewed basis (17 deg apart): a point 79 px away takes 20 steps of each 13-px
+        // period, more than the reach over their length
+        let (h1, h2) = ([13.0, 0.0], [12.4, 3.9]);
+        lattice(&[h1, h2], 120.0, &mut out);
+        let skew = [20.0 * (h1[0] - h2[0]), 20.0 * (h1[1] - h2[1])];
+        assert!(skew[0].hypot(skew[1]) < 120.0);
+        assert!(has(&out, skew), "{skew:?} missing on the skewed grid");
         // a reach below the candidates' own still holds them
         lattice(&candidates, 0.0, &mut out);
         for c in candidates {

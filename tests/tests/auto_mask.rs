@@ -110,6 +110,53 @@ fn calibration_without_a_mask() {
     within(a, w, "calibration max angle error");
 }
 
+/// A larger frame, where the automatic mask takes in the comb below the plate: its ROIs
+/// slid along the fingers for all 40 sweeps and 10 of 11 frames ended `not_converged`
+/// (seed 33, 1024x768), until such a ROI leaves the fit (`plan::fine::WANDER_AFTER`).
+#[test]
+fn calibration_without_a_mask_on_a_larger_frame() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    synth(
+        &rec_dir,
+        SynthConfig {
+            scenario: Scenario::calibration(),
+            seed: 33,
+            width: 1024,
+            height: 768,
+            ..SynthConfig::default()
+        },
+        Format::Png,
+    );
+    // (not `both_ways`: this mask takes in the comb, 81 % of it inside the generator's)
+    let (with, auto) = (tmp.path().join("with_mask"), tmp.path().join("auto"));
+    let replay = rec_dir.join("frames");
+    assert_success(
+        &run_microvision(&run_args(&replay, &rec_dir, 1, &with)),
+        "run with the generator's mask",
+    );
+    let o = run_microvision(&without_mask(run_args(&replay, &rec_dir, 1, &auto)));
+    assert_success(&o, "run without a mask");
+    let truth = read_truth(&rec_dir);
+    let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
+    let rows = read_rotation(&auto);
+    let bad: Vec<String> = rows
+        .iter()
+        .filter(|r| r.status != "ok")
+        .map(|r| format!("{} {}", r.frame, r.status))
+        .collect();
+    assert!(bad.is_empty(), "every frame ok: {bad:?}");
+    let (a, _) = max_angle_error_mdeg(&rows, &truth);
+    println!("1024x768 calibration: without a mask {a:.4} mdeg, with the generator's {w:.4}");
+    // measured 0.31 against 0.14 mdeg: the comb's ROIs see the static substrate between
+    // the fingers
+    assert!(
+        a <= 1.5 * 0.31,
+        "{a:.4} mdeg without a mask (with the generator's {w:.4})"
+    );
+}
+
 /// Per cycle: (|harmonic-1 p-p error|, its reported SE), mdeg.
 fn pp_errors_and_ses(out: &Path, rec: &synth::Recording) -> Vec<(f64, f64)> {
     let h = read_harmonics(out);

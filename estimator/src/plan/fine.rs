@@ -10,6 +10,19 @@ use crate::interp::Spline;
 use crate::rigid::rotate;
 use rayon::prelude::*;
 
+/// Sweeps after which a ROI that still moves by more than [`WANDER_PX`] in one sweep
+/// leaves the frame's fit. The fine stage converges in 2-3 sweeps from a start within a
+/// pixel; a ROI on structure that fixes its position along one direction only (comb
+/// fingers that run out of the ROI, with the static substrate between them: the automatic
+/// mask's comb on a 1024x768 calibration, seed 33) slides along it by 0.3-0.5 px a sweep
+/// for all 40 sweeps, and the others converge slowly with it (the global angle couples
+/// them): 10 of 11 frames ended `not_converged`; with this rule all 11 are ok, max 0.15
+/// mdeg (the generator's mask: 0.14).
+pub const WANDER_AFTER: usize = 8;
+
+/// See [`WANDER_AFTER`], px (10x the default tolerance).
+pub const WANDER_PX: f64 = 1e-3;
+
 impl FrameEstimator {
     /// The fine stage from a coarse pose.
     pub(super) fn fine(&mut self, pose: Pose) -> FrameEstimate {
@@ -86,6 +99,15 @@ impl FrameEstimator {
                                 return 0.0;
                             }
                             match refine_step(tp, spline, statics, angle, *t) {
+                                // a ROI still moving by WANDER_PX after WANDER_AFTER sweeps
+                                // is not converging: it leaves the frame's fit
+                                Some((d, _))
+                                    if iterations > WANDER_AFTER
+                                        && d[0].abs().max(d[1].abs()) > WANDER_PX =>
+                                {
+                                    *valid = false;
+                                    0.0
+                                }
                                 Some((d, s)) => {
                                     t[0] += d[0];
                                     t[1] += d[1];

@@ -299,7 +299,7 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
             r.frame
         );
     }
-    // measured: frames 0, 7 and 9 ok (within 0.11 mdeg, 0.006 px), 6 untrusted for ROIs
-    // that disagree, 2 for the residual's structure, 1 not converged
+    // measured: 7 of 11 ok (<= 0.42 mdeg, 0.003 px), 4 untrusted with fewer than 3 ROIs
+    // left (the others slide along the comb or see the swept band)
     assert!(ok >= 2, "only {ok} frames ok");
 }

@@ -137,7 +137,7 @@ impl FrameEstimator {
                     ) else {
                         return Some(FrameEstimate::failed(
                             Status::Untrusted,
-                            "fewer than 3 ROIs inside the frame",
+                            "fewer than 3 ROIs inside the frame and converging",
                         ));
                     };
                     let da = (fit.angle - angle).abs() * lever;

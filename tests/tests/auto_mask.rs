@@ -301,5 +301,5 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
     }
     // measured: 7 of 11 ok (<= 0.42 mdeg, 0.003 px), 4 untrusted with fewer than 3 ROIs
     // left (the others slide along the comb or see the swept band)
-    assert!(ok >= 2, "only {ok} frames ok");
+    assert!(ok >= 5, "only {ok} frames ok");
 }

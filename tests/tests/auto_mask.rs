@@ -38,13 +38,15 @@ fn worst_pp_mdeg(out: &Path, rec: &synth::Recording) -> f64 {
 }
 
 /// Runs the recording with the generator's mask and without any; returns the two runs'
-/// output folders.
+/// output folders. At least `inside` of the automatic mask must lie inside the generator's
+/// (0.93 on the plate alone; a frame that shows the comb below it has it taken in too).
 fn both_ways(
     tmp: &Path,
     rec_dir: &Path,
     replay: &Path,
     phases: u32,
     extra: &[&str],
+    inside: f64,
 ) -> (std::path::PathBuf, std::path::PathBuf) {
     let (with, auto) = (tmp.join("with_mask"), tmp.join("auto"));
     let mut a = run_args(replay, rec_dir, phases, &with);
@@ -74,7 +76,7 @@ fn both_ways(
         100.0 * both as f64 / found.max(1) as f64
     );
     assert!(
-        both as f64 >= 0.93 * found as f64,
+        both as f64 >= inside * found as f64,
         "the automatic mask leaks off the plate"
     );
     (with, auto)
@@ -101,7 +103,7 @@ fn calibration_without_a_mask() {
         },
         Format::Png,
     );
-    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[]);
+    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[], 0.93);
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -129,15 +131,8 @@ fn calibration_without_a_mask_on_a_larger_frame() {
         },
         Format::Png,
     );
-    // (not `both_ways`: this mask takes in the comb, 81 % of it inside the generator's)
-    let (with, auto) = (tmp.path().join("with_mask"), tmp.path().join("auto"));
-    let replay = rec_dir.join("frames");
-    assert_success(
-        &run_microvision(&run_args(&replay, &rec_dir, 1, &with)),
-        "run with the generator's mask",
-    );
-    let o = run_microvision(&without_mask(run_args(&replay, &rec_dir, 1, &auto)));
-    assert_success(&o, "run without a mask");
+    // the automatic mask takes in the comb: measured 81 % of it inside the generator's
+    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[], 0.75);
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -194,7 +189,14 @@ fn sinusoid_without_a_mask() {
         },
         Format::Tiff,
     );
-    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames.tiff"), 16, &[]);
+    let (with, auto) = both_ways(
+        tmp.path(),
+        &rec_dir,
+        &rec_dir.join("frames.tiff"),
+        16,
+        &[],
+        0.93,
+    );
     let (w, a) = (
         pp_errors_and_ses(&with, &rec),
         pp_errors_and_ses(&auto, &rec),
@@ -243,6 +245,7 @@ fn long_run_without_a_mask() {
         &rec_dir.join("frames.tiff"),
         16,
         &["--roi-size", "48"],
+        0.93,
     );
     within(
         worst_pp_mdeg(&auto, &rec),

@@ -224,6 +224,14 @@ pub struct FrameEstimate {
 }
 
 impl FrameEstimate {
+    /// The estimate's rigid pose (angle in radians, translation of the reference point).
+    fn pose(&self) -> Pose {
+        Pose {
+            angle: self.angle_deg.to_radians(),
+            t: [self.tx_px, self.ty_px],
+        }
+    }
+
     fn failed(status: Status, reason: &'static str) -> Self {
         Self {
             status,
@@ -598,10 +606,7 @@ impl FrameEstimator {
             if e.status != Status::Ok {
                 continue;
             }
-            let pose = Pose {
-                angle: e.angle_deg.to_radians(),
-                t: [e.tx_px, e.ty_px],
-            };
+            let pose = e.pose();
             for c in corners {
                 let d = pose.apply(self.o, c);
                 reach = reach.max((d[0] - c[0]).hypot(d[1] - c[1]));
@@ -739,10 +744,7 @@ impl FrameEstimator {
         let moved = if confirmed {
             0.0
         } else {
-            let to = Pose {
-                angle: est.angle_deg.to_radians(),
-                t: [est.tx_px, est.ty_px],
-            };
+            let to = est.pose();
             let m = self
                 .centres
                 .iter()
@@ -982,11 +984,7 @@ impl FrameEstimator {
 
     /// Whether two estimates put every ROI within [`DIRECT_CONFIRM_PX`] of each other.
     fn same_pose(&self, a: &FrameEstimate, b: &FrameEstimate) -> bool {
-        let pose = |e: &FrameEstimate| Pose {
-            angle: e.angle_deg.to_radians(),
-            t: [e.tx_px, e.ty_px],
-        };
-        let (pa, pb) = (pose(a), pose(b));
+        let (pa, pb) = (a.pose(), b.pose());
         self.centres.iter().all(|c| {
             let (u, v) = (pa.apply(self.o, *c), pb.apply(self.o, *c));
             (u[0] - v[0]).hypot(u[1] - v[1]) < DIRECT_CONFIRM_PX
@@ -1006,10 +1004,7 @@ impl FrameEstimator {
         attempts: usize,
         prev: Pose,
     ) -> FrameEstimate {
-        let pose = Pose {
-            angle: f.angle_deg.to_radians(),
-            t: [f.tx_px, f.ty_px],
-        };
+        let pose = f.pose();
         let est = self.fine(pose);
         let est = self.settle(est, attempts + 1, true, false).unwrap_or(est);
         if est.status != Status::Ok {
@@ -1069,10 +1064,7 @@ impl FrameEstimator {
         match est.status {
             Status::Ambiguous => Some(est),
             Status::Ok => {
-                self.prev = Pose {
-                    angle: est.angle_deg.to_radians(),
-                    t: [est.tx_px, est.ty_px],
-                };
+                self.prev = est.pose();
                 Some(est)
             }
             _ => None,

@@ -170,10 +170,10 @@ pub(super) enum Verdict {
 /// gain and an offset) and correlate neighbours `r`, `r-` along the rows.
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct RoiFit {
-    pub(super) ss: f64,
+    ss: f64,
     b: [f64; 2],
     a: [f64; 3],
-    pub(super) n: usize,
+    n: usize,
     /// sum r, sum m, sum m^2, sum r m
     reg: [f64; 4],
     /// over neighbour pairs: sum r r-, sum (r m- + m r-), sum (r + r-), sum m m-,

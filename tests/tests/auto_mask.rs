@@ -306,3 +306,63 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
     // left (the others slide along the comb or see the swept band)
     assert!(ok >= 5, "only {ok} frames ok");
 }
+
+/// The same plate at 800x600 without a mask: the automatic mask takes in the comb, so the
+/// content repeats along the rows only every 53 px, the common period of the etch holes (6
+/// um) and the fingers (8 um), beyond the period search's old 24-px radius; and where the
+/// check did find the true pose fitting better but the fine stage could not measure there,
+/// the start fell back to its unchecked estimate. Frames came back `ok` 53, 106 and 160 px
+/// off (seeds 43 and 44). Now every `ok` frame is within a pixel and its angle within 3 of
+/// its own standard errors (these runs keep as few as 4 ROIs: SEs of 3-6 mdeg).
+#[test]
+fn wide_periodic_plate_without_a_mask_at_800x600_never_slips_a_common_period() {
+    ensure_built();
+    for seed in [43, 44] {
+        let tmp = tempdir();
+        let rec_dir = tmp.path().join("rec");
+        synth(
+            &rec_dir,
+            SynthConfig {
+                seed,
+                width: 800,
+                height: 600,
+                ..SynthConfig::wide_periodic()
+            },
+            Format::Png,
+        );
+        let out = tmp.path().join("auto");
+        let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, 1, &out));
+        let o = run_microvision(&a);
+        assert!(
+            o.status.code() == Some(0) || o.status.code() == Some(1),
+            "{}",
+            describe(&o)
+        );
+        let truth = read_truth(&rec_dir);
+        let rows = read_rotation(&out);
+        let mut ok = 0;
+        for (r, t) in rows.iter().zip(&truth) {
+            if r.status != "ok" {
+                assert!(r.reason.as_ref().is_some_and(|s| !s.is_empty()));
+                continue;
+            }
+            ok += 1;
+            let (e, et) = (
+                (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3,
+                (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px),
+            );
+            let se = r.angle_se_deg.unwrap() * 1e3;
+            println!(
+                "seed {seed} frame {}: angle error {e:.3} mdeg (SE {se:.3}), translation error {et:.4} px",
+                r.frame
+            );
+            assert!(
+                et <= 1.0 && e <= 3.0 * se + 1.0,
+                "seed {seed} frame {} ok but wrong: {e} mdeg (SE {se}), {et} px",
+                r.frame
+            );
+        }
+        // the reference frame at least
+        assert!(ok >= 1, "seed {seed}: no frame ok");
+    }
+}

@@ -120,7 +120,11 @@ pub struct Settings {
     /// Check every estimate against the reference's periods (etch-hole grid, comb): a pose
     /// one period off must fit clearly worse, or the frame is `ambiguous` (iterative mode).
     pub check_periods: bool,
-    /// Largest period looked for, px.
+    /// Largest period looked for, px. Two structures of different pitch repeat together
+    /// only at a common multiple: the generator's etch holes (6 um) and comb (8 um) every 24
+    /// um, 53 px. With 24 px, on the wide plate without a mask (the automatic mask takes in
+    /// the comb) no period along the rows was found at all, and frames came back `ok` one or
+    /// two common periods (53 and 106 px) off (800x600, seeds 42-44).
     pub period_radius_px: usize,
 }
 
@@ -148,7 +152,7 @@ impl Default for Settings {
             presmooth: false,
             background_exposures: 1,
             check_periods: true,
-            period_radius_px: 24,
+            period_radius_px: 64,
         }
     }
 }
@@ -890,7 +894,7 @@ impl FrameEstimator {
                 // cannot have slipped one. So the check runs on every RECHECK_EVERY-th such
                 // frame only (the others report that check's z).
                 let check = self.unchecked + 1 >= RECHECK_EVERY;
-                if let Some(done) = self.settle(est, attempts, check, true) {
+                if let Ok(done) = self.settle(est, attempts, check, true) {
                     return done;
                 }
             }
@@ -927,7 +931,7 @@ impl FrameEstimator {
             let est = self.fine(pose);
             self.times.fine_us += micros(t);
             match self.settle(est, attempts, true, false) {
-                Some(done) if done.status == Status::Ok && start == 0 => {
+                Ok(done) if done.status == Status::Ok && start == 0 => {
                     // the warm start's answer; a residual with structure in it (a pose on
                     // the wrong part of a repeating structure) looks again by the search
                     match self.whiteness(&done) {
@@ -937,7 +941,7 @@ impl FrameEstimator {
                         _ => return done,
                     }
                 }
-                Some(done) => {
+                Ok(done) => {
                     let Some((f, var0, lag0)) = first else {
                         // the search's own answer, with nothing to compare it with
                         return match self.whiteness(&done) {
@@ -959,7 +963,9 @@ impl FrameEstimator {
                     }
                     return self.unconfirmed(f, var0, lag0, attempts, prev);
                 }
-                None => last = est,
+                // what the start ended with (after the period check: never the unchecked
+                // estimate, which may be the one a better-fitting period disowned)
+                Err(failed) => last = failed,
             }
         }
         if let Some((f, var0, lag0)) = first {
@@ -1006,7 +1012,9 @@ impl FrameEstimator {
     ) -> FrameEstimate {
         let pose = f.pose();
         let est = self.fine(pose);
-        let est = self.settle(est, attempts + 1, true, false).unwrap_or(est);
+        let est = self
+            .settle(est, attempts + 1, true, false)
+            .unwrap_or_else(|failed| failed);
         if est.status != Status::Ok {
             // neither answer stands: the next frame starts where this one did
             self.prev = prev;
@@ -1041,15 +1049,19 @@ impl FrameEstimator {
 
     /// The end of one start: the period check of an ok estimate, then the answer (an ok
     /// estimate becomes the warm start; an ambiguous one is final, since another start
-    /// cannot tell the periods apart either, and never a warm start), or None to try the
-    /// next start.
+    /// cannot tell the periods apart either, and never a warm start), or `Err` with what
+    /// the start ended with, to try the next start. That is never the estimate from before
+    /// the check: where a pose shifted by whole periods fits better and the fine stage
+    /// cannot measure there, the start has failed (the generator's wide plate without a
+    /// mask at 800x600, seed 43: a frame came back `ok` 160 px off, the unchecked estimate
+    /// of a start whose check had found the true pose fitting better).
     fn settle(
         &mut self,
         mut est: FrameEstimate,
         attempts: usize,
         check_periods: bool,
         confirmed: bool,
-    ) -> Option<FrameEstimate> {
+    ) -> Result<FrameEstimate, FrameEstimate> {
         est.attempts = attempts;
         if est.status == Status::Ok && check_periods {
             let t = std::time::Instant::now();
@@ -1062,12 +1074,12 @@ impl FrameEstimator {
             self.unchecked += 1;
         }
         match est.status {
-            Status::Ambiguous => Some(est),
+            Status::Ambiguous => Ok(est),
             Status::Ok => {
                 self.prev = est.pose();
-                Some(est)
+                Ok(est)
             }
-            _ => None,
+            _ => Err(est),
         }
     }
 }

@@ -58,6 +58,18 @@ pub(super) const DENSE_MAX: usize = 64;
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
 const MIN_PERIOD_PX: f64 = 4.0;
 
+/// At most this many ROI pixels enter the self-similarity (an even subsample of the stride-2
+/// grid beyond it): a mean over 16,384 differences is known to about 1 %, far finer than
+/// the contrast of a period's minimum, and the plan's cost stays at that of a 640x480
+/// frame whatever the frame size.
+const MAX_POINTS: usize = 16_384;
+
+/// Shifts longer than this, px, are scored on every [`FAR_EVERY`]-th of those points: the
+/// long periods (a common multiple of two pitches) are few and their minima deep, and the
+/// annulus out to a 64-px radius holds 6x the shifts of this disc.
+const NEAR_PX: i64 = 24;
+const FAR_EVERY: usize = 4;
+
 /// The candidate periods of a reference (shifts of the content, px, reference axes).
 pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize) -> Vec<[f64; 2]> {
     let (w, h) = (refimg.width as i64, refimg.height as i64);
@@ -75,13 +87,23 @@ pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize
     if pts.is_empty() {
         return Vec::new();
     }
+    let every = pts.len().div_ceil(MAX_POINTS);
+    if every > 1 {
+        pts = pts.into_iter().step_by(every).collect();
+    }
+    let far: Vec<(i64, i64, f32)> = pts.iter().copied().step_by(FAR_EVERY).collect();
     let mut s = vec![f64::NAN; side * side];
     // one row of shifts per task (each shift's sum in the same order on any thread)
     s.par_chunks_mut(side).enumerate().for_each(|(j, row)| {
         let dy = j as i64 - r;
         for dx in -r..=r {
             let (mut acc, mut n) = (0.0f64, 0usize);
-            for &(x, y, v) in &pts {
+            let pts = if dx * dx + dy * dy > NEAR_PX * NEAR_PX {
+                &far
+            } else {
+                &pts
+            };
+            for &(x, y, v) in pts {
                 let (u, q) = (x + dx, y + dy);
                 if u >= 0 && q >= 0 && u < w && q < h {
                     let d = (refimg.data[(q * w + u) as usize] - v) as f64;
@@ -149,8 +171,39 @@ pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize
         }
     }
     found.sort_by(|a, b| a.0.total_cmp(&b.0));
-    found.truncate(MAX_PERIODS);
-    found.into_iter().map(|(_, d)| d).collect()
+    basis_first(found.into_iter().map(|(_, d)| d).collect())
+}
+
+/// The candidates (strongest first) cut to [`MAX_PERIODS`], after the lattice's basis: the
+/// shortest and the shortest independent of it (see [`lattice`]), whatever their rank. A
+/// larger search radius finds many multiples of a grid's periods, which could otherwise
+/// crowd the primitive ones out of the strongest few.
+fn basis_first(mut found: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    let norm = |p: &[f64; 2]| p[0].hypot(p[1]);
+    let shortest = |v: &[[f64; 2]], keep: &dyn Fn(&[f64; 2]) -> bool| {
+        (0..v.len())
+            .filter(|&i| keep(&v[i]))
+            .min_by(|&a, &b| norm(&v[a]).total_cmp(&norm(&v[b])))
+    };
+    let mut out = Vec::with_capacity(MAX_PERIODS);
+    if let Some(i) = shortest(&found, &|_| true) {
+        let p1 = found.remove(i);
+        out.push(p1);
+        if let Some(j) = shortest(&found, &|p| independent(&p1, p)) {
+            out.push(found.remove(j));
+        }
+    }
+    out.extend(
+        found
+            .into_iter()
+            .take(MAX_PERIODS.saturating_sub(out.len())),
+    );
+    out
+}
+
+/// Whether `p` is not along `p1` (more than about 17 degrees from it).
+fn independent(p1: &[f64; 2], p: &[f64; 2]) -> bool {
+    (p1[0] * p[1] - p1[1] * p[0]).abs() > 0.3 * p1[0].hypot(p1[1]) * p[0].hypot(p[1])
 }
 
 /// The outcome of the period check of one frame.
@@ -286,7 +339,7 @@ pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>)
     let p2 = periods
         .iter()
         .copied()
-        .filter(|p| (p1[0] * p[1] - p1[1] * p[0]).abs() > 0.3 * norm(&p1) * norm(p))
+        .filter(|p| independent(&p1, p))
         .min_by(|a, b| norm(a).total_cmp(&norm(b)));
     let reach = periods.iter().map(norm).fold(reach, f64::max);
     // about pi reach^2 / cell lattice points (2 reach / |p1| along a comb): the nearest fit
@@ -491,6 +544,32 @@ mod tests {
 
     fn has(out: &[[f64; 2]], p: [f64; 2]) -> bool {
         out.iter().any(|d| (d[0] - p[0]).hypot(d[1] - p[1]) < 1e-9)
+    }
+
+    /// Many strong multiples of one period must not crowd the other direction's period out
+    /// of the candidates: the basis comes first, then the strongest of the rest.
+    #[test]
+    fn basis_first_keeps_the_shortest_independent_pair_whatever_its_rank() {
+        let mut found: Vec<[f64; 2]> = (1..=5)
+            .flat_map(|k| [[0.0, 13.3 * k as f64], [0.0, -13.3 * k as f64]])
+            .collect();
+        found.push([53.3, 0.1]);
+        found.push([-53.3, -0.1]);
+        let out = basis_first(found);
+        assert_eq!(out.len(), MAX_PERIODS);
+        assert_eq!(out[0], [0.0, 13.3]);
+        assert_eq!(out[1], [53.3, 0.1]);
+        // then by strength: the next strongest multiples
+        assert_eq!(out[2], [0.0, -13.3]);
+        let mut lat = Vec::new();
+        lattice(&out, 60.0, &mut lat);
+        assert!(has(&lat, [53.3, 13.4]), "{lat:?}");
+        // without the reorder the strongest eight are all along y: no row direction
+        let none: Vec<[f64; 2]> = (1..=4)
+            .flat_map(|k| [[0.0, 13.3 * k as f64], [0.0, -13.3 * k as f64]])
+            .collect();
+        assert_eq!(basis_first(none.clone()).len(), none.len());
+        assert!(basis_first(Vec::new()).is_empty());
     }
 
     /// The lattice of a hole grid within a reach: every combination of the two shortest

@@ -190,7 +190,11 @@ fn basis_first(mut found: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         let p1 = found.remove(i);
         out.push(p1);
         if let Some(j) = shortest(&found, &|p| independent(&p1, p)) {
-            out.push(found.remove(j));
+            let p2 = found.remove(j);
+            out.push(p2);
+            if let Some([q1, q2]) = refine_basis(p1, p2, &found) {
+                out = vec![q1, q2];
+            }
         }
     }
     out.extend(
@@ -199,6 +203,51 @@ fn basis_first(mut found: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
             .take(MAX_PERIODS.saturating_sub(out.len())),
     );
     out
+}
+
+/// The basis `p1`, `p2` fitted by least squares to itself and every candidate that lies
+/// within a quarter of the shorter period of a lattice point `i p1 + j p2`: each period is
+/// known to a few hundredths of a pixel from its own minimum (a parabola through the
+/// neighbours), and a slip of 8 pitches multiplies that error by 8. On the wide plate at
+/// 1024x768 (seed 8) the row period came out 13.39 px against 13.33 from its multiples (40.0
+/// and 53.39 px), so the lattice point 8 pitches off missed the true pose by 0.45 px and
+/// frames came back `ok` 104 px off. None when the candidates do not pin both directions.
+fn refine_basis(p1: [f64; 2], p2: [f64; 2], rest: &[[f64; 2]]) -> Option<[[f64; 2]; 2]> {
+    let det = p1[0] * p2[1] - p1[1] * p2[0];
+    let tol = 0.25 * p1[0].hypot(p1[1]).min(p2[0].hypot(p2[1]));
+    // normal equations of c = i p1 + j p2 over (i, j): [sii sij; sij sjj] [p1; p2] = [si; sj]
+    let (mut sii, mut sij, mut sjj) = (0.0, 0.0, 0.0);
+    let (mut si, mut sj) = ([0.0f64; 2], [0.0f64; 2]);
+    for c in [p1, p2].iter().chain(rest) {
+        // lattice coordinates of c
+        let i = ((c[0] * p2[1] - c[1] * p2[0]) / det).round();
+        let j = ((p1[0] * c[1] - p1[1] * c[0]) / det).round();
+        let fit = [i * p1[0] + j * p2[0], i * p1[1] + j * p2[1]];
+        if (i == 0.0 && j == 0.0) || (c[0] - fit[0]).hypot(c[1] - fit[1]) > tol {
+            continue;
+        }
+        sii += i * i;
+        sij += i * j;
+        sjj += j * j;
+        for k in 0..2 {
+            si[k] += i * c[k];
+            sj[k] += j * c[k];
+        }
+    }
+    let d = sii * sjj - sij * sij;
+    if d.partial_cmp(&1e-9) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    Some([
+        [
+            (sjj * si[0] - sij * sj[0]) / d,
+            (sjj * si[1] - sij * sj[1]) / d,
+        ],
+        [
+            (sii * sj[0] - sij * si[0]) / d,
+            (sii * sj[1] - sij * si[1]) / d,
+        ],
+    ])
 }
 
 /// Whether `p` is not along `p1` (more than about 17 degrees from it).
@@ -556,9 +605,10 @@ mod tests {
         found.push([53.3, 0.1]);
         found.push([-53.3, -0.1]);
         let out = basis_first(found);
+        let near = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 1e-9;
         assert_eq!(out.len(), MAX_PERIODS);
-        assert_eq!(out[0], [0.0, 13.3]);
-        assert_eq!(out[1], [53.3, 0.1]);
+        assert!(near(out[0], [0.0, 13.3]), "{out:?}");
+        assert!(near(out[1], [53.3, 0.1]), "{out:?}");
         // then by strength: the next strongest multiples
         assert_eq!(out[2], [0.0, -13.3]);
         let mut lat = Vec::new();
@@ -570,6 +620,32 @@ mod tests {
             .collect();
         assert_eq!(basis_first(none.clone()).len(), none.len());
         assert!(basis_first(Vec::new()).is_empty());
+    }
+
+    /// A period's own minimum is known to a few hundredths of a pixel; its multiples pin it
+    /// down (seed 8 at 1024x768: 13.39 px from its own minimum, 13.33 from 40.0 and 53.4).
+    #[test]
+    fn the_basis_is_fitted_to_the_multiples_of_its_periods() {
+        let (px, py) = (13.3333, 13.3333);
+        let found = vec![
+            [0.0, py + 0.02],
+            [-(px + 0.06), 0.004],
+            [3.0 * px, 0.01],
+            [-3.0 * px, -0.01],
+            [4.0 * px + 0.01, 0.0],
+            [0.0, -2.0 * py],
+            [2.0 * px, 3.0 * py],
+            // not on the lattice (another structure): left out of the fit
+            [17.8, 0.0],
+        ];
+        let out = basis_first(found);
+        assert!((out[0][1] - py).abs() < 0.01, "{out:?}");
+        assert!((out[1][0] + px).abs() < 0.01, "{out:?}");
+        // 8 pitches along the rows within 0.1 px (0.48 px from the period's own minimum)
+        assert!((8.0 * out[1][0] + 8.0 * px).abs() < 0.1, "{out:?}");
+        // the basis alone: fitted to itself
+        let q = refine_basis([0.0, 13.3], [13.4, 0.1], &[]).expect("full rank");
+        assert!((q[0][1] - 13.3).abs() < 1e-12 && (q[1][0] - 13.4).abs() < 1e-12);
     }
 
     /// The lattice of a hole grid within a reach: every combination of the two shortest

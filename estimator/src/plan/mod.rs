@@ -894,7 +894,7 @@ impl FrameEstimator {
                 // cannot have slipped one. So the check runs on every RECHECK_EVERY-th such
                 // frame only (the others report that check's z).
                 let check = self.unchecked + 1 >= RECHECK_EVERY;
-                if let Ok(done) = self.settle(est, attempts, check, true) {
+                if let Settled::Final(done) = self.settle(est, attempts, check, true) {
                     return done;
                 }
             }
@@ -931,7 +931,7 @@ impl FrameEstimator {
             let est = self.fine(pose);
             self.times.fine_us += micros(t);
             match self.settle(est, attempts, true, false) {
-                Ok(done) if done.status == Status::Ok && start == 0 => {
+                Settled::Final(done) if done.status == Status::Ok && start == 0 => {
                     // the warm start's answer; a residual with structure in it (a pose on
                     // the wrong part of a repeating structure) looks again by the search
                     match self.whiteness(&done) {
@@ -941,7 +941,7 @@ impl FrameEstimator {
                         _ => return done,
                     }
                 }
-                Ok(done) => {
+                Settled::Final(done) => {
                     let Some((f, var0, lag0)) = first else {
                         // the search's own answer, with nothing to compare it with
                         return match self.whiteness(&done) {
@@ -965,7 +965,7 @@ impl FrameEstimator {
                 }
                 // what the start ended with (after the period check: never the unchecked
                 // estimate, which may be the one a better-fitting period disowned)
-                Err(failed) => last = failed,
+                Settled::Failed(failed) => last = failed,
             }
         }
         if let Some((f, var0, lag0)) = first {
@@ -1012,9 +1012,7 @@ impl FrameEstimator {
     ) -> FrameEstimate {
         let pose = f.pose();
         let est = self.fine(pose);
-        let est = self
-            .settle(est, attempts + 1, true, false)
-            .unwrap_or_else(|failed| failed);
+        let est = self.settle(est, attempts + 1, true, false).estimate();
         if est.status != Status::Ok {
             // neither answer stands: the next frame starts where this one did
             self.prev = prev;
@@ -1049,7 +1047,7 @@ impl FrameEstimator {
 
     /// The end of one start: the period check of an ok estimate, then the answer (an ok
     /// estimate becomes the warm start; an ambiguous one is final, since another start
-    /// cannot tell the periods apart either, and never a warm start), or `Err` with what
+    /// cannot tell the periods apart either, and never a warm start), or `Failed` with what
     /// the start ended with, to try the next start. That is never the estimate from before
     /// the check: where a pose shifted by whole periods fits better and the fine stage
     /// cannot measure there, the start has failed (the generator's wide plate without a
@@ -1061,7 +1059,7 @@ impl FrameEstimator {
         attempts: usize,
         check_periods: bool,
         confirmed: bool,
-    ) -> Result<FrameEstimate, FrameEstimate> {
+    ) -> Settled {
         est.attempts = attempts;
         if est.status == Status::Ok && check_periods {
             let t = std::time::Instant::now();
@@ -1074,12 +1072,28 @@ impl FrameEstimator {
             self.unchecked += 1;
         }
         match est.status {
-            Status::Ambiguous => Ok(est),
+            Status::Ambiguous => Settled::Final(est),
             Status::Ok => {
                 self.prev = est.pose();
-                Ok(est)
+                Settled::Final(est)
             }
-            _ => Err(est),
+            _ => Settled::Failed(est),
+        }
+    }
+}
+
+/// How one start ended ([`FrameEstimator::settle`]).
+enum Settled {
+    /// The frame's answer (ok or ambiguous).
+    Final(FrameEstimate),
+    /// What the start ended with, to try the next start.
+    Failed(FrameEstimate),
+}
+
+impl Settled {
+    fn estimate(self) -> FrameEstimate {
+        match self {
+            Settled::Final(e) | Settled::Failed(e) => e,
         }
     }
 }

@@ -37,7 +37,7 @@
 //! Measured on the generator's in-focus substrate (noise-free +/-1 deg calibration, see the
 //! accuracy tests): with the true layers the error is that of a uniform substrate.
 
-use super::Pose;
+use super::{Pose, Unapply};
 use crate::automask::{erode, otsu};
 use crate::image::Image;
 use crate::interp::Spline;
@@ -251,26 +251,29 @@ pub fn separate(
     {
         return None;
     }
-    // the sensor pixels that some frame's plate region covers
+    // the sensor pixels that some frame's plate region covers, with the 4x4 taps a sample
+    // there reads: each sensor pixel mapped back into each frame's plate coordinates lands
+    // within 3 px of a plate pixel (a gather in parallel rows; the scatter of every plate
+    // pixel's taps took 0.32 s of a 1534x1024 run's start)
+    let near_plate = dilate(&plate_px, w, h, 3);
+    let back: Vec<Unapply> = frames.iter().map(|(_, p)| p.unapplier(o)).collect();
     let mut sensor_px = vec![false; w * h];
-    for (_, p) in frames {
-        for y in 0..h {
-            for x in 0..w {
-                if !plate_px[y * w + x] {
-                    continue;
-                }
-                let [fx, fy] = p.apply(o, [x as f64, y as f64]);
-                let (xi, yi) = (fx.floor() as i64, fy.floor() as i64);
-                for yy in yi - 1..=yi + 2 {
-                    for xx in xi - 1..=xi + 2 {
-                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                            sensor_px[yy as usize * w + xx as usize] = true;
-                        }
-                    }
-                }
+    sensor_px
+        .par_chunks_exact_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, covered) in row.iter_mut().enumerate() {
+                *covered = back.iter().any(|b| {
+                    let u = b.at([x as f64, y as f64]);
+                    let (ui, vi) = (u[0].round(), u[1].round());
+                    ui >= 0.0
+                        && vi >= 0.0
+                        && ui < w as f64
+                        && vi < h as f64
+                        && near_plate[vi as usize * w + ui as usize]
+                });
             }
-        }
-    }
+        });
     // 2. the static layer: the mean of the frames that show it through a hole interior
     let mut known = vec![false; w * h];
     let mut statics = vec![0.0f32; w * h];
@@ -285,8 +288,8 @@ pub fn separate(
                 }
                 let xs = [x as f64, y as f64];
                 let (mut s, mut n) = (0.0f64, 0u32);
-                for (spl, p) in frames {
-                    let u = p.unapply(o, xs);
+                for ((spl, _), b) in frames.iter().zip(&back) {
+                    let u = b.at(xs);
                     let (ui, vi) = (u[0].round(), u[1].round());
                     if ui < 0.0 || vi < 0.0 || ui >= w as f64 || vi >= h as f64 {
                         continue;

@@ -199,6 +199,33 @@ impl Pose {
         );
         [r[0] + o[0], r[1] + o[1]]
     }
+
+    /// [`Pose::unapply`] about `o` with the sine and cosine taken once, for many points.
+    pub fn unapplier(&self, o: [f64; 2]) -> Unapply {
+        let (s, c) = self.angle.sin_cos();
+        Unapply { s, c, o, t: self.t }
+    }
+}
+
+/// [`Pose::unapply`] ready for many points ([`Pose::unapplier`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Unapply {
+    s: f64,
+    c: f64,
+    o: [f64; 2],
+    t: [f64; 2],
+}
+
+impl Unapply {
+    /// The point that goes to `x`.
+    #[inline]
+    pub fn at(&self, x: [f64; 2]) -> [f64; 2] {
+        let v = [x[0] - self.o[0] - self.t[0], x[1] - self.o[1] - self.t[1]];
+        [
+            self.c * v[0] - self.s * v[1] + self.o[0],
+            self.s * v[0] + self.c * v[1] + self.o[1],
+        ]
+    }
 }
 
 /// The estimate of one frame.
@@ -1142,6 +1169,25 @@ fn smooth(img: &mut Image, tmp: &mut [f32], out: &mut [f32]) {
 mod tests {
     use super::scene::Blobs;
     use super::*;
+
+    /// The unapplier is the pose's inverse, as `unapply`, and undoes `apply`.
+    #[test]
+    fn the_unapplier_inverts_the_pose_like_unapply() {
+        let (o, p) = (
+            [319.5, 239.5],
+            Pose {
+                angle: 0.087,
+                t: [3.25, -41.5],
+            },
+        );
+        let b = p.unapplier(o);
+        for x in [[0.0, 0.0], [639.0, 12.5], [-80.0, 900.0]] {
+            let (u, v) = (b.at(x), p.unapply(o, x));
+            assert!((u[0] - v[0]).abs() < 1e-9 && (u[1] - v[1]).abs() < 1e-9);
+            let back = p.apply(o, u);
+            assert!((back[0] - x[0]).abs() < 1e-9 && (back[1] - x[1]).abs() < 1e-9);
+        }
+    }
 
     /// The whole plan on a rigid, noise-free scene: the claim of `interp` (the B-spline's
     /// error leaves well below 0.1 millidegree) and the driver's warm start, end to end.

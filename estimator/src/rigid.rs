@@ -85,6 +85,28 @@ pub struct RigidFit {
     pub rejected: usize,
 }
 
+/// The factor that widens a standard error whose scale was estimated with `dof` degrees of
+/// freedom, so that the estimate lies within 1.96 of it as often as a Student-t variable
+/// lies within its 97.5 % quantile (95 %): `t(0.975, dof) / 1.96`, from the Cornish-Fisher
+/// expansion of the t quantile in `1 / dof` to its fourth term (within 0.2 % of the tables
+/// from 3 degrees of freedom up). A rigid fit on 3 ROIs has 3 degrees of freedom: its plain SE covers the
+/// error within 2 SE only 86 % of the time, and the factor is 1.61; on 16 ROIs (29) it is
+/// 1.04. Measured without it on the wide plate without a mask at 960x540 (seed 102): frames
+/// `ok` on 3 ROIs with errors of 2.8 of their SEs.
+pub fn small_sample_widening(dof: usize) -> f64 {
+    if dof == 0 {
+        return f64::INFINITY;
+    }
+    let (z, n) = (1.959_963_984_540_054_f64, dof as f64);
+    let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+    let t = z
+        + (z3 + z) / (4.0 * n)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n.powi(2))
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * n.powi(3))
+        + (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / (92160.0 * n.powi(4));
+    t / z
+}
+
 /// Applies rotation `a` (microvision convention) to a vector.
 #[inline]
 pub fn rotate(a: f64, v: [f64; 2]) -> [f64; 2] {
@@ -142,8 +164,10 @@ pub fn fit_rigid_subset(
         sw_e2 += w[i] * (ex * ex + ey * ey);
         e2 += ex * ex + ey * ey;
     }
-    // k = variance per component of a unit-weight ROI; 2N observations, 3 parameters.
-    let k = sw_e2 / (2 * used - 3) as f64;
+    // k = variance per component of a unit-weight ROI; 2N observations, 3 parameters;
+    // widened for the scale's own uncertainty when the ROIs are few
+    let dof = 2 * used - 3;
+    let k = sw_e2 / dof as f64 * small_sample_widening(dof).powi(2);
     let angle_se = (k / suu).sqrt();
     let ro = rotate(angle, [o[0] - cx, o[1] - cy]);
     let t = [ro[0] + qx - o[0], ro[1] + qy - o[1]];
@@ -297,6 +321,18 @@ pub fn residual(fit: &RigidFit, c: [f64; 2], d: [f64; 2], o: [f64; 2]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The widening against tabulated Student-t quantiles t(0.975, dof) / 1.96.
+    #[test]
+    fn small_sample_widening_matches_the_t_tables() {
+        for (dof, t) in [(3, 3.182), (5, 2.571), (7, 2.365), (13, 2.160), (29, 2.045)] {
+            let f = small_sample_widening(dof);
+            let want = t / 1.959_964;
+            assert!((f - want).abs() <= 0.002 * want, "dof {dof}: {f} vs {want}");
+        }
+        assert!(small_sample_widening(1000) < 1.002); // t(0.975, 1000) = 1.9623
+        assert!(small_sample_widening(0).is_infinite());
+    }
     use nalgebra::{DMatrix, DVector};
 
     fn grid() -> Vec<[f64; 2]> {

@@ -511,7 +511,9 @@ impl<'a> Run<'a> {
             .plan
             .as_ref()
             .map_or(&[][..], |p| p.leave_one_out_deg());
-        let measured = ok.then_some((msg.angle_deg, msg.angle_se_deg, leave_out));
+        // the cycle pools its frames: their SEs without the few-ROI widening
+        let se = crate::rigid::unwidened_se(msg.angle_se_deg, msg.rois_used as usize);
+        let measured = ok.then_some((msg.angle_deg, se, leave_out));
         let Some(closed) = self.cycles.push(msg.cycle, phase, measured) else {
             return;
         };

@@ -107,6 +107,19 @@ pub fn small_sample_widening(dof: usize) -> f64 {
     t / z
 }
 
+/// A standard error of a fit on `rois` ROIs without its [`small_sample_widening`]: the
+/// scale's own uncertainty averages out where many frames' errors are pooled (a cycle's
+/// harmonics propagate 16 frames' SEs: their scales rest on 16 times the degrees of
+/// freedom), so the propagation takes the plain SEs. (With the widened ones the p-p SE of
+/// a run on 5 ROIs grew by 21 %, and a 1 % p-p drop no longer raised its alarm within 5
+/// cycles.)
+pub fn unwidened_se(se: f64, rois: usize) -> f64 {
+    if rois < 2 {
+        return se;
+    }
+    se / small_sample_widening(2 * rois - 3)
+}
+
 /// Applies rotation `a` (microvision convention) to a vector.
 #[inline]
 pub fn rotate(a: f64, v: [f64; 2]) -> [f64; 2] {

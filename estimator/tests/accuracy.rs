@@ -255,7 +255,9 @@ fn sinusoid_cycles(rec: &Recording, settings: Settings) -> Vec<CycleFigures> {
         let t = rec.truth(i);
         let e = fe.estimate(&rec.render_frame(i), rec.width(), 10);
         assert_eq!(e.status, Status::Ok, "frame {i}: {}", e.reason);
-        let m = (e.angle_deg, e.angle_se_deg, fe.leave_one_out_deg());
+        // as the pipeline pools them: without the few-ROI widening
+        let se = estimator::rigid::unwidened_se(e.angle_se_deg, e.rois_used);
+        let m = (e.angle_deg, se, fe.leave_one_out_deg());
         if let Some(closed) = tracker.push(u64::from(t.cycle), t.phase as usize, Some(m)) {
             let (h, _) = closed.harmonics.expect("every phase measured");
             let t1 = find(closed.cycle, 1);

@@ -89,9 +89,9 @@ pub struct RigidFit {
 /// freedom, so that the estimate lies within 1.96 of it as often as a Student-t variable
 /// lies within its 97.5 % quantile (95 %): `t(0.975, dof) / 1.96`, from the Cornish-Fisher
 /// expansion of the t quantile in `1 / dof` to its fourth term (within 0.2 % of the tables
-/// from 3 degrees of freedom up). A rigid fit on 3 ROIs has 3 degrees of freedom: its plain SE covers the
-/// error within 2 SE only 86 % of the time, and the factor is 1.61; on 16 ROIs (29) it is
-/// 1.04. Measured without it on the wide plate without a mask at 960x540 (seed 102): frames
+/// from 3 degrees of freedom up). A rigid fit on 3 ROIs has 3 degrees of freedom: its plain
+/// SE covers the error within 2 SE only 86 % of the time, and the factor is 1.61; on 16
+/// ROIs (29) it is 1.04. Measured without it on the wide plate without a mask at 960x540 (seed 102): frames
 /// `ok` on 3 ROIs with errors of 2.8 of their SEs.
 pub fn small_sample_widening(dof: usize) -> f64 {
     if dof == 0 {
@@ -334,6 +334,7 @@ pub fn residual(fit: &RigidFit, c: [f64; 2], d: [f64; 2], o: [f64; 2]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{DMatrix, DVector};
 
     /// The widening against tabulated Student-t quantiles t(0.975, dof) / 1.96.
     #[test]
@@ -346,7 +347,6 @@ mod tests {
         assert!(small_sample_widening(1000) < 1.002); // t(0.975, 1000) = 1.9623
         assert!(small_sample_widening(0).is_infinite());
     }
-    use nalgebra::{DMatrix, DVector};
 
     fn grid() -> Vec<[f64; 2]> {
         let mut c = Vec::new();

@@ -254,24 +254,22 @@ fn long_run_without_a_mask() {
     );
 }
 
-/// The wide periodic plate without a mask: the automatic mask takes in the band the
-/// plate's top edge swept over and the comb, whose ROIs repeat along the rows, and from
-/// frame 5 on both starts (the warm start and the search) converged 160 px off (seed 26),
-/// where the ROIs agree with each other but the frame does not match the reference: those
-/// frames came out `ok`. What is `ok` must be right; the others must say why not.
-#[test]
-fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
+/// One `ok` frame of a run against its truth: frame, angle error (mdeg), translation
+/// error (px) and the angle's own SE (mdeg).
+struct OkFrame {
+    frame: u64,
+    angle_err: f64,
+    t_err: f64,
+    se: f64,
+}
+
+/// The wide periodic plate `cfg` rendered and run without a mask: every frame that is not
+/// `ok` must say why; returns the `ok` ones against the truth.
+fn wide_plate_without_a_mask(cfg: SynthConfig) -> Vec<OkFrame> {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    synth(
-        &rec_dir,
-        SynthConfig {
-            seed: 26,
-            ..SynthConfig::wide_periodic()
-        },
-        Format::Png,
-    );
+    synth(&rec_dir, cfg, Format::Png);
     let out = tmp.path().join("auto");
     let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, 1, &out));
     let o = run_microvision(&a);
@@ -281,30 +279,52 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
         describe(&o)
     );
     let truth = read_truth(&rec_dir);
-    let rows = read_rotation(&out);
-    let mut ok = 0;
-    for (r, t) in rows.iter().zip(&truth) {
+    let mut ok = Vec::new();
+    for (r, t) in read_rotation(&out).iter().zip(&truth) {
         let reason = r.reason.clone().unwrap_or_default();
         println!("frame {}: {} {reason}", r.frame, r.status);
         if r.status != "ok" {
             assert!(!reason.is_empty(), "frame {} says why not", r.frame);
             continue;
         }
-        ok += 1;
-        let (e, et) = (
-            (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3,
-            (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px),
+        let f = OkFrame {
+            frame: r.frame,
+            angle_err: (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3,
+            t_err: (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px),
+            se: r.angle_se_deg.unwrap() * 1e3,
+        };
+        println!(
+            "  angle error {:.4} mdeg (SE {:.3}), translation error {:.4} px",
+            f.angle_err, f.se, f.t_err
         );
-        println!("  angle error {e:.4} mdeg, translation error {et:.4} px");
+        ok.push(f);
+    }
+    ok
+}
+
+/// The wide periodic plate without a mask: the automatic mask takes in the band the
+/// plate's top edge swept over and the comb, whose ROIs repeat along the rows, and from
+/// frame 5 on both starts (the warm start and the search) converged 160 px off (seed 26),
+/// where the ROIs agree with each other but the frame does not match the reference: those
+/// frames came out `ok`. What is `ok` must be right; the others must say why not.
+#[test]
+fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
+    let ok = wide_plate_without_a_mask(SynthConfig {
+        seed: 26,
+        ..SynthConfig::wide_periodic()
+    });
+    for f in &ok {
         assert!(
-            e <= 2.0 && et <= 0.02,
-            "frame {} ok but wrong: {e} mdeg, {et} px",
-            r.frame
+            f.angle_err <= 2.0 && f.t_err <= 0.02,
+            "frame {} ok but wrong: {} mdeg, {} px",
+            f.frame,
+            f.angle_err,
+            f.t_err
         );
     }
     // measured: 7 of 11 ok (<= 0.42 mdeg, 0.003 px), 4 untrusted with fewer than 3 ROIs
     // left (the others slide along the comb or see the swept band)
-    assert!(ok >= 5, "only {ok} frames ok");
+    assert!(ok.len() >= 5, "only {} frames ok", ok.len());
 }
 
 /// The same plate at 800x600 without a mask: the automatic mask takes in the comb, so the
@@ -316,53 +336,24 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
 /// its own standard errors (these runs keep as few as 4 ROIs: SEs of 3-6 mdeg).
 #[test]
 fn wide_periodic_plate_without_a_mask_at_800x600_never_slips_a_common_period() {
-    ensure_built();
     for seed in [43, 44] {
-        let tmp = tempdir();
-        let rec_dir = tmp.path().join("rec");
-        synth(
-            &rec_dir,
-            SynthConfig {
-                seed,
-                width: 800,
-                height: 600,
-                ..SynthConfig::wide_periodic()
-            },
-            Format::Png,
-        );
-        let out = tmp.path().join("auto");
-        let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, 1, &out));
-        let o = run_microvision(&a);
-        assert!(
-            o.status.code() == Some(0) || o.status.code() == Some(1),
-            "{}",
-            describe(&o)
-        );
-        let truth = read_truth(&rec_dir);
-        let rows = read_rotation(&out);
-        let mut ok = 0;
-        for (r, t) in rows.iter().zip(&truth) {
-            if r.status != "ok" {
-                assert!(r.reason.as_ref().is_some_and(|s| !s.is_empty()));
-                continue;
-            }
-            ok += 1;
-            let (e, et) = (
-                (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3,
-                (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px),
-            );
-            let se = r.angle_se_deg.unwrap() * 1e3;
-            println!(
-                "seed {seed} frame {}: angle error {e:.3} mdeg (SE {se:.3}), translation error {et:.4} px",
-                r.frame
-            );
+        let ok = wide_plate_without_a_mask(SynthConfig {
+            seed,
+            width: 800,
+            height: 600,
+            ..SynthConfig::wide_periodic()
+        });
+        for f in &ok {
             assert!(
-                et <= 1.0 && e <= 3.0 * se + 1.0,
-                "seed {seed} frame {} ok but wrong: {e} mdeg (SE {se}), {et} px",
-                r.frame
+                f.t_err <= 1.0 && f.angle_err <= 3.0 * f.se + 1.0,
+                "seed {seed} frame {} ok but wrong: {} mdeg (SE {}), {} px",
+                f.frame,
+                f.angle_err,
+                f.se,
+                f.t_err
             );
         }
         // the reference frame at least
-        assert!(ok >= 1, "seed {seed}: no frame ok");
+        assert!(!ok.is_empty(), "seed {seed}: no frame ok");
     }
 }

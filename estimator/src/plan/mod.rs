@@ -193,11 +193,7 @@ impl Pose {
     /// The point that goes to `x` (the inverse of [`Pose::apply`]).
     #[inline]
     pub fn unapply(&self, o: [f64; 2], x: [f64; 2]) -> [f64; 2] {
-        let r = crate::rigid::rotate(
-            -self.angle,
-            [x[0] - o[0] - self.t[0], x[1] - o[1] - self.t[1]],
-        );
-        [r[0] + o[0], r[1] + o[1]]
+        self.unapplier(o).at(x)
     }
 
     /// [`Pose::unapply`] about `o` with the sine and cosine taken once, for many points.
@@ -1170,9 +1166,9 @@ mod tests {
     use super::scene::Blobs;
     use super::*;
 
-    /// The unapplier is the pose's inverse, as `unapply`, and undoes `apply`.
+    /// The unapplier (and so `unapply`) undoes `apply`.
     #[test]
-    fn the_unapplier_inverts_the_pose_like_unapply() {
+    fn the_unapplier_inverts_the_pose() {
         let (o, p) = (
             [319.5, 239.5],
             Pose {
@@ -1182,8 +1178,7 @@ mod tests {
         );
         let b = p.unapplier(o);
         for x in [[0.0, 0.0], [639.0, 12.5], [-80.0, 900.0]] {
-            let (u, v) = (b.at(x), p.unapply(o, x));
-            assert!((u[0] - v[0]).abs() < 1e-9 && (u[1] - v[1]).abs() < 1e-9);
+            let u = b.at(x);
             let back = p.apply(o, u);
             assert!((back[0] - x[0]).abs() < 1e-9 && (back[1] - x[1]).abs() < 1e-9);
         }

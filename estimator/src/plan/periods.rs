@@ -192,8 +192,8 @@ fn basis_first(mut found: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         if let Some(j) = shortest(&found, &|p| independent(&p1, p)) {
             let p2 = found.remove(j);
             out.push(p2);
-            if let Some([q1, q2]) = refine_basis(p1, p2, &found) {
-                out = vec![q1, q2];
+            if let Some(q) = refine_basis(p1, p2, &found) {
+                out.copy_from_slice(&q);
             }
         }
     }

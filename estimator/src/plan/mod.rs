@@ -766,8 +766,8 @@ impl FrameEstimator {
         let mut est = est;
         // how far the estimate may have slipped: as far as it moved from its start, or as
         // far as any frame of this run moved (a start that stopped short of the truth), and
-        // twice that when the coarse stage found it; nothing beyond the candidate periods
-        // for a confirmed same-phase start
+        // twice that when the coarse stage found it; for a confirmed same-phase start, the
+        // candidates and the lattice's nearest points (`periods::recheck_lattice`)
         let moved = if confirmed {
             0.0
         } else {
@@ -783,7 +783,11 @@ impl FrameEstimator {
             self.max_move = self.max_move.max(m);
             (2.0 * m).max(self.max_move)
         };
-        periods::lattice(&self.periods, moved, &mut self.shifts);
+        if confirmed {
+            periods::recheck_lattice(&self.periods, &mut self.shifts);
+        } else {
+            periods::lattice(&self.periods, moved, &mut self.shifts);
+        }
         for restart in 0..2 {
             let angle = est.angle_deg.to_radians();
             let mut fr = periods::Frame {

@@ -375,6 +375,39 @@ pub(super) const MAX_HYPOTHESES: usize = 1024;
 /// pitches along the rows and 1 across, 68 px), where the nearest periods are as wrong as
 /// the estimate and only the true lattice point fits.
 pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>) {
+    let floor = periods.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
+    lattice_from(periods, reach.max(floor), out);
+}
+
+/// The shifts of the check on a confirmed same-phase start, which lies within a fraction of
+/// a pixel of a pose that passed the full check a cycle ago and cannot have slipped (see
+/// `RECHECK_EVERY`): the candidates themselves and the lattice's nearest points, out to the
+/// sum of the basis's lengths (`+-p1`, `+-p2`, `+-p1 +- p2`: the slips a start that went wrong
+/// would make first). [`lattice`] reaches the longest candidate: with the holes' and the
+/// fingers' common period (53 px) that is about 45 shifts on the generator's plate, against
+/// 17 here, and the recheck cost twice a frame's fine stage.
+pub(super) fn recheck_lattice(periods: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
+    let norm = |p: &[f64; 2]| p[0].hypot(p[1]);
+    let Some(p1) = periods
+        .iter()
+        .copied()
+        .min_by(|a, b| norm(a).total_cmp(&norm(b)))
+    else {
+        out.clear();
+        return;
+    };
+    let p2 = periods
+        .iter()
+        .filter(|p| independent(&p1, p))
+        .map(norm)
+        .fold(f64::INFINITY, f64::min);
+    // a comb alone (one direction): +-p1, +-2 p1
+    let reach = norm(&p1) + if p2.is_finite() { p2 } else { norm(&p1) };
+    lattice_from(periods, reach, out);
+}
+
+/// [`lattice`] out to `reach` exactly (the candidates beyond it appended).
+fn lattice_from(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>) {
     out.clear();
     let norm = |p: &[f64; 2]| p[0].hypot(p[1]);
     let Some(p1) = periods
@@ -390,7 +423,6 @@ pub(super) fn lattice(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>)
         .copied()
         .filter(|p| independent(&p1, p))
         .min_by(|a, b| norm(a).total_cmp(&norm(b)));
-    let reach = periods.iter().map(norm).fold(reach, f64::max);
     // about pi reach^2 / cell lattice points (2 reach / |p1| along a comb): the nearest fit
     let cell = p2.map(|p| (p1[0] * p[1] - p1[1] * p[0]).abs());
     let room = 0.8 * (MAX_HYPOTHESES - periods.len()) as f64;
@@ -683,6 +715,46 @@ mod tests {
         for c in candidates {
             assert!(has(&out, c), "{c:?} missing at reach 0");
         }
+    }
+
+    /// The recheck of a confirmed start: the basis's nearest ring and every candidate, far
+    /// fewer shifts than the full lattice out to the longest candidate.
+    #[test]
+    fn the_recheck_holds_the_nearest_ring_and_the_candidates() {
+        let (p1, p2) = ([13.3, 0.4], [-0.3, 13.1]);
+        let far = [4.0 * p1[0], 4.0 * p1[1]];
+        let candidates = [p1, p2, far];
+        let mut out = Vec::with_capacity(MAX_HYPOTHESES);
+        recheck_lattice(&candidates, &mut out);
+        for i in -1i32..=1 {
+            for j in -1i32..=1 {
+                if (i, j) != (0, 0) {
+                    let d = [
+                        i as f64 * p1[0] + j as f64 * p2[0],
+                        i as f64 * p1[1] + j as f64 * p2[1],
+                    ];
+                    assert!(has(&out, d), "{d:?} missing");
+                }
+            }
+        }
+        assert!(has(&out, far), "the long candidate missing");
+        assert!(
+            !has(&out, [-far[0], -far[1]]),
+            "beyond the ring: not a candidate"
+        );
+        let mut full = Vec::with_capacity(MAX_HYPOTHESES);
+        lattice(&candidates, 0.0, &mut full);
+        assert!(
+            out.len() * 2 < full.len(),
+            "{} vs {}",
+            out.len(),
+            full.len()
+        );
+        // a comb (one direction): +-p1 and +-2 p1
+        recheck_lattice(&[[9.0, 0.0]], &mut out);
+        assert_eq!(out.len(), 4, "{out:?}");
+        recheck_lattice(&[], &mut out);
+        assert!(out.is_empty());
     }
 
     /// The residual's structure after a gain and an offset: a residual that is the plate

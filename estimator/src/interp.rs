@@ -8,6 +8,7 @@
 
 use crate::image::Image;
 use rayon::prelude::*;
+use wide::f32x4;
 
 const POLE: f64 = -0.267_949_192_431_122_7; // sqrt(3) - 2
 
@@ -208,19 +209,42 @@ impl Spline {
     }
 }
 
+/// Points per block of [`sample_blocks`].
+pub const LANES: usize = 8;
+
 /// [`Spline::sample_line`] on `N` splines of the same size at once: the positions and weights
 /// are computed once, `f(k, values)` gets the `N` values at point `k`.
 #[inline]
 pub fn sample_lines<const N: usize>(
     splines: [&Spline; N],
-    [x0, y0]: [f64; 2],
-    [dx, dy]: [f64; 2],
+    p0: [f64; 2],
+    d: [f64; 2],
     n: usize,
     mut f: impl FnMut(usize, [f32; N]),
 ) {
-    // Blocks of B points laid out for SIMD: positions and weights, then the 16 taps of
-    // each point gathered into lanes, then the weighted sums lane by lane.
-    const B: usize = 8;
+    sample_blocks(splines, p0, d, n, |k0, m, v| {
+        #[allow(clippy::needless_range_loop)] // j indexes the lanes of every spline's values
+        for j in 0..m {
+            f(k0 + j, std::array::from_fn(|i| v[i][j]));
+        }
+    });
+}
+
+/// [`sample_lines`] by blocks of [`LANES`] points, for callers that go on lane by lane:
+/// `f(k0, m, values)` gets points `k0..k0 + m` (m <= LANES), `values[i][j]` spline `i`'s at
+/// point `k0 + j`; lanes from `m` on are 0.
+#[inline]
+pub fn sample_blocks<const N: usize>(
+    splines: [&Spline; N],
+    [x0, y0]: [f64; 2],
+    [dx, dy]: [f64; 2],
+    n: usize,
+    mut f: impl FnMut(usize, usize, [[f32; LANES]; N]),
+) {
+    // Per block: positions and weights lane by lane, then per point its 4 rows of taps as
+    // 4-wide vectors, combined down the columns with the y weights and then across with the
+    // x weights.
+    const B: usize = LANES;
     let w = splines[0].width;
     debug_assert!(splines.iter().all(|s| s.width == w));
     let mut k0 = 0;
@@ -240,30 +264,34 @@ pub fn sample_lines<const N: usize>(
         let (wx, wy) = (weights_lanes(&fx), weights_lanes(&fy));
         let mut out = [[0.0f32; B]; N];
         for (s, v) in splines.iter().zip(out.iter_mut()) {
-            let mut taps = [[0.0f32; B]; 16];
-            for j in 0..m {
-                for r in 0..4 {
-                    let o = base[j] + r * w;
-                    let row: &[f32; 4] = s.coef[o..o + 4].try_into().expect("4 taps");
-                    for c in 0..4 {
-                        taps[4 * r + c][j] = row[c];
-                    }
-                }
+            // 4 points at a time: each point's 4 rows of taps combined down the columns
+            // (4-wide vectors), the 4 points' column sums transposed into lanes, then
+            // combined across with the x weights
+            for g in (0..m).step_by(4) {
+                let cols: [f32x4; 4] = std::array::from_fn(|q| {
+                    let j = (g + q).min(m - 1);
+                    let taps = &s.coef[base[j]..base[j] + 3 * w + 4];
+                    let row = |r: usize| {
+                        let a: [f32; 4] = taps[r * w..r * w + 4].try_into().expect("4 taps");
+                        f32x4::from(a)
+                    };
+                    row(0) * f32x4::splat(wy[0][j])
+                        + row(1) * f32x4::splat(wy[1][j])
+                        + row(2) * f32x4::splat(wy[2][j])
+                        + row(3) * f32x4::splat(wy[3][j])
+                });
+                let t = f32x4::transpose(cols);
+                let lanes = |c: usize| {
+                    let a: [f32; 4] = wx[c][g..g + 4].try_into().expect("4 lanes");
+                    f32x4::from(a)
+                };
+                let sum = t[0] * lanes(0) + t[1] * lanes(1) + t[2] * lanes(2) + t[3] * lanes(3);
+                v[g..g + 4].copy_from_slice(&sum.to_array());
             }
-            for r in 0..4 {
-                for j in 0..B {
-                    let h = taps[4 * r][j] * wx[0][j]
-                        + taps[4 * r + 1][j] * wx[1][j]
-                        + taps[4 * r + 2][j] * wx[2][j]
-                        + taps[4 * r + 3][j] * wx[3][j];
-                    v[j] += h * wy[r][j];
-                }
-            }
+            // lanes from m on are 0 (the clamped repeats of the last point are dropped)
+            v[m..].iter_mut().for_each(|x| *x = 0.0);
         }
-        #[allow(clippy::needless_range_loop)] // j indexes the lanes of every output
-        for j in 0..m {
-            f(k0 + j, std::array::from_fn(|i| out[i][j]));
-        }
+        f(k0, m, out);
         k0 += m;
     }
 }

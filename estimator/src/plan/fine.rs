@@ -6,7 +6,7 @@ use super::template::Template;
 use super::{FrameEstimate, FrameEstimator, Mode, Pose, Status};
 use crate::gradient::GradSums;
 use crate::image::Image;
-use crate::interp::Spline;
+use crate::interp::{LANES, Spline};
 use crate::rigid::rotate;
 use rayon::prelude::*;
 
@@ -194,12 +194,22 @@ pub(super) fn refine_step(
     }
     let (mut bx, mut by) = (0.0f64, 0.0f64);
     for (row, offs) in tp.offs.chunks_exact(tp.cols).enumerate() {
-        // along a row the offset grows by one pixel in x: the point moves by (c, -s)
-        tp.residuals_line(spline, statics, row, at(offs[0]), [c, -s], |k, r| {
-            let r = r as f64;
-            bx += tp.gx[k] as f64 * r;
-            by += tp.gy[k] as f64 * r;
+        // along a row the offset grows by one pixel in x: the point moves by (c, -s); the
+        // row's weighted residuals summed lane by lane in f32 (a row of at most a few
+        // hundred terms), the rows in f64
+        let (mut ax, mut ay) = ([0.0f32; LANES], [0.0f32; LANES]);
+        tp.residual_blocks(spline, statics, row, at(offs[0]), [c, -s], |k0, m, r| {
+            let mut gx = [0.0f32; LANES];
+            let mut gy = [0.0f32; LANES];
+            gx[..m].copy_from_slice(&tp.gx[k0..k0 + m]);
+            gy[..m].copy_from_slice(&tp.gy[k0..k0 + m]);
+            for j in 0..LANES {
+                ax[j] += gx[j] * r[j];
+                ay[j] += gy[j] * r[j];
+            }
         });
+        bx += ax.iter().map(|v| *v as f64).sum::<f64>();
+        by += ay.iter().map(|v| *v as f64).sum::<f64>();
     }
     let sums = GradSums {
         sxt: bx,

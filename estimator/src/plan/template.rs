@@ -3,7 +3,7 @@
 
 use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable, filter_separable_into};
 use crate::image::Image;
-use crate::interp::{Spline, sample_lines};
+use crate::interp::{LANES, Spline, sample_blocks, sample_lines};
 
 /// Per-ROI data fixed at plan time.
 pub(super) struct Template {
@@ -75,6 +75,46 @@ impl Template {
                 });
             }
             _ => frame.sample_line(p0, dir, self.cols, |j, v| f(k0 + j, v - refv[j])),
+        }
+    }
+}
+
+impl Template {
+    /// [`Template::residuals_line`] by blocks of [`LANES`] points: `f(k0, m, r)` for the
+    /// row's pixel indices `k0..k0 + m`, `r[j]` the residual at `k0 + j` (0 from `m` on).
+    #[inline]
+    pub(super) fn residual_blocks(
+        &self,
+        frame: &Spline,
+        statics: Option<&Spline>,
+        row: usize,
+        p0: [f64; 2],
+        dir: [f64; 2],
+        mut f: impl FnMut(usize, usize, [f32; LANES]),
+    ) {
+        let k0 = row * self.cols;
+        let refv = &self.refv[k0..k0 + self.cols];
+        let lane = |v: &[f32], j0: usize, m: usize| -> [f32; LANES] {
+            let mut a = [0.0f32; LANES];
+            a[..m].copy_from_slice(&v[j0..j0 + m]);
+            a
+        };
+        match statics {
+            Some(st) if self.hole_rows.get(row).copied().unwrap_or(false) => {
+                let hole = &self.hole[k0..k0 + self.cols];
+                sample_blocks([frame, st], p0, dir, self.cols, |j0, m, [v, s]| {
+                    let (h, a) = (lane(hole, j0, m), lane(refv, j0, m));
+                    f(
+                        k0 + j0,
+                        m,
+                        std::array::from_fn(|j| v[j] - h[j] * s[j] - a[j]),
+                    );
+                });
+            }
+            _ => sample_blocks([frame], p0, dir, self.cols, |j0, m, [v]| {
+                let a = lane(refv, j0, m);
+                f(k0 + j0, m, std::array::from_fn(|j| v[j] - a[j]));
+            }),
         }
     }
 }

@@ -307,6 +307,17 @@ impl<'a> Run<'a> {
                 frames.len()
             ),
         }
+        // the held frames are measured again with the layers, each from its own pose of
+        // the learning pass (a confirmed same-phase start: no coarse stage)
+        if self.phases >= 3 {
+            let measured = held.iter().filter(|f| like_the_first(f, h0));
+            for ((h, _), pose) in measured.zip(plan.learned_poses()) {
+                if let Some(p) = pose {
+                    self.last_pose[h.phase as usize % self.phases] =
+                        Some((p.t, p.angle.to_degrees()));
+                }
+            }
+        }
         Ok(())
     }
 

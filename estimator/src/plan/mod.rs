@@ -330,6 +330,9 @@ pub struct FrameEstimator {
     refimg: Image,
     /// The static layer's spline once separated ([`FrameEstimator::learn_static`]).
     statics: Option<Spline>,
+    /// The poses of the frames [`FrameEstimator::separate_static`] measured last (None where
+    /// not `ok`).
+    learned: Vec<Option<Pose>>,
     o: [f64; 2],
     levels: Vec<Level>,
     /// Candidate periods of the reference (content shifts, px, reference axes).
@@ -482,6 +485,7 @@ impl FrameEstimator {
             gain,
             refimg,
             statics: None,
+            learned: Vec::new(),
             o,
             levels,
             periods,
@@ -628,12 +632,15 @@ impl FrameEstimator {
             [0.0, h as f64],
             [w as f64, h as f64],
         ];
+        self.learned.clear();
         for &(px, stride) in frames {
             let e = self.estimate(px, stride, bit_depth);
             if e.status != Status::Ok {
+                self.learned.push(None);
                 continue;
             }
             let pose = e.pose();
+            self.learned.push(Some(pose));
             for c in corners {
                 let d = pose.apply(self.o, c);
                 reach = reach.max((d[0] - c[0]).hypot(d[1] - c[1]));
@@ -659,6 +666,14 @@ impl FrameEstimator {
             bright_static: fit.bright_static,
         };
         Some((fit, report))
+    }
+
+    /// The poses at which the last [`FrameEstimator::learn_static`] (or
+    /// [`FrameEstimator::separate_static`]) measured its frames, in their order, None where
+    /// not `ok`: same-phase warm starts for measuring those frames again with the layers
+    /// (they passed the period check, so a start confirmed from them needs no coarse stage).
+    pub fn learned_poses(&self) -> &[Option<Pose>] {
+        &self.learned
     }
 
     /// Measures every later frame with the two-layer model of [`layers`]: `plate` (the

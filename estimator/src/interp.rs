@@ -252,14 +252,16 @@ pub fn sample_blocks<const N: usize>(
         let m = B.min(n - k0);
         let mut base = [0usize; B];
         let (mut fx, mut fy) = ([0.0f32; B], [0.0f32; B]);
-        for j in 0..m {
-            let k = (k0 + j) as f64;
+        // every lane (the ones from m on repeat the last point): a fixed trip count, and a
+        // conversion to i32 (one instruction; to usize it takes a sequence)
+        for j in 0..B {
+            let k = (k0 + j.min(m - 1)) as f64;
             let (x, y) = (x0 + dx * k, y0 + dy * k);
             // x, y >= 1 (see `inside`): truncation is the floor
-            let (xi, yi) = (x as usize, y as usize);
+            let (xi, yi) = (x as i32, y as i32);
             fx[j] = (x - xi as f64) as f32;
             fy[j] = (y - yi as f64) as f32;
-            base[j] = (yi - 1) * w + xi - 1;
+            base[j] = (yi - 1) as usize * w + (xi - 1) as usize;
         }
         let (wx, wy) = (weights_lanes(&fx), weights_lanes(&fy));
         let mut out = [[0.0f32; B]; N];

@@ -58,11 +58,18 @@ fn prefilter_columns(block: &mut [f32], w: usize, h: usize) {
     }
 }
 
+/// Rows beyond a partial fit's range that its vertical pass runs over, so that the
+/// recursive filter's start at a cut (a mirror boundary where the image goes on) has died
+/// out inside the range: the pole's 0.268^16 = 7e-10 of the values there.
+const CUT_ROWS: usize = 16;
+
 /// Spline coefficients of an image; reuse one `Spline` per frame size (no allocation).
 #[derive(Debug, Clone)]
 pub struct Spline {
     pub width: usize,
     pub height: usize,
+    /// The rows whose coefficients are valid, `lo..hi` (all of them after a full fit).
+    rows: (usize, usize),
     coef: Vec<f32>,
     /// The vertical pass's output, strip after strip (`STRIP` columns each, the last one
     /// narrower), each strip contiguous.
@@ -76,6 +83,7 @@ impl Spline {
         Self {
             width,
             height,
+            rows: (0, height),
             coef: vec![0.0; width * height],
             strips: vec![0.0; width * height],
             tiles: vec![0.0; width * height],
@@ -101,10 +109,50 @@ impl Spline {
     /// [`Spline::fit`] of an image given by rows: `fill(y, x0, dst)` writes the pixels
     /// `x0..x0 + dst.len()` of row `y` (e.g. straight from a camera's u16 buffer).
     pub fn fit_with<F: Fn(usize, usize, &mut [f32]) + Sync>(&mut self, fill: F) {
+        self.fit_rows_with(fill, None);
+    }
+
+    /// [`Spline::fit`] over the rows `lo..hi` only (widened to whole blocks of `STRIP`
+    /// rows): where the samples of a frame will be taken (the ROIs near a known pose), at a
+    /// fraction of the cost. Samples outside those rows are not [`Spline::inside`]. The
+    /// coefficients there differ from a full fit's by the filter's start at the cut, less
+    /// than 1e-9 of the values (see `CUT_ROWS`).
+    pub fn fit_rows(&mut self, img: &Image, lo: usize, hi: usize) {
+        assert_eq!((img.width, img.height), (self.width, self.height));
+        let w = self.width;
+        let src = &img.data;
+        self.fit_rows_with(
+            |y, x0, dst| dst.copy_from_slice(&src[y * w + x0..y * w + x0 + dst.len()]),
+            Some((lo, hi)),
+        );
+    }
+
+    /// Whether the last fit covered only some rows ([`Spline::fit_rows`]).
+    pub fn is_partial(&self) -> bool {
+        self.rows != (0, self.height)
+    }
+
+    /// [`Spline::fit_with`], over the rows `rows` only when given (see [`Spline::fit_rows`]).
+    pub fn fit_rows_with<F: Fn(usize, usize, &mut [f32]) + Sync>(
+        &mut self,
+        fill: F,
+        rows: Option<(usize, usize)>,
+    ) {
         let (w, h) = (self.width, self.height);
         if w == 0 || h == 0 {
             return;
         }
+        // whole blocks of the horizontal pass; the vertical pass CUT_ROWS beyond
+        let (lo, hi) = match rows {
+            Some((lo, hi)) => (
+                (lo.min(h) / STRIP) * STRIP,
+                hi.min(h).div_ceil(STRIP).saturating_mul(STRIP).min(h),
+            ),
+            None => (0, h),
+        };
+        let (lo, hi) = if lo < hi { (lo, hi) } else { (0, h) };
+        let (va, vb) = (lo.saturating_sub(CUT_ROWS), (hi + CUT_ROWS).min(h));
+        self.rows = (lo, hi);
         self.strips.resize(w * h, 0.0);
         self.tiles.resize(w * h, 0.0);
         self.strips
@@ -112,16 +160,18 @@ impl Spline {
             .enumerate()
             .for_each(|(i, block)| {
                 let (x0, sw) = (i * STRIP, block.len() / h);
-                for (y, dst) in block.chunks_exact_mut(sw).enumerate() {
-                    fill(y, x0, dst);
+                let part = &mut block[va * sw..vb * sw];
+                for (y, dst) in part.chunks_exact_mut(sw).enumerate() {
+                    fill(va + y, x0, dst);
                 }
-                prefilter_columns(block, sw, h);
+                prefilter_columns(part, sw, vb - va);
             });
         let strips = &self.strips;
         self.coef
             .par_chunks_mut(STRIP * w)
             .zip(self.tiles.par_chunks_mut(STRIP * w))
             .enumerate()
+            .filter(|(b, _)| b * STRIP >= lo && b * STRIP < hi)
             .for_each(|(b, (rows, tile))| {
                 let (y0, nr) = (b * STRIP, rows.len() / w);
                 // tile[x * nr + r] = row y0 + r, column x
@@ -148,6 +198,7 @@ impl Spline {
         Self {
             width: self.width,
             height: self.height,
+            rows: self.rows,
             coef: self.coef.clone(),
             strips: Vec::new(),
             tiles: Vec::new(),
@@ -175,10 +226,14 @@ impl Spline {
         [gx, gy]
     }
 
-    /// True when (x, y) can be sampled without touching the border (one pixel margin).
+    /// True when (x, y) can be sampled without touching the border (one pixel margin) or
+    /// the rows a partial fit left out.
     #[inline]
     pub fn inside(&self, x: f64, y: f64) -> bool {
-        x >= 1.0 && y >= 1.0 && x < (self.width - 2) as f64 && y < (self.height - 2) as f64
+        x >= 1.0
+            && y >= (self.rows.0 + 1) as f64
+            && x < (self.width - 2) as f64
+            && y < self.rows.1 as f64 - 2.0
     }
 
     /// Samples `n` points on a line, (x0 + k dx, y0 + k dy) for k in 0..n, calling
@@ -352,6 +407,30 @@ mod tests {
             let e = s.sample(p0[0] + d[0] * k as f64, p0[1] + d[1] * k as f64);
             assert!((v - e).abs() < 1e-4, "{k}: {v} vs {e}");
         }
+    }
+
+    /// A fit over some rows samples as the full fit there, and refuses the rows beyond.
+    #[test]
+    fn a_fit_over_some_rows_samples_as_the_full_fit_there() {
+        let img = smooth(300, 400);
+        let full = Spline::from_image(&img);
+        let mut part = Spline::new(300, 400);
+        part.fit_rows(&img, 150, 200);
+        assert!(part.is_partial() && !full.is_partial());
+        // widened to whole 64-row blocks: 128..256
+        assert!(part.inside(50.0, 129.5) && part.inside(50.0, 253.5));
+        assert!(!part.inside(50.0, 127.5) && !part.inside(50.0, 254.5));
+        for k in 0..400 {
+            let (x, y) = (
+                3.0 + (k as f64 * 0.731) % 290.0,
+                130.0 + (k as f64 * 0.377) % 120.0,
+            );
+            let (a, b) = (part.sample(x, y), full.sample(x, y));
+            assert!((a - b).abs() < 1e-4, "({x}, {y}): {a} vs {b}");
+        }
+        // a full fit again covers every row
+        part.fit(&img);
+        assert!(!part.is_partial() && part.inside(50.0, 10.0));
     }
 
     #[test]

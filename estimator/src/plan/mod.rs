@@ -89,6 +89,11 @@ pub const MISMATCH_PX: f64 = 0.09;
 /// fraction of the other's.
 pub const SEARCH_BETTER: f64 = 0.8;
 
+/// Rows beyond the ROIs' rectangles at a same-phase start's pose that the frame's spline is
+/// fitted over (the spline's 4x4 taps reach 2 px, the confirmed sweep moves a ROI by at most
+/// [`DIRECT_CONFIRM_PX`]; a ROI that leaves them anyway has the frame fitted again in full).
+const NEAR_ROWS: f64 = 8.0;
+
 /// Of the frames started from a confirmed same-phase pose, every RECHECK_EVERY-th goes
 /// through the period check (see `estimate_prepared`).
 pub const RECHECK_EVERY: usize = 8;
@@ -633,6 +638,8 @@ impl FrameEstimator {
             [w as f64, h as f64],
         ];
         self.learned.clear();
+        // every frame through the coarse stage and a full spline (its copy is kept)
+        self.reset_warm_start();
         for &(px, stride) in frames {
             let e = self.estimate(px, stride, bit_depth);
             if e.status != Status::Ok {
@@ -771,6 +778,44 @@ impl FrameEstimator {
             .for_each(|(r, row)| convert_row(px, stride, gain, w, r, 0, row));
     }
 
+    /// The frame's spline, from its u16 buffer when given (conversion and flat field fused
+    /// into the prefilter), else from `self.frame`; over `rows` only when given.
+    fn fit_spline(&mut self, raw: Option<(&[u16], usize)>, rows: Option<(usize, usize)>) {
+        let w = self.width;
+        match raw {
+            Some((px, stride)) => {
+                let gain = self.gain.as_deref();
+                self.spline.fit_rows_with(
+                    |y, x0, dst| convert_row(px, stride, gain, w, y, x0, dst),
+                    rows,
+                );
+            }
+            None => match rows {
+                Some((lo, hi)) => self.spline.fit_rows(&self.frame, lo, hi),
+                None => self.spline.fit(&self.frame),
+            },
+        }
+    }
+
+    /// The sensor rows the ROIs' samples take near `pose`: their rectangles mapped by it,
+    /// [`NEAR_ROWS`] beyond; None when that is most of the frame.
+    fn rows_near(&self, pose: Pose) -> Option<(usize, usize)> {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for tp in &self.templates {
+            let (a, b) = (tp.offs[0], tp.offs[tp.offs.len() - 1]);
+            for q in [a, b, [a[0], b[1]], [b[0], a[1]]] {
+                let p = [tp.centre[0] + q[0] as f64, tp.centre[1] + q[1] as f64];
+                let y = pose.apply(self.o, p)[1];
+                lo = lo.min(y);
+                hi = hi.max(y);
+            }
+        }
+        let h = self.height as f64;
+        let lo = (lo - NEAR_ROWS).floor().clamp(0.0, h) as usize;
+        let hi = (hi + NEAR_ROWS).ceil().clamp(0.0, h) as usize;
+        (hi > lo && 4 * (hi - lo) < 3 * self.height).then_some((lo, hi))
+    }
+
     /// The period check of an `ok` estimate: when a neighbouring period fits better, the
     /// fine stage restarts there (once); when one fits about as well, the frame is
     /// `ambiguous`.
@@ -903,16 +948,12 @@ impl FrameEstimator {
         if self.settings.presmooth {
             smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
         }
+        // a confirmed same-phase start samples only near its pose: the spline over those
+        // rows (a recheck of the periods scores shifted poses: over every row)
+        let recheck = self.unchecked + 1 >= RECHECK_EVERY;
+        let rows = (self.direct && !recheck).then(|| self.rows_near(self.prev));
         match self.settings.mode {
-            Mode::Iterative => match raw {
-                Some((px, stride)) => {
-                    let gain = self.gain.as_deref();
-                    self.spline.fit_with(|y, x0, dst| {
-                        convert_row(px, stride, gain, w, y, x0, dst);
-                    });
-                }
-                None => self.spline.fit(&self.frame),
-            },
+            Mode::Iterative => self.fit_spline(raw, rows.flatten()),
             Mode::Thesis => filter_separable_into(
                 &self.frame.data,
                 w,
@@ -928,20 +969,33 @@ impl FrameEstimator {
         if std::mem::take(&mut self.direct) {
             attempts += 1;
             let t = std::time::Instant::now();
-            let est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
+            let mut est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
+            if est.is_some() && self.spline.is_partial() && self.valid.iter().any(|v| !v) {
+                // a ROI left the rows fitted (or the frame, or did not converge): again
+                // over every row, so that the answer is the one a full fit gives
+                let t = std::time::Instant::now();
+                self.fit_spline(raw, None);
+                self.times.prefilter_us += micros(t);
+                est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
+            }
             self.times.fine_us += micros(t);
             if let Some(est) = est {
                 // A confirmed start lies within DIRECT_CONFIRM_PX of a pose that passed the
                 // period check one cycle ago, and a period is at least MIN_PERIOD_PX: it
                 // cannot have slipped one. So the check runs on every RECHECK_EVERY-th such
                 // frame only (the others report that check's z).
-                let check = self.unchecked + 1 >= RECHECK_EVERY;
+                let check = recheck;
                 if let Settled::Final(done) = self.settle(est, attempts, check, true) {
                     return done;
                 }
             }
         }
         // the coarse stage: the frame's pyramid, then the warm start, then a search
+        if self.spline.is_partial() {
+            let t = std::time::Instant::now();
+            self.fit_spline(raw, None);
+            self.times.prefilter_us += micros(t);
+        }
         let t = std::time::Instant::now();
         if let Some((px, stride)) = raw {
             self.convert(px, stride);

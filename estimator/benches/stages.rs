@@ -4,7 +4,8 @@
 //! (64-px ROIs), warm-started as in a run, without and with the static layer learnt from
 //! the first cycle as the pipeline does (`layer`; `learn ms` is that step's time). A plain
 //! table on stdout (a bench binary: the stages are timed inside one call, which criterion
-//! cannot split).
+//! cannot split). `sweeps` is the fine sweeps per frame, `steps` the Gauss-Newton steps per
+//! ROI and frame (a converged ROI sits out the later sweeps).
 //!
 //!     cargo bench -p estimator --bench stages
 
@@ -59,7 +60,7 @@ fn main() {
     // `cargo bench` passes --bench; nothing else is read
     let frames_per_size = 48;
     println!(
-        "{:>3} {:>10} {:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} | {:>7} | {:>8}",
+        "{:>3} {:>10} {:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} {:>5} | {:>7} | {:>8}",
         "thr",
         "frame",
         "rois",
@@ -72,6 +73,7 @@ fn main() {
         "periods",
         "whole p50/p99 us",
         "sweeps",
+        "steps",
         "plan ms",
         "learn ms"
     );
@@ -132,9 +134,12 @@ fn main() {
                 format!("{p50:>7.0}/{p99:<7.0}")
             };
             let mean_sweeps = sweeps as f64 / whole.len() as f64;
+            // Gauss-Newton steps per ROI and frame (a converged ROI skips the later sweeps)
+            let steps = stages.iter().map(|s| s.roi_steps).sum::<usize>() as f64
+                / (stages.len() * n) as f64;
             let (p50, p99) = quantiles(whole);
             println!(
-                "{nt:>3} {:>10} {n:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2} | {plan_ms:>7.1} | {learn_ms:>8.1}",
+                "{nt:>3} {:>10} {n:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {p50:>8.0}/{p99:<8.0} | {mean_sweeps:>6.2} {steps:>5.2} | {plan_ms:>7.1} | {learn_ms:>8.1}",
                 format!("{w}x{h}"),
                 if layer { "on" } else { "off" },
                 col(|s| s.prepare_us),

@@ -69,6 +69,8 @@ impl FrameEstimator {
             Mode::Iterative => {
                 self.valid.iter_mut().for_each(|v| *v = true);
                 self.done.iter_mut().for_each(|v| *v = false);
+                self.last_step.iter_mut().for_each(|v| *v = f64::INFINITY);
+                let mut last_da = f64::INFINITY;
                 let mut converged = false;
                 // the angle's effect at the ROI corners
                 let lever = self.templates[0]
@@ -82,21 +84,24 @@ impl FrameEstimator {
                     // same arithmetic whatever the thread count (the max is order-free)
                     let (templates, spline) = (&self.templates, &self.spline);
                     let statics = self.statics.as_ref();
-                    let worst = (
+                    let (worst, steps) = (
                         templates.par_iter(),
                         self.t.par_iter_mut(),
                         self.sums.par_iter_mut(),
                         self.valid.par_iter_mut(),
-                        self.done.par_iter_mut(),
-                        self.done_angle.par_iter_mut(),
+                        (
+                            self.done.par_iter_mut(),
+                            self.done_angle.par_iter_mut(),
+                            self.last_step.par_iter_mut(),
+                        ),
                     )
                         .into_par_iter()
-                        .map(|(tp, t, sums, valid, done, done_angle)| {
-                            // A ROI whose last update was below tol, resampled at an angle
+                        .map(|(tp, t, sums, valid, (done, done_angle, last))| {
+                            // A ROI whose error left is below tol, resampled at an angle
                             // that has since moved its corners by less than tol, is
                             // converged: skip.
                             if !*valid || (*done && (angle - *done_angle).abs() * lever < tol) {
-                                return 0.0;
+                                return (0.0, 0);
                             }
                             match refine_step(tp, spline, statics, angle, *t) {
                                 // a ROI still moving by WANDER_PX after WANDER_AFTER sweeps
@@ -106,24 +111,28 @@ impl FrameEstimator {
                                         && d[0].abs().max(d[1].abs()) > WANDER_PX =>
                                 {
                                     *valid = false;
-                                    0.0
+                                    (0.0, 1)
                                 }
                                 Some((d, s)) => {
                                     t[0] += d[0];
                                     t[1] += d[1];
                                     *sums = s;
                                     let m = d[0].abs().max(d[1].abs());
-                                    *done = m < tol;
+                                    let left = error_left(m, *last);
+                                    *last = m;
+                                    *done = left < tol;
                                     *done_angle = angle;
-                                    m
+                                    (left, 1)
                                 }
                                 None => {
                                     *valid = false;
-                                    0.0
+                                    (0.0, 1)
                                 }
                             }
                         })
-                        .reduce(|| 0.0, f64::max);
+                        .reduce(|| (0.0, 0), |a, b| (a.0.max(b.0), a.1 + b.1));
+                    self.times.roi_steps += steps;
+                    // on the first sweep the error left is the step itself (no rate yet)
                     if iterations == 1 && confirm.is_some_and(|c| worst.is_nan() || worst > c) {
                         return None;
                     }
@@ -140,7 +149,9 @@ impl FrameEstimator {
                             "fewer than 3 ROIs inside the frame and converging",
                         ));
                     };
-                    let da = (fit.angle - angle).abs() * lever;
+                    let step_da = (fit.angle - angle).abs() * lever;
+                    let da = error_left(step_da, last_da);
+                    last_da = step_da;
                     angle = fit.angle;
                     if worst < tol && da < tol {
                         converged = true;
@@ -169,6 +180,21 @@ impl FrameEstimator {
             }
         }
         Some(self.finish(iterations))
+    }
+}
+
+/// The error left after an update of size `step` px that followed one of size `prev`: the
+/// a-posteriori bound of a contraction, `step q / (1 - q)` with the rate `q = step / prev`
+/// measured on the last two updates, where that rate is below 1/2; otherwise (the first
+/// update, or no contraction seen yet) the step itself. The fine sweeps contract at
+/// q ~ 0.01, so a sweep whose update is still 10x the tolerance may already be the last:
+/// the stage stops on what is left of the error, not on the size of its last step.
+pub(super) fn error_left(step: f64, prev: f64) -> f64 {
+    let q = step / prev;
+    if prev.is_finite() && q < 0.5 {
+        step * q / (1.0 - q)
+    } else {
+        step
     }
 }
 
@@ -270,6 +296,21 @@ mod tests {
     use super::*;
     use crate::gradient::{PREFILTER, filter_separable};
     use crate::roi::Roi;
+
+    /// The error left is the contraction's a-posteriori bound once a rate is seen, and the
+    /// step itself before (first step, or no contraction).
+    #[test]
+    fn error_left_is_the_contraction_bound() {
+        let left = error_left(1e-3, 1e-1);
+        assert!((left - 1e-3 * 0.01 / 0.99).abs() < 1e-18, "{left}");
+        // a geometric sequence: the bound is the exact sum of the steps still to come
+        let (q, step) = (0.2f64, 0.05);
+        let rest: f64 = (1..200).map(|k| step * q.powi(k)).sum();
+        assert!((error_left(step, step / q) - rest).abs() < 1e-15);
+        assert_eq!(error_left(1e-3, f64::INFINITY), 1e-3);
+        assert_eq!(error_left(1e-3, 1.5e-3), 1e-3);
+        assert!(error_left(f64::NAN, 1.0).is_nan());
+    }
 
     /// Newton steps of one ROI converge on a translated scene from a start 0.4 px off.
     #[test]

@@ -303,6 +303,8 @@ pub struct StageTimes {
     pub fine_us: f64,
     /// The period check.
     pub periods_us: f64,
+    /// Gauss-Newton steps of single ROIs in the fine sweeps (a count, not a time).
+    pub roi_steps: usize,
 }
 
 /// What [`FrameEstimator::learn_static`] fitted the layers to.
@@ -354,6 +356,8 @@ pub struct FrameEstimator {
     /// Fine stage: ROI converged at its last update, and the angle it was resampled at.
     done: Vec<bool>,
     done_angle: Vec<f64>,
+    /// Fine stage: the size of each ROI's last update, px (infinite before its first).
+    last_step: Vec<f64>,
     keep: Vec<bool>,
     /// Per ROI: the change of the frame's angle, degrees, when that ROI is left out of the
     /// rigid fit (0 for ROIs not used).
@@ -504,6 +508,7 @@ impl FrameEstimator {
             valid: vec![false; n],
             done: vec![false; n],
             done_angle: vec![0.0; n],
+            last_step: vec![f64::INFINITY; n],
             keep: Vec::with_capacity(n),
             leave_out: vec![0.0; n],
             scratch: Vec::with_capacity(n),

@@ -79,7 +79,8 @@ pub struct RunArgs {
     /// Replay pacing, frames per second (default: as fast as possible).
     #[arg(long)]
     pub fps: Option<f64>,
-    /// Replay the recording again and again (soak runs); stop with Ctrl-C.
+    /// Replay the recording again and again (soak runs); stop with Ctrl-C. The passes after
+    /// the first come from memory when the recording fits in 1 GiB and every frame decoded.
     #[arg(long = "loop")]
     pub loop_replay: bool,
     /// Cycles in the running-window estimate (default 10).

@@ -34,7 +34,8 @@ struct Args {
     /// Replay pacing in frames per second (0 = as fast as possible).
     #[arg(long)]
     fps: Option<f64>,
-    /// Replay the recording again and again.
+    /// Replay the recording again and again (after the first pass from memory when the
+    /// recording fits in 1 GiB and every frame decoded).
     #[arg(long = "loop")]
     loop_replay: bool,
 }

@@ -139,7 +139,18 @@ pub enum RunError {
 pub fn open_source(cfg: &Config) -> Result<Box<dyn FrameSource>, RunError> {
     match (&cfg.replay, &cfg.camera) {
         (Some(path), None) => crate::files::open_replay(path)
-            .map(|s| s as Box<dyn FrameSource>)
+            .map(|s| {
+                let s = s as Box<dyn FrameSource>;
+                if cfg.loop_replay {
+                    // the passes after the first from memory, as a camera: no decoding
+                    Box::new(crate::looped::Looped::new(
+                        s,
+                        crate::looped::DEFAULT_BUDGET_BYTES,
+                    )) as Box<dyn FrameSource>
+                } else {
+                    s
+                }
+            })
             .map_err(RunError::Source),
         (None, Some(dev)) => {
             if cfg.loop_replay {

@@ -23,6 +23,13 @@ pub const WANDER_AFTER: usize = 8;
 /// See [`WANDER_AFTER`], px (10x the default tolerance).
 pub const WANDER_PX: f64 = 1e-3;
 
+/// The ROIs' measured contraction rates stand in for the rates of a frame's first updates
+/// for this many fine stages; then they are measured again (every ROI makes at least two
+/// updates). All at once: a frame that measures only some ROIs' rates still needs a second
+/// sweep, in which the angle's update since the first resamples every ROI (tried in turn,
+/// 1/8 a frame: GN steps per ROI 1.41 -> 1.86 at 320x240, 1.13 -> 1.70 at 640x480).
+pub const RATE_FRAMES: usize = 8;
+
 impl FrameEstimator {
     /// The fine stage from a coarse pose.
     pub(super) fn fine(&mut self, pose: Pose) -> FrameEstimate {
@@ -71,6 +78,13 @@ impl FrameEstimator {
                 self.done.iter_mut().for_each(|v| *v = false);
                 self.last_step.iter_mut().for_each(|v| *v = f64::INFINITY);
                 let mut last_da = f64::INFINITY;
+                // the rates of the first updates, from earlier frames, measured again on
+                // every RATE_FRAMES-th fine stage
+                if self.fine_runs % RATE_FRAMES == 0 {
+                    self.rate.iter_mut().for_each(|r| *r = f64::INFINITY);
+                    self.angle_rate = f64::INFINITY;
+                }
+                self.fine_runs += 1;
                 let mut converged = false;
                 // the angle's effect at the ROI corners
                 let lever = self.templates[0]
@@ -84,7 +98,7 @@ impl FrameEstimator {
                     // same arithmetic whatever the thread count (the max is order-free)
                     let (templates, spline) = (&self.templates, &self.spline);
                     let statics = self.statics.as_ref();
-                    let (worst, steps) = (
+                    let (worst, largest, steps) = (
                         templates.par_iter(),
                         self.t.par_iter_mut(),
                         self.sums.par_iter_mut(),
@@ -93,15 +107,16 @@ impl FrameEstimator {
                             self.done.par_iter_mut(),
                             self.done_angle.par_iter_mut(),
                             self.last_step.par_iter_mut(),
+                            self.rate.par_iter_mut(),
                         ),
                     )
                         .into_par_iter()
-                        .map(|(tp, t, sums, valid, (done, done_angle, last))| {
+                        .map(|(tp, t, sums, valid, (done, done_angle, last, rate))| {
                             // A ROI whose error left is below tol, resampled at an angle
                             // that has since moved its corners by less than tol, is
                             // converged: skip.
                             if !*valid || (*done && (angle - *done_angle).abs() * lever < tol) {
-                                return (0.0, 0);
+                                return (0.0, 0.0, 0);
                             }
                             match refine_step(tp, spline, statics, angle, *t) {
                                 // a ROI still moving by WANDER_PX after WANDER_AFTER sweeps
@@ -111,29 +126,32 @@ impl FrameEstimator {
                                         && d[0].abs().max(d[1].abs()) > WANDER_PX =>
                                 {
                                     *valid = false;
-                                    (0.0, 1)
+                                    (0.0, 0.0, 1)
                                 }
                                 Some((d, s)) => {
                                     t[0] += d[0];
                                     t[1] += d[1];
                                     *sums = s;
                                     let m = d[0].abs().max(d[1].abs());
-                                    let left = error_left(m, *last);
+                                    let left = error_left(m, next_rate(m, *last, rate));
                                     *last = m;
                                     *done = left < tol;
                                     *done_angle = angle;
-                                    (left, 1)
+                                    (left, m, 1)
                                 }
                                 None => {
                                     *valid = false;
-                                    (0.0, 1)
+                                    (0.0, 0.0, 1)
                                 }
                             }
                         })
-                        .reduce(|| (0.0, 0), |a, b| (a.0.max(b.0), a.1 + b.1));
+                        .reduce(
+                            || (0.0, 0.0, 0),
+                            |a, b| (a.0.max(b.0), a.1.max(b.1), a.2 + b.2),
+                        );
                     self.times.roi_steps += steps;
-                    // on the first sweep the error left is the step itself (no rate yet)
-                    if iterations == 1 && confirm.is_some_and(|c| worst.is_nan() || worst > c) {
+                    // a start is confirmed by the size of its first updates
+                    if iterations == 1 && confirm.is_some_and(|c| largest.is_nan() || largest > c) {
                         return None;
                     }
                     // refit the global angle that shapes each ROI's resampling grid
@@ -150,7 +168,7 @@ impl FrameEstimator {
                         ));
                     };
                     let step_da = (fit.angle - angle).abs() * lever;
-                    let da = error_left(step_da, last_da);
+                    let da = error_left(step_da, next_rate(step_da, last_da, &mut self.angle_rate));
                     last_da = step_da;
                     angle = fit.angle;
                     if worst < tol && da < tol {
@@ -183,18 +201,29 @@ impl FrameEstimator {
     }
 }
 
-/// The error left after an update of size `step` px that followed one of size `prev`: the
-/// a-posteriori bound of a contraction, `step q / (1 - q)` with the rate `q = step / prev`
-/// measured on the last two updates, where that rate is below 1/2; otherwise (the first
-/// update, or no contraction seen yet) the step itself. The fine sweeps contract at
-/// q ~ 0.01, so a sweep whose update is still 10x the tolerance may already be the last:
-/// the stage stops on what is left of the error, not on the size of its last step.
-pub(super) fn error_left(step: f64, prev: f64) -> f64 {
-    let q = step / prev;
-    if prev.is_finite() && q < 0.5 {
-        step * q / (1.0 - q)
+/// The error left after an update of size `step` px at the contraction rate `q`: the
+/// a-posteriori bound of a contraction, `step q / (1 - q)`, where the rate is below 1/2;
+/// otherwise (no rate known, or no contraction) the step itself. The fine sweeps contract
+/// at q ~ 0.001-0.01 (1534x1024 sinusoid, 10th-90th percentile), so a sweep whose update is
+/// still 10x the tolerance may already be the last: the stage stops on what is left of the
+/// error, not on the size of its last step.
+pub(super) fn error_left(step: f64, q: f64) -> f64 {
+    if q < 0.5 { step * q / (1.0 - q) } else { step }
+}
+
+/// The rate for [`error_left`] after an update of `step` px that followed one of `prev`
+/// (infinite: this is the frame's first): measured, `step / prev`, and kept in `rate` for
+/// the first updates of the next frames; for a first update the rate kept from an earlier
+/// frame (infinite when none, or due to be measured again: see [`RATE_FRAMES`]).
+pub(super) fn next_rate(step: f64, prev: f64, rate: &mut f64) -> f64 {
+    if prev.is_finite() {
+        let q = step / prev;
+        if q.is_finite() {
+            *rate = q;
+        }
+        q
     } else {
-        step
+        *rate
     }
 }
 
@@ -301,15 +330,31 @@ mod tests {
     /// step itself before (first step, or no contraction).
     #[test]
     fn error_left_is_the_contraction_bound() {
-        let left = error_left(1e-3, 1e-1);
+        let left = error_left(1e-3, 0.01);
         assert!((left - 1e-3 * 0.01 / 0.99).abs() < 1e-18, "{left}");
         // a geometric sequence: the bound is the exact sum of the steps still to come
         let (q, step) = (0.2f64, 0.05);
         let rest: f64 = (1..200).map(|k| step * q.powi(k)).sum();
-        assert!((error_left(step, step / q) - rest).abs() < 1e-15);
+        assert!((error_left(step, q) - rest).abs() < 1e-15);
         assert_eq!(error_left(1e-3, f64::INFINITY), 1e-3);
-        assert_eq!(error_left(1e-3, 1.5e-3), 1e-3);
-        assert!(error_left(f64::NAN, 1.0).is_nan());
+        assert_eq!(error_left(1e-3, 0.7), 1e-3);
+        assert!(error_left(f64::NAN, 0.01).is_nan());
+    }
+
+    /// A measured rate is used and kept; a first update uses the kept one.
+    #[test]
+    fn next_rate_measures_keeps_and_reuses() {
+        let mut kept = f64::INFINITY;
+        // a frame's first update, no rate kept: none
+        assert_eq!(next_rate(1e-2, f64::INFINITY, &mut kept), f64::INFINITY);
+        // its second: measured and kept
+        assert_eq!(next_rate(1e-4, 1e-2, &mut kept), 0.01);
+        assert_eq!(kept, 0.01);
+        // the next frame's first update uses it
+        assert_eq!(next_rate(5e-3, f64::INFINITY, &mut kept), 0.01);
+        // 0/0 measures nothing
+        assert!(next_rate(0.0, 0.0, &mut kept).is_nan());
+        assert_eq!(kept, 0.01);
     }
 
     /// Newton steps of one ROI converge on a translated scene from a start 0.4 px off.

@@ -358,6 +358,13 @@ pub struct FrameEstimator {
     done_angle: Vec<f64>,
     /// Fine stage: the size of each ROI's last update, px (infinite before its first).
     last_step: Vec<f64>,
+    /// Fine stage, kept from frame to frame: each ROI's contraction rate (the ratio of its
+    /// second update to its first, as last measured; infinite: none), for the error left
+    /// after a frame's first update; and the same for the global angle's updates.
+    rate: Vec<f64>,
+    angle_rate: f64,
+    /// Fine stages run (iterative mode), for when the rates are measured again.
+    fine_runs: usize,
     keep: Vec<bool>,
     /// Per ROI: the change of the frame's angle, degrees, when that ROI is left out of the
     /// rigid fit (0 for ROIs not used).
@@ -509,6 +516,9 @@ impl FrameEstimator {
             done: vec![false; n],
             done_angle: vec![0.0; n],
             last_step: vec![f64::INFINITY; n],
+            rate: vec![f64::INFINITY; n],
+            angle_rate: f64::INFINITY,
+            fine_runs: 0,
             keep: Vec::with_capacity(n),
             leave_out: vec![0.0; n],
             scratch: Vec::with_capacity(n),

@@ -80,7 +80,7 @@ impl FrameEstimator {
                 let mut last_da = f64::INFINITY;
                 // the rates of the first updates, from earlier frames, measured again on
                 // every RATE_FRAMES-th fine stage
-                if self.fine_runs % RATE_FRAMES == 0 {
+                if self.fine_runs.is_multiple_of(RATE_FRAMES) {
                     self.rate.iter_mut().for_each(|r| *r = f64::INFINITY);
                     self.angle_rate = f64::INFINITY;
                 }

@@ -888,6 +888,68 @@ fn dust_over_the_plate_is_not_taken_for_the_static_layer() {
     }
 }
 
+/// The pipeline's path, each frame started from the same phase of the previous cycle (the
+/// fine stage alone, with its first-update stop on the ROIs' kept contraction rates and the
+/// spline fitted over the ROIs' rows only), gives the angles of the path every other test
+/// takes (coarse stage first, spline over every row), and the warm starts really take the
+/// direct path (no coarse stage on most frames, fewer than 2 GN steps per ROI).
+#[test]
+fn warm_started_frames_agree_with_the_coarse_path() {
+    let rec = Recording::new(cfg(Scenario::sinusoid(), 5, true)).unwrap();
+    let phases = rec.config().scenario.phases() as usize;
+    let mut plain = estimator_for_quiet(&rec, Settings::default(), 64);
+    let mut warm = estimator_for_quiet(&rec, Settings::default(), 64);
+    learn_static_as_the_pipeline_does(&mut plain, &rec);
+    learn_static_as_the_pipeline_does(&mut warm, &rec);
+    let rois = warm.layout().rois.len();
+    let mut last: Vec<Option<(f64, [f64; 2])>> = vec![None; phases];
+    let (mut worst_diff, mut worst_err) = (0.0f64, 0.0f64);
+    let (mut direct, mut started, mut steps) = (0usize, 0usize, 0usize);
+    for i in 0..rec.frame_count() {
+        let px = rec.render_frame(i);
+        let a = plain.estimate(&px, rec.width(), 10);
+        let phase = rec.truth(i).phase as usize;
+        if let Some((angle, t)) = last[phase] {
+            warm.set_phase_warm_start(angle, t);
+            started += 1;
+        }
+        let b = warm.estimate(&px, rec.width(), 10);
+        assert_eq!(a.status, Status::Ok, "frame {i}: {}", a.reason);
+        assert_eq!(
+            b.status,
+            Status::Ok,
+            "frame {i}, warm-started: {}",
+            b.reason
+        );
+        if last[phase].is_some() {
+            let times = warm.stage_times();
+            direct += usize::from(times.coarse_us == 0.0);
+            steps += times.roi_steps;
+        }
+        last[phase] = Some((b.angle_deg, [b.tx_px, b.ty_px]));
+        worst_diff = worst_diff.max((b.angle_deg - a.angle_deg).abs() * 1000.0);
+        worst_err = worst_err.max((b.angle_deg - rec.truth(i).angle_deg).abs() * 1000.0);
+    }
+    let per_roi = steps as f64 / (started * rois) as f64;
+    println!(
+        "warm-started: {direct} of {started} frames without the coarse stage, {per_roi:.2} GN steps per ROI; \
+         angle vs the coarse path max {worst_diff:.5} mdeg; max error {worst_err:.4} mdeg"
+    );
+    assert!(
+        started > 0 && direct * 4 >= started * 3,
+        "{direct} of {started} direct"
+    );
+    assert!(
+        per_roi < 1.9,
+        "{per_roi} GN steps per ROI: the first-update stop did not act"
+    );
+    // measured 0.0027 mdeg (the two paths' fixed points, each within 1e-4 px per ROI)
+    assert!(
+        worst_diff <= 0.004,
+        "warm vs coarse path: {worst_diff} mdeg"
+    );
+}
+
 /// The 16-phase sinusoid's rms angle error per frame against the Cramer-Rao bound of the
 /// angle, computed from the noise-free optical image's own gradients (4th-order central
 /// differences) over the ROI pixels, with shot and read noise in both the reference and the

@@ -909,9 +909,9 @@ fn warm_started_frames_agree_with_the_coarse_path() {
         let px = rec.render_frame(i);
         let a = plain.estimate(&px, rec.width(), 10);
         let phase = rec.truth(i).phase as usize;
+        let warm_started = last[phase].is_some();
         if let Some((angle, t)) = last[phase] {
             warm.set_phase_warm_start(angle, t);
-            started += 1;
         }
         let b = warm.estimate(&px, rec.width(), 10);
         assert_eq!(a.status, Status::Ok, "frame {i}: {}", a.reason);
@@ -921,8 +921,9 @@ fn warm_started_frames_agree_with_the_coarse_path() {
             "frame {i}, warm-started: {}",
             b.reason
         );
-        if last[phase].is_some() {
+        if warm_started {
             let times = warm.stage_times();
+            started += 1;
             direct += usize::from(times.coarse_us == 0.0);
             steps += times.roi_steps;
         }

@@ -38,7 +38,7 @@ impl fmt::Debug for Looped {
             .field("inner", &self.inner)
             .field("budget", &self.budget)
             .field("frames", &self.frames.len())
-            .field("from_memory", &matches!(self.state, State::Memory { .. }))
+            .field("from_memory", &self.from_memory())
             .finish()
     }
 }
@@ -101,12 +101,8 @@ impl FrameSource for Looped {
                 }
             }
             Ok(Read::Pending) => {}
-            Ok(Read::End) => {
-                if !self.frames.is_empty() {
-                    self.frames.shrink_to_fit();
-                    // the next rewind switches to memory
-                }
-            }
+            // the pass is complete: the next rewind switches to memory
+            Ok(Read::End) => self.frames.shrink_to_fit(),
             Err(_) => self.give_up(),
         }
         read

@@ -138,20 +138,19 @@ pub enum RunError {
 /// Opens the source the configuration names (`replay` or `camera`).
 pub fn open_source(cfg: &Config) -> Result<Box<dyn FrameSource>, RunError> {
     match (&cfg.replay, &cfg.camera) {
-        (Some(path), None) => crate::files::open_replay(path)
-            .map(|s| {
-                let s = s as Box<dyn FrameSource>;
-                if cfg.loop_replay {
-                    // the passes after the first from memory, as a camera: no decoding
-                    Box::new(crate::looped::Looped::new(
-                        s,
-                        crate::looped::DEFAULT_BUDGET_BYTES,
-                    )) as Box<dyn FrameSource>
-                } else {
-                    s
-                }
+        (Some(path), None) => {
+            let source: Box<dyn FrameSource> =
+                crate::files::open_replay(path).map_err(RunError::Source)?;
+            Ok(if cfg.loop_replay {
+                // the passes after the first from memory, as a camera: no decoding
+                Box::new(crate::looped::Looped::new(
+                    source,
+                    crate::looped::DEFAULT_BUDGET_BYTES,
+                ))
+            } else {
+                source
             })
-            .map_err(RunError::Source),
+        }
         (None, Some(dev)) => {
             if cfg.loop_replay {
                 return Err(RunError::Config(

@@ -286,29 +286,56 @@ pub(crate) fn otsu(v: &[f32]) -> Option<f32> {
     Some(lo + (best_i as f32 + 0.5) / scale)
 }
 
-/// Erosion by a square of half-width `r` (the frame border does not erode).
+/// Erosion by a square of half-width `r` (the frame border does not erode): a pixel stays
+/// set when every pixel of the square about it, clipped to the frame, is set. Separable,
+/// rows then columns, each a difference of prefix counts (O(1) per pixel whatever `r`; the
+/// column counts are built row by row, so both passes read memory in order).
 pub(crate) fn erode(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
-    // separable: rows then columns, counting the run of set pixels
-    let pass = |src: &[bool], w: usize, h: usize, horizontal: bool| -> Vec<bool> {
-        let mut out = vec![false; w * h];
-        let (len, lines) = if horizontal { (w, h) } else { (h, w) };
-        let at = |line: usize, i: usize| {
-            if horizontal {
-                line * w + i
-            } else {
-                i * w + line
-            }
-        };
-        for line in 0..lines {
-            for i in 0..len {
-                let (a, b) = (i.saturating_sub(r), (i + r).min(len - 1));
-                out[at(line, i)] = (a..=b).all(|j| src[at(line, j)]);
-            }
+    use rayon::prelude::*;
+    assert_eq!(m.len(), w * h, "mask of {w}x{h}");
+    if m.is_empty() {
+        return Vec::new();
+    }
+    let window = |i: usize, len: usize| (i.saturating_sub(r), (i + r).min(len - 1));
+    let mut rows = vec![false; w * h];
+    rows.par_chunks_exact_mut(w)
+        .zip(m.par_chunks_exact(w))
+        .for_each_init(
+            || vec![0u32; w + 1],
+            |count, (out, src)| {
+                for (i, &v) in src.iter().enumerate() {
+                    count[i + 1] = count[i] + v as u32;
+                }
+                for (i, o) in out.iter_mut().enumerate() {
+                    let (a, b) = window(i, w);
+                    *o = count[b + 1] - count[a] == (b - a + 1) as u32;
+                }
+            },
+        );
+    // count[y * w + x]: the set pixels of column x in rows 0..y
+    let mut count = vec![0u32; (h + 1) * w];
+    for y in 0..h {
+        let (done, next) = count.split_at_mut((y + 1) * w);
+        let prev = &done[y * w..];
+        for ((c, p), &v) in next[..w]
+            .iter_mut()
+            .zip(prev)
+            .zip(&rows[y * w..(y + 1) * w])
+        {
+            *c = p + v as u32;
         }
-        out
-    };
-    let rows = pass(m, w, h, true);
-    pass(&rows, w, h, false)
+    }
+    let mut out = vec![false; w * h];
+    out.par_chunks_exact_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (a, b) = window(y, h);
+            let (top, bottom) = (&count[a * w..(a + 1) * w], &count[(b + 1) * w..(b + 2) * w]);
+            for ((o, t), u) in row.iter_mut().zip(top).zip(bottom) {
+                *o = u - t == (b - a + 1) as u32;
+            }
+        });
+    out
 }
 
 #[cfg(test)]
@@ -334,6 +361,35 @@ mod tests {
         let count = e.iter().filter(|&&b| b).count();
         assert_eq!(count, 6 * 6);
         assert!(e[7 * w + 7] && !e[6 * w + 6]);
+    }
+
+    /// The prefix-count erosion against the definition, pixel by pixel, on random masks
+    /// (dense and sparse, radii 0 to past the frame, a 1-pixel-wide frame too).
+    #[test]
+    fn erosion_matches_its_definition() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for (w, h) in [(23, 17), (1, 9), (9, 1), (40, 3)] {
+            for density in [2u64, 10, 60] {
+                let m: Vec<bool> = (0..w * h).map(|_| next() % 64 >= density).collect();
+                for r in [0, 1, 2, 5, 30] {
+                    let e = erode(&m, w, h, r);
+                    for y in 0..h {
+                        for x in 0..w {
+                            let all = (y.saturating_sub(r)..=(y + r).min(h - 1)).all(|yy| {
+                                (x.saturating_sub(r)..=(x + r).min(w - 1)).all(|xx| m[yy * w + xx])
+                            });
+                            assert_eq!(e[y * w + x], all, "{w}x{h} r {r} at ({x}, {y})");
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

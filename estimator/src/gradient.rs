@@ -136,27 +136,39 @@ pub fn filter_separable_into(
     tmp: &mut [f32],
     out: &mut [f32],
 ) {
-    for y in 0..h {
-        let row = &src[y * w..(y + 1) * w];
-        for x in 2..w.saturating_sub(2) {
-            let a = kx[0] * row[x - 2] as f64
-                + kx[1] * row[x - 1] as f64
-                + kx[2] * row[x] as f64
-                + kx[3] * row[x + 1] as f64
-                + kx[4] * row[x + 2] as f64;
-            tmp[y * w + x] = a as f32;
-        }
+    use rayon::prelude::*;
+    if w == 0 || h == 0 {
+        return;
     }
-    for y in 2..h.saturating_sub(2) {
-        for x in 2..w.saturating_sub(2) {
-            let a = ky[0] * tmp[(y - 2) * w + x] as f64
-                + ky[1] * tmp[(y - 1) * w + x] as f64
-                + ky[2] * tmp[y * w + x] as f64
-                + ky[3] * tmp[(y + 1) * w + x] as f64
-                + ky[4] * tmp[(y + 2) * w + x] as f64;
-            out[y * w + x] = a as f32;
-        }
-    }
+    // rows in parallel, each computed as before (the same sums in the same order)
+    tmp[..w * h]
+        .par_chunks_exact_mut(w)
+        .zip(src[..w * h].par_chunks_exact(w))
+        .for_each(|(t, row)| {
+            for x in 2..w.saturating_sub(2) {
+                let a = kx[0] * row[x - 2] as f64
+                    + kx[1] * row[x - 1] as f64
+                    + kx[2] * row[x] as f64
+                    + kx[3] * row[x + 1] as f64
+                    + kx[4] * row[x + 2] as f64;
+                t[x] = a as f32;
+            }
+        });
+    let tmp = &tmp[..w * h];
+    out[..w * h]
+        .par_chunks_exact_mut(w)
+        .enumerate()
+        .filter(|(y, _)| *y >= 2 && *y + 2 < h)
+        .for_each(|(y, o)| {
+            for x in 2..w.saturating_sub(2) {
+                let a = ky[0] * tmp[(y - 2) * w + x] as f64
+                    + ky[1] * tmp[(y - 1) * w + x] as f64
+                    + ky[2] * tmp[y * w + x] as f64
+                    + ky[3] * tmp[(y + 1) * w + x] as f64
+                    + ky[4] * tmp[(y + 2) * w + x] as f64;
+                o[x] = a as f32;
+            }
+        });
 }
 
 #[cfg(test)]

@@ -92,7 +92,8 @@ fn dilate(region: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
 }
 
 /// Fills the pixels of `v` not `known` (and inside `within`) from their known 8-neighbours,
-/// ring by ring, for at most `passes` rings; what is left gets `fallback`.
+/// ring by ring, for at most `passes` rings; what is left gets `fallback`. Each ring reads
+/// only what the rings before it filled.
 fn fill(
     v: &mut [f32],
     known: &mut [bool],
@@ -102,40 +103,36 @@ fn fill(
     passes: usize,
     fallback: f32,
 ) {
+    let mut todo: Vec<usize> = (0..w * h).filter(|&k| within[k] && !known[k]).collect();
+    let mut next = Vec::new();
     for _ in 0..passes {
-        let mut next = Vec::new();
-        for y in 0..h {
-            for x in 0..w {
-                let k = y * w + x;
-                if known[k] || !within[k] {
-                    continue;
-                }
-                let (mut s, mut n) = (0.0f32, 0u32);
-                for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                    for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                        if known[yy * w + xx] {
-                            s += v[yy * w + xx];
-                            n += 1;
-                        }
+        next.clear();
+        todo.retain(|&k| {
+            let (x, y) = (k % w, k / w);
+            let (mut s, mut n) = (0.0f32, 0u32);
+            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                    if known[yy * w + xx] {
+                        s += v[yy * w + xx];
+                        n += 1;
                     }
                 }
-                if n > 0 {
-                    next.push((k, s / n as f32));
-                }
             }
-        }
+            if n > 0 {
+                next.push((k, s / n as f32));
+            }
+            n == 0
+        });
         if next.is_empty() {
             break;
         }
-        for (k, val) in next {
+        for &(k, val) in &next {
             v[k] = val;
             known[k] = true;
         }
     }
-    for ((val, k), inside) in v.iter_mut().zip(known.iter()).zip(within) {
-        if *inside && !*k {
-            *val = fallback;
-        }
+    for &k in &todo {
+        v[k] = fallback;
     }
 }
 
@@ -256,13 +253,33 @@ pub fn separate(
     // within 3 px of a plate pixel (a gather in parallel rows; the scatter of every plate
     // pixel's taps took 0.32 s of a 1534x1024 run's start)
     let near_plate = dilate(&plate_px, w, h, 3);
+    // a frame moves no point of the frame's rectangle further than it moves one of the
+    // rectangle's corners (the motion is affine), so a sensor pixel that some frame maps
+    // back onto `near_plate` lies within that reach of it (+1 for the rounding)
+    let reach = frames
+        .iter()
+        .flat_map(|(_, p)| {
+            [
+                [0.0, 0.0],
+                [w as f64, 0.0],
+                [0.0, h as f64],
+                [w as f64, h as f64],
+            ]
+            .map(|c| {
+                let d = p.apply(o, c);
+                (d[0] - c[0]).abs().max((d[1] - c[1]).abs())
+            })
+        })
+        .fold(0.0f64, f64::max);
+    let candidate = dilate(&near_plate, w, h, reach.ceil() as usize + 1);
     let back: Vec<Unapply> = frames.iter().map(|(_, p)| p.unapplier(o)).collect();
     let mut sensor_px = vec![false; w * h];
     sensor_px
         .par_chunks_exact_mut(w)
+        .zip(candidate.par_chunks_exact(w))
         .enumerate()
-        .for_each(|(y, row)| {
-            for (x, covered) in row.iter_mut().enumerate() {
+        .for_each(|(y, (row, near))| {
+            for (x, covered) in row.iter_mut().enumerate().filter(|(x, _)| near[*x]) {
                 *covered = back.iter().any(|b| {
                     let u = b.at([x as f64, y as f64]);
                     let (ui, vi) = (u[0].round(), u[1].round());

@@ -460,15 +460,22 @@ impl FrameEstimator {
         };
         let (sx, sy) = spline_gradients(&ref_spline);
         let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
-        let mut templates = Vec::with_capacity(layout.rois.len());
-        for (i, r) in layout.rois.iter().enumerate() {
-            let mut t = make_template(&refimg, [&gx, &gy], [&sx, &sy], &pp, r);
-            if t.a.solve().is_none() {
-                return Err(PlanError::Flat(i));
-            }
-            t.bias = calibrate_bias(&t, &ref_spline);
-            templates.push(t);
-        }
+        // the ROIs' templates in parallel; the first flat one (in ROI order) is the error
+        let templates = layout
+            .rois
+            .par_iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let mut t = make_template(&refimg, [&gx, &gy], [&sx, &sy], &pp, r);
+                if t.a.solve().is_none() {
+                    return Err(PlanError::Flat(i));
+                }
+                t.bias = calibrate_bias(&t, &ref_spline);
+                Ok(t)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()?;
         let grad_energy = {
             let (mut e, mut n) = (0.0f64, 0usize);
             for t in &templates {

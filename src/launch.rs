@@ -558,6 +558,8 @@ struct Progress {
     lines: u64,
     rows: u64,
     total: Option<u64>,
+    /// When the run started: an older rotation.csv is an earlier run's.
+    since: std::time::SystemTime,
     start: Instant,
     last_print: Instant,
     /// `latency_ms` of the rows read since the last progress line.
@@ -582,6 +584,7 @@ impl Progress {
         });
         Self {
             path: out.join("rotation.csv"),
+            since: std::time::SystemTime::now(),
             offset: 0,
             lines: 0,
             rows: 0,
@@ -597,6 +600,15 @@ impl Progress {
         let Ok(mut f) = std::fs::File::open(&self.path) else {
             return;
         };
+        // a rotation.csv from an earlier run (--force into the same folder) is not counted:
+        // this run's sink truncates it and writes its header after `since`
+        let fresh = f
+            .metadata()
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t >= self.since);
+        if !fresh {
+            return;
+        }
         if f.seek(SeekFrom::Start(self.offset)).is_err() {
             return;
         }

@@ -46,6 +46,15 @@ fn second_run_refuses_without_force() {
         assert!(&now == b, "{f} changed by the refused run");
     }
 
+    // an earlier run's longer rotation.csv (40 more rows): the --force run's own count
+    // must not include them
+    {
+        let path = out.join("rotation.csv");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let last = text.lines().last().unwrap().to_string();
+        let longer = text + &format!("{last}\n").repeat(40);
+        std::fs::write(&path, longer).unwrap();
+    }
     args.push("--force".into());
     let third = timed("third run (--force)", || run_microvision(&args));
     assert_success(&third, "run with --force");
@@ -55,6 +64,12 @@ fn second_run_refuses_without_force() {
         11,
         "rotation.csv after --force has {} rows, not 11",
         rows.len()
+    );
+    // the last line counts this run's rows, not the earlier run's file it overwrote
+    let said = String::from_utf8_lossy(&third.stderr).to_string();
+    assert!(
+        said.contains("microvision: 11 frames, 0 not measured"),
+        "the --force run's last line: {said}"
     );
     let (worst, f) = max_angle_error_mdeg(&rows, &read_truth(&rec_dir));
     println!("--force run: max angle error {worst:.4} mdeg (frame {f})");

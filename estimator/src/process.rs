@@ -61,6 +61,8 @@ pub struct Report {
     pub not_ok: u64,
     pub dropped: u64,
     pub cycles: u64,
+    /// Frames measured two at a time (beside the next or the previous frame).
+    pub paired: u64,
     /// Stopped by SIGINT/SIGTERM (after draining the producer's last frames).
     pub interrupted: bool,
 }
@@ -98,6 +100,12 @@ struct Run<'a> {
     run_id: u64,
     phases: usize,
     plan: Option<FrameEstimator>,
+    /// A second copy of the plan, made once the plan is complete (built, static layer
+    /// learnt) in a strobed run on two or more threads: it measures the odd frames, the plan
+    /// the even ones, so that two frames can be measured at once ([`Run::frame_pair`]) and
+    /// each copy's state (kept rates, period rechecks) follows the same frames whatever the
+    /// timing.
+    twin: Option<FrameEstimator>,
     ref_bits: u32,
     cycles: CycleTracker,
     /// Per phase (periodic recordings only): the last ok frame's translation and angle.
@@ -226,6 +234,7 @@ impl<'a> Run<'a> {
             run_id,
             phases,
             plan: None,
+            twin: None,
             ref_bits: 16,
             cycles: CycleTracker::new(phases, HARMONICS),
             last_pose: vec![None; phases],
@@ -422,6 +431,55 @@ impl<'a> Run<'a> {
         self.report.frames += 1;
     }
 
+    /// The plan that measures frame `sequence` (the twin the odd ones, once it exists).
+    fn plan_for(&self, sequence: u64) -> Option<&FrameEstimator> {
+        match &self.twin {
+            Some(t) if sequence % 2 == 1 => Some(t),
+            _ => self.plan.as_ref(),
+        }
+    }
+    fn plan_for_mut(&mut self, sequence: u64) -> Option<&mut FrameEstimator> {
+        match &mut self.twin {
+            Some(t) if sequence % 2 == 1 => Some(t),
+            _ => self.plan.as_mut(),
+        }
+    }
+
+    /// Makes the twin once the plan is complete (see [`Run::twin`]).
+    fn make_twin(&mut self) {
+        if self.twin.is_none()
+            && self.phases >= 3
+            && !self.holding()
+            && rayon::current_num_threads() >= 2
+            && let Some(plan) = &self.plan
+        {
+            self.twin = Some(plan.clone());
+        }
+    }
+
+    /// Whether `h` is a frame the plan can measure as it is (good, the reference's size and
+    /// bit depth, a same-phase pose to start from): what [`Run::frame_pair`] needs.
+    fn plain(&self, h: &FrameHeader, px: &[u16]) -> bool {
+        let Some(plan) = &self.plan else {
+            return false;
+        };
+        !h.is_bad()
+            && px.len() >= h.pixel_count()
+            && (h.width as usize, h.height as usize) == (plan.layout().width, plan.layout().height)
+            && h.bit_depth == self.ref_bits
+            && self.phases >= 3
+            && self.last_pose[h.phase as usize % self.phases].is_some()
+    }
+
+    /// Whether `a` and `b` can be measured at once: consecutive plain frames, one for the
+    /// plan and one for the twin.
+    fn pairs(&self, (ha, pa): (&FrameHeader, &[u16]), (hb, pb): (&FrameHeader, &[u16])) -> bool {
+        self.twin.is_some()
+            && hb.sequence == ha.sequence + 1
+            && self.plain(ha, pa)
+            && self.plain(hb, pb)
+    }
+
     /// Measures one frame; returns its message.
     fn frame(&mut self, h: &FrameHeader, px: &[u16]) -> Result<EstimateMsg> {
         let mut msg = estimate_msg(self.run_id, h);
@@ -444,7 +502,13 @@ impl<'a> Run<'a> {
             if self.plan.is_none() {
                 self.init(h, px)?;
             }
-            let plan = self.plan.as_mut().expect("initialised above");
+            self.make_twin();
+            let (phases, warm, twin) = (self.phases, self.warm, self.twin.is_some());
+            let same_phase = (phases >= 3)
+                .then(|| self.last_pose[h.phase as usize % phases])
+                .flatten();
+            let bits = self.ref_bits;
+            let plan = self.plan_for_mut(h.sequence).expect("initialised above");
             let (w, hh) = (plan.layout().width, plan.layout().height);
             if h.width as usize != w || h.height as usize != hh {
                 let why = format!(
@@ -452,53 +516,107 @@ impl<'a> Run<'a> {
                     h.width, h.height
                 );
                 set_invalid(&mut msg, h, &why);
-            } else if h.bit_depth != self.ref_bits {
-                let why = format!("{}-bit frame in a {}-bit run", h.bit_depth, self.ref_bits);
+            } else if h.bit_depth != bits {
+                let why = format!("{}-bit frame in a {}-bit run", h.bit_depth, bits);
                 set_invalid(&mut msg, h, &why);
             } else {
-                // a strobed recording: the same phase of the last cycle is the nearest pose
-                if self.phases >= 3
-                    && let Some((t, angle)) = self.last_pose[h.phase as usize % self.phases]
-                {
-                    plan.set_phase_warm_start(angle, t);
+                // a strobed recording: the same phase of the last cycle is the nearest pose;
+                // without one, the last ok frame's (which the other copy may have measured)
+                match same_phase {
+                    Some((t, angle)) => plan.set_phase_warm_start(angle, t),
+                    None if twin => plan.set_warm_start(warm.1, warm.0),
+                    None => {}
                 }
-                let mut e = plan.estimate(px, h.stride as usize, h.bit_depth);
-                if e.status == Status::Ok {
-                    self.check_period_jump(h, &mut e);
-                }
-                if e.status == Status::Invalid {
-                    set_invalid(&mut msg, h, e.reason);
-                } else {
-                    fill(&mut msg, &e);
-                }
+                let e = plan.estimate(px, h.stride as usize, h.bit_depth);
+                self.finish(&mut msg, h, e);
             }
         }
         msg.compute_us = t0.elapsed().as_secs_f64() * 1e6;
+        self.tally(&msg);
+        Ok(msg)
+    }
+
+    /// Measures two consecutive frames at once, `a` on its copy of the plan and `b` on the
+    /// other (see [`Run::pairs`]); returns their messages in frame order.
+    fn frame_pair(
+        &mut self,
+        (ha, pa): (&FrameHeader, &[u16]),
+        (hb, pb): (&FrameHeader, &[u16]),
+    ) -> [EstimateMsg; 2] {
+        let (mut ma, mut mb) = (estimate_msg(self.run_id, ha), estimate_msg(self.run_id, hb));
+        self.count(&mut ma, ha);
+        self.count(&mut mb, hb);
+        let phases = self.phases;
+        let start = |h: &FrameHeader| self.last_pose[h.phase as usize % phases];
+        let (sa, sb) = (start(ha), start(hb));
+        let (Some(plan), Some(twin)) = (self.plan.as_mut(), self.twin.as_mut()) else {
+            unreachable!("pairs() holds: both copies exist");
+        };
+        let (pl_a, pl_b) = if ha.sequence % 2 == 1 {
+            (twin, plan)
+        } else {
+            (plan, twin)
+        };
+        let job =
+            |plan: &mut FrameEstimator, h: &FrameHeader, px: &[u16], s: Option<([f64; 2], f64)>| {
+                let t0 = Instant::now();
+                if let Some((t, angle)) = s {
+                    plan.set_phase_warm_start(angle, t);
+                }
+                let e = plan.estimate(px, h.stride as usize, h.bit_depth);
+                (e, t0.elapsed().as_secs_f64() * 1e6)
+            };
+        let ((ea, ua), (eb, ub)) = rayon::join(|| job(pl_a, ha, pa, sa), || job(pl_b, hb, pb, sb));
+        self.report.paired += 2;
+        for (msg, h, e, us) in [(&mut ma, ha, ea, ua), (&mut mb, hb, eb, ub)] {
+            self.finish(msg, h, e);
+            msg.compute_us = us;
+            self.tally(msg);
+        }
+        [ma, mb]
+    }
+
+    /// A measured frame's estimate into its message (after the period-jump check).
+    fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, mut e: FrameEstimate) {
+        if e.status == Status::Ok {
+            self.check_period_jump(h, &mut e);
+        }
+        if e.status == Status::Invalid {
+            set_invalid(msg, h, e.reason);
+        } else {
+            fill(msg, &e);
+        }
+    }
+
+    fn tally(&mut self, msg: &EstimateMsg) {
         if msg.status == Status::Ok as u32 {
             self.report.ok += 1;
         } else {
             self.report.not_ok += 1;
         }
-        Ok(msg)
     }
 
     /// Periodic recordings: an ok pose that moved by about one period against the same phase
     /// of the previous cycle is `ambiguous`, and the warm start goes back to the pose before
     /// it, so a slip is never inherited by the next frame.
     fn check_period_jump(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
-        let Some(plan) = self.plan.as_mut() else {
+        let Some(plan) = self.plan.as_ref() else {
             return;
         };
         let t = [e.tx_px, e.ty_px];
         if self.phases >= 3 {
             let phase = h.phase as usize % self.phases;
+            // both copies of the plan have the same periods
             if let Some((prev, _)) = self.last_pose[phase]
                 && crate::cycle::jumped_a_period(t, prev, e.angle_deg.to_radians(), plan.periods())
             {
                 e.status = Status::Ambiguous;
                 e.reason = "periodic structure: the pose jumped by one period against the same \
                             phase of the previous cycle";
-                plan.set_warm_start(self.warm.1, self.warm.0);
+                let warm = self.warm;
+                if let Some(plan) = self.plan_for_mut(h.sequence) {
+                    plan.set_warm_start(warm.1, warm.0);
+                }
                 return;
             }
             self.last_pose[phase] = Some((t, e.angle_deg));
@@ -511,17 +629,19 @@ impl<'a> Run<'a> {
     fn account(&mut self, msg: &EstimateMsg, out: &mut Vec<HarmonicsMsg>) {
         let phase = msg.phase as usize % self.phases;
         let ok = msg.status == Status::Ok as u32;
-        if let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref()) {
+        // the per-frame state (ROI sums, leave-one-out angles) of the copy that measured it
+        let measured_by = match &self.twin {
+            Some(t) if msg.sequence % 2 == 1 => Some(t),
+            _ => self.plan.as_ref(),
+        };
+        if let (Some(win), Some(plan)) = (self.window.as_mut(), measured_by) {
             win.push(
                 msg.cycle,
                 phase,
                 ok.then(|| (plan.roi_sums(), plan.roi_used())),
             );
         }
-        let leave_out = self
-            .plan
-            .as_ref()
-            .map_or(&[][..], |p| p.leave_one_out_deg());
+        let leave_out = measured_by.map_or(&[][..], |p| p.leave_one_out_deg());
         // the cycle pools its frames: their SEs without the few-ROI widening
         let se = crate::rigid::unwidened_se(msg.angle_se_deg, msg.rois_used as usize);
         let measured = ok.then_some((msg.angle_deg, se, leave_out));
@@ -758,7 +878,7 @@ impl<'p> Ports<'p> {
         if self.roi_sent.is_some_and(|t| t.elapsed() < ROI_STATE_EVERY) {
             return;
         }
-        let Some(plan) = run.plan.as_ref() else {
+        let Some(plan) = run.plan_for(msg.sequence) else {
             return;
         };
         self.roi_sent = Some(Instant::now());
@@ -800,23 +920,29 @@ struct Watch {
 }
 
 /// Receives and measures every frame queued now; `Ok(Some(stop))` when the stream ended
-/// or failed, `Ok(None)` when the queue is empty (`got` says whether any frame came).
+/// or failed, `Ok(None)` when the queue is empty (`got` says whether any frame came). Two
+/// frames queued one after the other are measured at once when [`Run::pairs`] allows it,
+/// and published in their order.
 fn drain_queue(
     ports: &mut Ports,
     run: &mut Run,
     hout: &mut Vec<HarmonicsMsg>,
     got: &mut bool,
 ) -> Result<Option<Stop>> {
+    let mut next = None;
     loop {
         ports.heartbeat.beat();
-        let sample = match ports.frames.receive() {
-            Ok(Some(s)) => s,
-            Ok(None) => return Ok(None),
-            Err(e) => {
-                return Ok(Some(Stop::Failed(format!(
-                    "receiving frames failed: {e:?}"
-                ))));
-            }
+        let sample = match next.take() {
+            Some(s) => s,
+            None => match ports.frames.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return Ok(None),
+                Err(e) => {
+                    return Ok(Some(Stop::Failed(format!(
+                        "receiving frames failed: {e:?}"
+                    ))));
+                }
+            },
         };
         *got = true;
         let h = *sample.user_header();
@@ -834,6 +960,26 @@ fn drain_queue(
                 return Ok(Some(stop));
             }
             continue;
+        }
+        if run.twin.is_some() && run.plain(&h, sample.payload()) {
+            // the next frame, when it is queued already (an error is met again below)
+            if let Ok(Some(second)) = ports.frames.receive() {
+                let h2 = *second.user_header();
+                if h2.format_version == wire::FORMAT_VERSION
+                    && h2.run_id == run.run_id
+                    && !h2.is_end()
+                    && run.pairs((&h, sample.payload()), (&h2, second.payload()))
+                {
+                    let msgs = run.frame_pair((&h, sample.payload()), (&h2, second.payload()));
+                    drop(sample);
+                    drop(second);
+                    for msg in &msgs {
+                        publish(ports, run, msg, hout)?;
+                    }
+                    continue;
+                }
+                next = Some(second);
+            }
         }
         let msg = match run.frame(&h, sample.payload()) {
             Ok(m) => m,

@@ -6,6 +6,7 @@ use crate::image::Image;
 use crate::roi::RoiLayout;
 
 /// One coarse pyramid level: box average over `f x f` pixels.
+#[derive(Clone)]
 pub(super) struct Level {
     pub(super) f: usize,
     pub(super) w: usize,

@@ -322,6 +322,7 @@ pub struct StaticReport {
 }
 
 /// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
+#[derive(Clone)]
 pub struct FrameEstimator {
     width: usize,
     height: usize,

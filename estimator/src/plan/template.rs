@@ -6,6 +6,7 @@ use crate::image::Image;
 use crate::interp::{LANES, Spline, sample_blocks, sample_lines};
 
 /// Per-ROI data fixed at plan time.
+#[derive(Clone)]
 pub(super) struct Template {
     pub(super) centre: [f64; 2],
     /// Pixel offsets from the centre, row by row over the ROI's rectangle.

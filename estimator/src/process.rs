@@ -101,10 +101,10 @@ struct Run<'a> {
     phases: usize,
     plan: Option<FrameEstimator>,
     /// A second copy of the plan, made once the plan is complete (built, static layer
-    /// learnt) in a strobed run on two or more threads: it measures the odd frames, the plan
-    /// the even ones, so that two frames can be measured at once ([`Run::frame_pair`]) and
-    /// each copy's state (kept rates, period rechecks) follows the same frames whatever the
-    /// timing.
+    /// learnt) in a strobed run: it measures the odd frames, the plan the even ones, so
+    /// that two frames can be measured at once on two or more threads ([`Run::frame_pair`]).
+    /// Each copy's state (kept rates, period rechecks) follows the same frames whatever the
+    /// timing and the number of threads, so the results do not depend on either.
     twin: Option<FrameEstimator>,
     ref_bits: u32,
     cycles: CycleTracker,
@@ -450,7 +450,6 @@ impl<'a> Run<'a> {
         if self.twin.is_none()
             && self.phases >= 3
             && !self.holding()
-            && rayon::current_num_threads() >= 2
             && let Some(plan) = &self.plan
         {
             self.twin = Some(plan.clone());
@@ -472,9 +471,11 @@ impl<'a> Run<'a> {
     }
 
     /// Whether `a` and `b` can be measured at once: consecutive plain frames, one for the
-    /// plan and one for the twin.
+    /// plan and one for the twin, and a second thread to measure on (one thread would only
+    /// hold `a`'s result back until `b` is measured).
     fn pairs(&self, (ha, pa): (&FrameHeader, &[u16]), (hb, pb): (&FrameHeader, &[u16])) -> bool {
         self.twin.is_some()
+            && rayon::current_num_threads() >= 2
             && hb.sequence == ha.sequence + 1
             && self.plain(ha, pa)
             && self.plain(hb, pb)
@@ -961,7 +962,10 @@ fn drain_queue(
             }
             continue;
         }
-        if run.twin.is_some() && run.plain(&h, sample.payload()) {
+        if run.twin.is_some()
+            && rayon::current_num_threads() >= 2
+            && run.plain(&h, sample.payload())
+        {
             // the next frame, when it is queued already (an error is met again below)
             if let Ok(Some(second)) = ports.frames.receive() {
                 let h2 = *second.user_header();

@@ -1,7 +1,7 @@
-//! Two frames measured at once (a strobed run on two or more threads: the plan and its twin
-//! take the even and the odd frames) give the results of one thread: every row, in frame
-//! order, with the same status, and angles that differ only by what the fine stage's stop
-//! leaves (each copy keeps the contraction rates of its own frames).
+//! Two frames measured at once (a strobed run on two or more threads; the plan and its twin
+//! take the even and the odd frames on any number of threads) give the results of one
+//! thread, where no two frames are measured at once: every row, in frame order, the same
+//! to the last digit written.
 
 use synth::Format;
 use tests::*;
@@ -57,20 +57,33 @@ fn frames_measured_two_at_a_time_agree_with_one_thread() {
     );
     assert_eq!(one.1.len(), rec.frame_count());
     assert_eq!(two.1.len(), rec.frame_count());
-    let mut diff = 0.0f64;
+    // every result column, as written (compute_us and latency_ms are timings)
+    let result = |r: &RotationRow| {
+        format!(
+            "{} {} {} {:?} {:?} {:?} {:?} {:?} {} {:?} {:?} {:?} {:?} {:?} {:?} {:?} {:?} {:?} {:?}",
+            r.frame,
+            r.phase,
+            r.cycle,
+            r.angle_deg,
+            r.angle_se_deg,
+            r.tx_px,
+            r.ty_px,
+            r.rms_px,
+            r.status,
+            r.rois_used,
+            r.rois_rejected,
+            r.iterations,
+            r.angle_lsq_deg,
+            r.angle_wlsq_deg,
+            r.angle_pairs_deg,
+            r.angle_pairs_se_deg,
+            r.angle_pairs_w_deg,
+            r.angle_pairs_w_se_deg,
+            r.reason
+        )
+    };
     for (i, (a, b)) in one.1.iter().zip(&two.1).enumerate() {
-        assert_eq!(
-            (a.frame, b.frame),
-            (i as u64, i as u64),
-            "rows in frame order"
-        );
-        assert_eq!(a.status, b.status, "frame {i}");
-        if let (Some(x), Some(y)) = (a.angle_deg, b.angle_deg) {
-            diff = diff.max((x - y).abs() * 1e3);
-        }
+        assert_eq!(a.frame, i as u64, "rows in frame order");
+        assert_eq!(result(a), result(b), "frame {i}: 1 thread vs 2");
     }
-    println!("largest angle difference, 2 threads vs 1: {diff:.5} mdeg");
-    // the fine stage stops at 1e-4 px of error left per ROI: 32-px ROIs at 320x240 put
-    // that at about 0.01 mdeg at most
-    assert!(diff <= 0.02, "angles differ by up to {diff:.5} mdeg");
 }

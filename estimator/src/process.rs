@@ -1030,9 +1030,21 @@ fn release_held(
     if let Err(e) = run.learn_static(&held) {
         return Ok(Some(Stop::Failed(format!("{e:#}"))));
     }
-    for (h, px) in held {
+    // two at a time where they pair (the twin exists from the first of them on)
+    let mut rest = held.iter().peekable();
+    while let Some((h, px)) = rest.next() {
         ports.heartbeat.beat();
-        let msg = match run.frame(&h, &px) {
+        if run.twin.is_some()
+            && let Some((h2, px2)) = rest.peek()
+            && run.pairs((h, px), (h2, px2))
+        {
+            rest.next();
+            for msg in run.frame_pair((h, px), (h2, px2)) {
+                publish(ports, run, &msg, hout)?;
+            }
+            continue;
+        }
+        let msg = match run.frame(h, px) {
             Ok(m) => m,
             Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
         };

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Robustness sweep on recordings no test was tuned on: synthetic scenarios with seeds the
+# tests do not use, each through the whole `microvision run` (a TIFF stack, the mask and
+# the single mirror exposure the generator writes), compared with the generator's truth.
+#
+#   scripts/sweep.sh [FOLDER]
+#
+# One line per case: the statuses, the largest angle and translation error of the `ok`
+# frames, how many `ok` frames are wrong (angle off by more than 5 mdeg or translation by
+# more than 0.5 px), and how many errors lie within 2 of their own standard error (frames;
+# and, for strobed runs, the cycles' p-p), with the mean p-p error (the bias).
+# Needs python3 (standard library only). Builds the workspace in release mode.
+set -euo pipefail
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+WORK=${1:-$(mktemp -d /tmp/microvision-sweep.XXXXXX)}
+mkdir -p "$WORK"
+(cd "$ROOT" && cargo build --release --workspace --quiet)
+BIN="$ROOT/target/release/microvision"
+echo "folder $WORK"
+
+evaluate() { # OUT REC
+    python3 - "$1" "$2" <<'PY'
+import csv, math, os, sys
+out, rec = sys.argv[1:3]
+rows = list(csv.DictReader(open(os.path.join(out, "rotation.csv"))))
+truth = {int(r["frame"]): r for r in csv.DictReader(open(os.path.join(rec, "truth.csv")))}
+status, worst, worst_t, wrong, within, n = {}, 0.0, 0.0, 0, 0, 0
+for r in rows:
+    status[r["status"]] = status.get(r["status"], 0) + 1
+    f = int(r["frame"])
+    if r["status"] != "ok" or f == 0:
+        continue
+    t = truth[f]
+    e = (float(r["angle_deg"]) - float(t["angle_deg"])) * 1e3
+    et = math.hypot(float(r["tx_px"]) - float(t["tx_px"]), float(r["ty_px"]) - float(t["ty_px"]))
+    worst, worst_t = max(worst, abs(e)), max(worst_t, et)
+    wrong += abs(e) > 5 or et > 0.5
+    n += 1
+    within += abs(e) <= 2e3 * float(r["angle_se_deg"])
+line = f"{sum(status.values())} frames {status}, max error {worst:.3f} mdeg / {worst_t:.4f} px, wrong ok {wrong}, frames within 2 SE {within}/{n}"
+th = os.path.join(rec, "truth_harmonics.csv")
+hm = os.path.join(out, "harmonics.csv")
+if os.path.exists(th) and os.path.exists(hm):
+    tp = {(int(r["cycle"]), int(r["harmonic"])): float(r["pp_deg"]) for r in csv.DictReader(open(th))}
+    errs, cov = [], 0
+    for r in csv.DictReader(open(hm)):
+        if r["harmonic"] != "1" or not r["pp_deg"]:
+            continue
+        d = (float(r["pp_deg"]) - tp[(int(r["cycle"]), 1)]) * 1e3
+        errs.append(d)
+        cov += abs(d) <= 2e3 * float(r["pp_se_deg"])
+    if errs:
+        line += f"; p-p error mean {sum(errs) / len(errs):+.3f}, worst {max(map(abs, errs)):.3f} mdeg, cycles within 2 SE {cov}/{len(errs)}"
+print(line)
+PY
+}
+
+case_() { # NAME PHASES ROI SYNTH-ARGS...
+    local name=$1 phases=$2 roi=$3
+    shift 3
+    local rec="$WORK/rec_$name" out="$WORK/out_$name"
+    "$BIN" synth --out "$rec" --format tiff "$@" >/dev/null 2>&1
+    "$BIN" run --replay "$rec/frames.tiff" --phases "$phases" --mask "$rec/mask.png" \
+        --background "$rec/background.png" --roi-size "$roi" --out "$out" --force \
+        >"$out.log" 2>&1 || true
+    printf '%-28s %s\n' "$name" "$(evaluate "$out" "$rec")"
+}
+
+case_ wide-periodic-101 1 64 --scenario wide-periodic --seed 101
+case_ wide-periodic-102-800 1 64 --scenario wide-periodic --seed 102 --width 800 --height 600
+case_ wide-resonating-103 16 64 --scenario sinusoid --wide-plate --pp-deg 5 --seed 103 --cycles 3
+case_ large-angles-104-800 1 64 --scenario large-angles --seed 104 --width 800 --height 600
+case_ sinusoid-105-1024-2deg 16 64 --scenario sinusoid --seed 105 --pp-deg 2 --width 1024 --height 768
+case_ sinusoid-106-8-phases 8 64 --scenario sinusoid --seed 106 --phases 8 --cycles 6
+case_ sinusoid-107-12-phases 12 48 --scenario sinusoid --seed 107 --phases 12 --cycles 5 --width 800 --height 600
+case_ sinusoid-111-5deg 16 64 --scenario sinusoid --seed 111 --pp-deg 5 --cycles 3
+case_ calibration-109 1 64 --scenario calibration --seed 109
+for seed in 7 20 21 22 23; do
+    case_ "long-run-$seed-320" 16 32 --scenario long-run --seed "$seed" --width 320 --height 240 --cycles 20
+done

@@ -364,8 +364,11 @@ const KILL_AFTER: Duration = Duration::from_millis(1800);
 /// A child found killed by a signal this soon after a peer's error exit is named as the
 /// cause instead (well before STOP_GRACE, after which the launcher's own signals kill).
 const CAUSE_WINDOW: Duration = Duration::from_millis(500);
-/// Poll period of the supervision loop.
-const POLL: Duration = Duration::from_millis(50);
+/// Poll period of the supervision loop: how soon the end of the last child is seen (the
+/// run's own end; 50 ms was 7 % of a 320x240 run of 256 frames).
+const POLL: Duration = Duration::from_millis(5);
+/// How often the progress reads the new rows of rotation.csv.
+const PROGRESS_POLL: Duration = Duration::from_millis(50);
 
 /// Watches the children: exits, heartbeats (a stuck child), the user's signal.
 struct Supervisor {
@@ -534,6 +537,7 @@ impl Supervisor {
 
     /// Supervises until every child has exited; returns the first failure.
     fn run(&mut self, progress: &mut Progress) -> Option<String> {
+        let mut polled: Option<Instant> = None;
         loop {
             self.reap();
             if self.procs.iter().all(|p| p.status.is_some()) {
@@ -542,8 +546,11 @@ impl Supervisor {
             self.forward_signal();
             self.watch_heartbeats();
             self.stop_stragglers();
-            if !self.live_after_pipeline(progress) {
-                progress.poll();
+            if polled.is_none_or(|t| t.elapsed() >= PROGRESS_POLL) {
+                polled = Some(Instant::now());
+                if !self.live_after_pipeline(progress) {
+                    progress.poll();
+                }
             }
             std::thread::sleep(POLL);
         }

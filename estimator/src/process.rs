@@ -124,6 +124,19 @@ struct Run<'a> {
     auto_mask: Option<Image>,
 }
 
+/// The copy of the plan that measures frame `sequence`: the twin the odd ones, once it
+/// exists (see [`Run::twin`]); the fields apart, so a caller can borrow others beside it.
+fn copy_for<'p>(
+    plan: &'p Option<FrameEstimator>,
+    twin: &'p Option<FrameEstimator>,
+    sequence: u64,
+) -> Option<&'p FrameEstimator> {
+    match twin {
+        Some(t) if sequence % 2 == 1 => Some(t),
+        _ => plan.as_ref(),
+    }
+}
+
 /// Whether a held frame is whole and of the first good frame's size and bit depth.
 fn like_the_first((h, px): &&(FrameHeader, Vec<u16>), h0: &FrameHeader) -> bool {
     !h.is_bad()
@@ -431,12 +444,9 @@ impl<'a> Run<'a> {
         self.report.frames += 1;
     }
 
-    /// The plan that measures frame `sequence` (the twin the odd ones, once it exists).
+    /// The plan that measures frame `sequence` (see [`copy_for`]).
     fn plan_for(&self, sequence: u64) -> Option<&FrameEstimator> {
-        match &self.twin {
-            Some(t) if sequence % 2 == 1 => Some(t),
-            _ => self.plan.as_ref(),
-        }
+        copy_for(&self.plan, &self.twin, sequence)
     }
     fn plan_for_mut(&mut self, sequence: u64) -> Option<&mut FrameEstimator> {
         match &mut self.twin {
@@ -456,6 +466,18 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// Whether a received frame is this run's (this wire format, this run id).
+    fn ours(&self, h: &FrameHeader) -> bool {
+        h.format_version == wire::FORMAT_VERSION && h.run_id == self.run_id
+    }
+
+    /// A strobed run's pose of the same phase in the last cycle (the nearest start).
+    fn same_phase(&self, h: &FrameHeader) -> Option<([f64; 2], f64)> {
+        (self.phases >= 3)
+            .then(|| self.last_pose[h.phase as usize % self.phases])
+            .flatten()
+    }
+
     /// Whether `h` is a frame the plan can measure as it is (good, the reference's size and
     /// bit depth, a same-phase pose to start from): what [`Run::frame_pair`] needs.
     fn plain(&self, h: &FrameHeader, px: &[u16]) -> bool {
@@ -466,19 +488,20 @@ impl<'a> Run<'a> {
             && px.len() >= h.pixel_count()
             && (h.width as usize, h.height as usize) == (plan.layout().width, plan.layout().height)
             && h.bit_depth == self.ref_bits
-            && self.phases >= 3
-            && self.last_pose[h.phase as usize % self.phases].is_some()
+            && self.same_phase(h).is_some()
     }
 
-    /// Whether `a` and `b` can be measured at once: consecutive plain frames, one for the
-    /// plan and one for the twin, and a second thread to measure on (one thread would only
-    /// hold `a`'s result back until `b` is measured).
+    /// Whether `a` may be measured beside the next frame: a plain frame, with the twin and
+    /// a second thread to measure on (one thread would only hold `a`'s result back until
+    /// the next frame is measured).
+    fn may_pair(&self, h: &FrameHeader, px: &[u16]) -> bool {
+        self.twin.is_some() && rayon::current_num_threads() >= 2 && self.plain(h, px)
+    }
+
+    /// Whether `a` and `b` can be measured at once: `a` may pair, and `b` is the next frame,
+    /// plain too (so one goes to the plan and one to the twin).
     fn pairs(&self, (ha, pa): (&FrameHeader, &[u16]), (hb, pb): (&FrameHeader, &[u16])) -> bool {
-        self.twin.is_some()
-            && rayon::current_num_threads() >= 2
-            && hb.sequence == ha.sequence + 1
-            && self.plain(ha, pa)
-            && self.plain(hb, pb)
+        self.may_pair(ha, pa) && hb.sequence == ha.sequence + 1 && self.plain(hb, pb)
     }
 
     /// Measures one frame; returns its message.
@@ -504,10 +527,7 @@ impl<'a> Run<'a> {
                 self.init(h, px)?;
             }
             self.make_twin();
-            let (phases, warm, twin) = (self.phases, self.warm, self.twin.is_some());
-            let same_phase = (phases >= 3)
-                .then(|| self.last_pose[h.phase as usize % phases])
-                .flatten();
+            let (warm, twin, same_phase) = (self.warm, self.twin.is_some(), self.same_phase(h));
             let bits = self.ref_bits;
             let plan = self.plan_for_mut(h.sequence).expect("initialised above");
             let (w, hh) = (plan.layout().width, plan.layout().height);
@@ -547,9 +567,7 @@ impl<'a> Run<'a> {
         let (mut ma, mut mb) = (estimate_msg(self.run_id, ha), estimate_msg(self.run_id, hb));
         self.count(&mut ma, ha);
         self.count(&mut mb, hb);
-        let phases = self.phases;
-        let start = |h: &FrameHeader| self.last_pose[h.phase as usize % phases];
-        let (sa, sb) = (start(ha), start(hb));
+        let (sa, sb) = (self.same_phase(ha), self.same_phase(hb));
         let (Some(plan), Some(twin)) = (self.plan.as_mut(), self.twin.as_mut()) else {
             unreachable!("pairs() holds: both copies exist");
         };
@@ -631,10 +649,7 @@ impl<'a> Run<'a> {
         let phase = msg.phase as usize % self.phases;
         let ok = msg.status == Status::Ok as u32;
         // the per-frame state (ROI sums, leave-one-out angles) of the copy that measured it
-        let measured_by = match &self.twin {
-            Some(t) if msg.sequence % 2 == 1 => Some(t),
-            _ => self.plan.as_ref(),
-        };
+        let measured_by = copy_for(&self.plan, &self.twin, msg.sequence);
         if let (Some(win), Some(plan)) = (self.window.as_mut(), measured_by) {
             win.push(
                 msg.cycle,
@@ -947,7 +962,7 @@ fn drain_queue(
         };
         *got = true;
         let h = *sample.user_header();
-        if h.format_version != wire::FORMAT_VERSION || h.run_id != run.run_id {
+        if !run.ours(&h) {
             continue;
         }
         if h.is_end() {
@@ -962,15 +977,11 @@ fn drain_queue(
             }
             continue;
         }
-        if run.twin.is_some()
-            && rayon::current_num_threads() >= 2
-            && run.plain(&h, sample.payload())
-        {
+        if run.may_pair(&h, sample.payload()) {
             // the next frame, when it is queued already (an error is met again below)
             if let Ok(Some(second)) = ports.frames.receive() {
                 let h2 = *second.user_header();
-                if h2.format_version == wire::FORMAT_VERSION
-                    && h2.run_id == run.run_id
+                if run.ours(&h2)
                     && !h2.is_end()
                     && run.pairs((&h, sample.payload()), (&h2, second.payload()))
                 {
@@ -1034,8 +1045,7 @@ fn release_held(
     let mut rest = held.iter().peekable();
     while let Some((h, px)) = rest.next() {
         ports.heartbeat.beat();
-        if run.twin.is_some()
-            && let Some((h2, px2)) = rest.peek()
+        if let Some((h2, px2)) = rest.peek()
             && run.pairs((h, px), (h2, px2))
         {
             rest.next();

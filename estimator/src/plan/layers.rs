@@ -253,23 +253,11 @@ pub fn separate(
     // within 3 px of a plate pixel (a gather in parallel rows; the scatter of every plate
     // pixel's taps took 0.32 s of a 1534x1024 run's start)
     let near_plate = dilate(&plate_px, w, h, 3);
-    // a frame moves no point of the frame's rectangle further than it moves one of the
-    // rectangle's corners (the motion is affine), so a sensor pixel that some frame maps
-    // back onto `near_plate` lies within that reach of it (+1 for the rounding)
+    // a sensor pixel that some frame maps back onto `near_plate` lies within that frame's
+    // reach of it (+1 for the rounding)
     let reach = frames
         .iter()
-        .flat_map(|(_, p)| {
-            [
-                [0.0, 0.0],
-                [w as f64, 0.0],
-                [0.0, h as f64],
-                [w as f64, h as f64],
-            ]
-            .map(|c| {
-                let d = p.apply(o, c);
-                (d[0] - c[0]).abs().max((d[1] - c[1]).abs())
-            })
-        })
+        .map(|(_, p)| p.reach(o, w, h))
         .fold(0.0f64, f64::max);
     let candidate = dilate(&near_plate, w, h, reach.ceil() as usize + 1);
     let back: Vec<Unapply> = frames.iter().map(|(_, p)| p.unapplier(o)).collect();

@@ -206,6 +206,19 @@ impl Pose {
         let (s, c) = self.angle.sin_cos();
         Unapply { s, c, o, t: self.t }
     }
+
+    /// How far the pose moves a point of the `w` x `h` frame at most, px: the largest move
+    /// of one of its corners (the motion is affine, its length convex).
+    pub fn reach(&self, o: [f64; 2], w: usize, h: usize) -> f64 {
+        let (w, h) = (w as f64, h as f64);
+        [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]]
+            .iter()
+            .map(|&c| {
+                let d = self.apply(o, c);
+                (d[0] - c[0]).hypot(d[1] - c[1])
+            })
+            .fold(0.0, f64::max)
+    }
 }
 
 /// [`Pose::unapply`] ready for many points ([`Pose::unapplier`]).
@@ -654,12 +667,6 @@ impl FrameEstimator {
         let mut measured = Vec::with_capacity(frames.len());
         let mut reach = 0.0f64;
         let (w, h) = (self.width, self.height);
-        let corners = [
-            [0.0, 0.0],
-            [w as f64, 0.0],
-            [0.0, h as f64],
-            [w as f64, h as f64],
-        ];
         self.learned.clear();
         // every frame through the coarse stage and a full spline (its copy is kept)
         self.reset_warm_start();
@@ -671,10 +678,7 @@ impl FrameEstimator {
             }
             let pose = e.pose();
             self.learned.push(Some(pose));
-            for c in corners {
-                let d = pose.apply(self.o, c);
-                reach = reach.max((d[0] - c[0]).hypot(d[1] - c[1]));
-            }
+            reach = reach.max(pose.reach(self.o, w, h));
             measured.push((self.spline.detached(), pose));
         }
         self.reset_warm_start();

@@ -21,8 +21,10 @@ use crate::plan::{FrameEstimate, FrameEstimator, Settings};
 use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use shared::Config;
@@ -802,6 +804,12 @@ struct Ports<'p> {
     pipeline: &'p str,
     node: Node<Ipc>,
     frames: Subscriber<Ipc, [u16], FrameHeader>,
+    frames_f: PubSub<Ipc, [u16], FrameHeader>,
+    /// Tells the producer that `frames` attached to its new publisher (see
+    /// [`services::open_attached`]); None when the service could not be opened.
+    attached: Option<Notifier<Ipc>>,
+    /// The frames publishers `frames` was last connected to.
+    publishers: usize,
     estimates: PubSub<Ipc, EstimateMsg, ()>,
     harmonics: PubSub<Ipc, HarmonicsMsg, ()>,
     est_pub: Publisher<Ipc, EstimateMsg, ()>,
@@ -837,6 +845,14 @@ impl<'p> Ports<'p> {
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
             .map_err(|e| anyhow::anyhow!("cannot publish harmonics: {e:?}"))?;
+        let attached = services::open_attached(&node, pipeline)
+            .and_then(|f| {
+                f.notifier_builder()
+                    .create()
+                    .map_err(|e| format!("cannot notify on it: {e:?}"))
+            })
+            .inspect_err(|e| tracing::warn!("{e}; the producer waits a fixed pause instead"))
+            .ok();
         let roi_pub = services::open_roi_state(&node, pipeline)?
             .publisher_builder()
             .create()
@@ -845,6 +861,9 @@ impl<'p> Ports<'p> {
             pipeline,
             node,
             frames,
+            frames_f,
+            attached,
+            publishers: 0,
             estimates,
             harmonics,
             est_pub,
@@ -855,6 +874,21 @@ impl<'p> Ports<'p> {
         };
         ports.wait_for_sink()?;
         Ok(ports)
+    }
+
+    /// When a frames publisher appeared since the last call: attaches to it now and tells the
+    /// producer, which waits for that word before its first frame.
+    fn attach(&mut self) {
+        let n = self.frames_f.dynamic_config().number_of_publishers();
+        if n > self.publishers {
+            if self.frames.update_connections().is_err() {
+                return; // tried again on the next call
+            }
+            if let Some(notifier) = &self.attached {
+                let _ = notifier.notify();
+            }
+        }
+        self.publishers = n;
     }
 
     /// Waits (beating) until the sink subscribed to both result services.
@@ -1167,6 +1201,7 @@ fn run_on_pool(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool)
     };
     let stop = loop {
         let mut got = false;
+        ports.attach();
         if let Some(stop) = drain_queue(&mut ports, &mut run, &mut hout, &mut got)? {
             break stop;
         }

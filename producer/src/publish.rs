@@ -2,9 +2,10 @@
 //!
 //! Order of events: create the node `mv-producer/<pipeline>`, open the frames service
 //! (backpressure for replay, drop-oldest for a camera), read ahead to the first good frame
-//! to size the publisher, wait for the estimator's subscriber (plus
-//! [`RunOptions::connect_settle`] so that it attaches to the new publisher: without it the
-//! first samples can vanish, iceoryx2 #923), then one sample per frame:
+//! to size the publisher, wait for the estimator's subscriber and for its word that it has
+//! attached to the new publisher (without that the first samples can vanish, iceoryx2 #923:
+//! see [`services::open_attached`]; at most [`RunOptions::connect_settle`], the fixed pause
+//! of earlier versions, when no word comes), then one sample per frame:
 //! loan `stride * height` pixels, fill the [`FrameHeader`], copy the decoded pixels in once
 //! (`write_from_slice`; writing into the loan in place would need `unsafe`
 //! `assume_init`, which the workspace denies), send. A good frame read from a file carries
@@ -28,6 +29,7 @@
 //! not. The watchdog thread never beats (it would hide a stuck loop).
 
 use crate::source::{Frame, FrameError, FrameSource, Read};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
@@ -60,8 +62,8 @@ pub struct RunOptions {
     pub shutdown_grace: Duration,
     /// Write a progress line to stderr every this many frames (0 = never).
     pub progress_every: u64,
-    /// Pause between seeing the subscriber and the first frame, so that it attaches to the
-    /// new publisher (see [`run_with`]).
+    /// The longest wait between seeing the subscriber and the first frame for its word that
+    /// it attached to the new publisher; the whole pause when no word comes (see [`run_with`]).
     pub connect_settle: Duration,
 }
 
@@ -268,6 +270,15 @@ pub fn run_with(
     let beating = Beating::install(heartbeat);
     let backpressure = !source.is_live();
     let factory = services::open_frames(&node, pipeline, backpressure)?;
+    // listening before the publisher exists, so that no word of its subscribers is missed
+    let attached = services::open_attached(&node, pipeline)
+        .and_then(|f| {
+            f.listener_builder()
+                .create()
+                .map_err(|e| format!("cannot listen on it: {e:?}"))
+        })
+        .inspect_err(|e| tracing::warn!("{e}; the first frame waits a fixed pause instead"))
+        .ok();
     let sup = Arc::new(Supervision::default());
     // The first wait installs iceoryx2's SIGINT/SIGTERM handlers (lazily, process-wide):
     // from here on a signal ends the run cleanly instead of killing the process.
@@ -289,11 +300,12 @@ pub fn run_with(
             backpressure,
             service: services::frames_service(pipeline),
         }
-        .run(&mut *source, &factory);
+        .run(&mut *source, &factory, attached.as_ref());
+        drop(attached);
         drop(beating);
         sup.done.store(true, Ordering::Relaxed);
-        // the node outlives the publishers (frames: dropped inside `run`; heartbeat: with
-        // `beating`) and the factory
+        // the node outlives the ports (frames: dropped inside `run`; the listener; heartbeat:
+        // with `beating`) and the factory
         let node = watch.join().expect("the watchdog does not panic");
         drop(factory);
         drop(node);
@@ -327,19 +339,6 @@ fn beat() {
             heartbeat.beat();
         }
     });
-}
-
-/// Sleeps `d` in slices of at most [`SLEEP_SLICE`], beating between them.
-fn sleep_beating(d: Duration) {
-    let until = Instant::now() + d;
-    loop {
-        beat();
-        let now = Instant::now();
-        if now >= until {
-            return;
-        }
-        std::thread::sleep((until - now).min(SLEEP_SLICE));
-    }
 }
 
 /// Keeps a heartbeat installed as this thread's (see [`HEARTBEAT`]); dropping the guard
@@ -567,6 +566,7 @@ impl Publishing<'_> {
         &self,
         source: &mut dyn FrameSource,
         factory: &FramesFactory,
+        attached: Option<&Listener<Ipc>>,
     ) -> Result<RunStats, RunError> {
         let mut reader = Reader::default();
         let mut stats = RunStats::default();
@@ -583,7 +583,7 @@ impl Publishing<'_> {
             self.send_end(&publisher, &mut stats)?;
             return Ok(stats);
         }
-        self.connect(&publisher);
+        self.connect(&publisher, attached);
         let start = Instant::now();
         let fatal = self.publish_frames(source, &publisher, &mut reader, &mut stats, start)?;
         stats.elapsed = start.elapsed();
@@ -623,13 +623,30 @@ impl Publishing<'_> {
     }
 
     /// Attaches the subscribers to the new publisher before its first sample.
-    fn connect(&self, publisher: &FramesPublisher) {
+    fn connect(&self, publisher: &FramesPublisher, attached: Option<&Listener<Ipc>>) {
         // The subscriber count says a subscriber registered, not that it has attached to this
         // (new) publisher: a subscriber created before the publisher attaches in its next
         // `receive()`, and samples sent before that are lost (iceoryx2 #923). Connect
-        // explicitly and give subscribers a moment to poll once.
+        // explicitly, then wait for each subscriber's word that it attached (or, without
+        // word, the whole settle time, for it to poll once).
         let _ = publisher.update_connections();
-        sleep_beating(self.opts.connect_settle);
+        let until = Instant::now() + self.opts.connect_settle;
+        let mut words = 0usize;
+        while words < self.opts.subscribers {
+            beat();
+            let now = Instant::now();
+            if now >= until {
+                break;
+            }
+            let wait = (until - now).min(SLEEP_SLICE);
+            match attached {
+                Some(l) => match l.timed_wait(|_| words += 1, wait) {
+                    Ok(_) => {}
+                    Err(_) => std::thread::sleep(wait),
+                },
+                None => std::thread::sleep(wait),
+            }
+        }
         let _ = publisher.update_connections();
     }
 

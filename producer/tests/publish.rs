@@ -2,6 +2,7 @@
 //! shutdown, a missing subscriber, a dying estimator, and SIGTERM to the real binary.
 
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::service::port_factory::PortFactory as _;
 use image::{ImageBuffer, Luma};
 use producer::{RunError, RunOptions, run_with};
 use shared::Config;
@@ -70,6 +71,48 @@ fn collect(pipeline: &str, backpressure: bool) -> std::thread::JoinHandle<Receiv
     h
 }
 
+/// As [`collect`], but gives the word that the estimator gives once it has attached to the
+/// new publisher ([`shared::services::open_attached`]).
+fn collect_with_word(pipeline: &str) -> std::thread::JoinHandle<Received> {
+    let pipeline = pipeline.to_string();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let node = create_node("mv-estimator", &pipeline).unwrap();
+        let svc = open_frames(&node, &pipeline, true).unwrap();
+        let sub = svc.subscriber_builder().create().unwrap();
+        let word = shared::services::open_attached(&node, &pipeline)
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
+        tx.send(()).unwrap();
+        let mut got = Vec::new();
+        let mut publishers = 0;
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while Instant::now() < deadline {
+            let n = svc.dynamic_config().number_of_publishers();
+            if n > publishers {
+                sub.update_connections().unwrap();
+                word.notify().unwrap();
+            }
+            publishers = n;
+            match sub.receive().unwrap() {
+                Some(s) => {
+                    let h = *s.user_header();
+                    got.push((h, s.payload().to_vec()));
+                    if h.is_end() {
+                        break;
+                    }
+                }
+                None => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+        got
+    });
+    rx.recv().unwrap();
+    h
+}
+
 fn opts() -> RunOptions {
     RunOptions {
         subscriber_timeout: Duration::from_secs(10),
@@ -116,6 +159,39 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
     let (end, payload) = &got[5];
     assert!(end.is_end() && payload.is_empty());
     assert_eq!(end.sequence, 5);
+}
+
+/// The first frame goes out on the subscriber's word that it attached, not after the
+/// fixed pause (here 20 s, which the run would exceed without the word), and no frame is
+/// lost. The other tests' subscribers give no word: their runs wait the pause (0.1 s).
+/// [`NAMED`] frames, more than the queue holds (see there).
+#[test]
+fn the_first_frame_goes_out_on_the_word_that_the_subscriber_attached() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), NAMED, &[]);
+    let pipeline = unique("word");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
+    let sub = collect_with_word(&pipeline);
+    let o = RunOptions {
+        connect_settle: Duration::from_secs(20),
+        ..opts()
+    };
+    let t0 = Instant::now();
+    let stats = run_with(&cfg, &pipeline, 5, &AtomicBool::new(false), &o).unwrap();
+    let took = t0.elapsed();
+    let got = sub.join().unwrap();
+    assert_eq!(stats.frames, NAMED as u64);
+    let seq: Vec<u64> = got.iter().map(|(h, _)| h.sequence).collect();
+    let want: Vec<u64> = (0..=NAMED as u64).collect();
+    assert_eq!(seq, want, "every frame, then END_OF_STREAM");
+    assert!(got[NAMED as usize].0.is_end());
+    assert!(
+        took < Duration::from_secs(10),
+        "waited {took:?}: the word was not heard"
+    );
 }
 
 /// Publishes the recording at `path` and returns what the estimator side received.

@@ -26,6 +26,7 @@ use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure, NodeState, NodeView
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, NodeName, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use std::sync::Once;
 use std::time::{Duration, Instant};
@@ -117,6 +118,12 @@ pub fn roi_state_service(pipeline: &str) -> String {
 /// Name of the heartbeat service of `pipeline` (see [`Heartbeat`]).
 pub fn heartbeat_service(pipeline: &str) -> String {
     format!("microvision/{pipeline}/heartbeat")
+}
+
+/// Name of the event service by which the estimator says that its frames subscriber has
+/// attached to a new frames publisher (see [`open_attached`]).
+pub fn attached_service(pipeline: &str) -> String {
+    format!("microvision/{pipeline}/frames-attached")
 }
 
 /// The node name of `role` in `pipeline`: `<role>/<pipeline>`.
@@ -279,6 +286,21 @@ pub fn open_roi_state(
         .max_publishers(MAX_PUBLISHERS)
         .open_or_create()
         .map_err(|e| open_error(service, e))
+}
+
+/// Opens (or creates) the frames-attached event service of `pipeline`. A subscriber created
+/// before a publisher attaches to it only in its next `receive()` (or
+/// `update_connections()`), and samples sent before that are lost (iceoryx2 #923). So the
+/// estimator notifies on this service once its frames subscriber has connected to a
+/// publisher it had not seen, and the producer, listening from before it creates its
+/// publisher, sends its first frame on that notification instead of after a fixed pause.
+/// Errors are returned as text: the producer then falls back to the pause.
+pub fn open_attached(node: &Node<Ipc>, pipeline: &str) -> Result<EventFactory<Ipc>, String> {
+    let service = attached_service(pipeline);
+    node.service_builder(&service_name(&service).map_err(|e| e.to_string())?)
+        .event()
+        .open_or_create()
+        .map_err(|e| format!("cannot open {service}: {e:?}"))
 }
 
 /// Opens (or creates) the heartbeat service of `pipeline`. Unlike the result services it

@@ -420,8 +420,9 @@ pub fn peer_state(pipeline: &str, role: &str) -> PeerState {
 /// A registered subscriber has not necessarily attached to a publisher created after it:
 /// it does so in its next `receive()`, and samples sent before that can be lost (measured
 /// here with iceoryx2 0.10; upstream issue #923). Publishers should call
-/// `update_connections()` and allow a short settle time (the producer waits 100 ms) before
-/// the first sample; subscribers should call `receive()` regularly from the start.
+/// `update_connections()` and wait for the subscribers' word on [`open_attached`] (or, without
+/// one, a short settle time: the producer waits at most 100 ms) before the first sample;
+/// subscribers should call `receive()` regularly from the start.
 pub fn wait_for_subscribers<Payload, UserHeader>(
     factory: &PortFactory<Ipc, Payload, UserHeader>,
     n: usize,

@@ -97,7 +97,7 @@ impl FrameEstimator {
                     // the ROIs of one sweep are independent: in parallel, each with the
                     // same arithmetic whatever the thread count (the max is order-free)
                     let (templates, spline) = (&self.templates, &self.spline);
-                    let statics = self.statics.as_ref();
+                    let statics = self.statics.as_deref();
                     let (worst, largest, steps) = (
                         templates.par_iter(),
                         self.t.par_iter_mut(),

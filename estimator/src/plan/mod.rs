@@ -42,6 +42,7 @@ use crate::interp::Spline;
 use crate::roi::RoiLayout;
 use coarse::{Level, build_frame_levels, build_levels, coarse_refine, coarse_search};
 use rayon::prelude::*;
+use std::sync::Arc;
 use template::{
     Template, calibrate_bias, make_template, reference_gradients, residual_weights,
     spline_gradients,
@@ -341,7 +342,9 @@ pub struct FrameEstimator {
     height: usize,
     settings: Settings,
     layout: RoiLayout,
-    templates: Vec<Template>,
+    /// Shared with the twin (see `process`): built once, changed only by
+    /// [`FrameEstimator::install_layers`] (copy on write).
+    templates: Arc<Vec<Template>>,
     centres: Vec<[f64; 2]>,
     /// sigma_f^2 per ROI (1 without background).
     sigma_f2: Vec<f64>,
@@ -350,7 +353,7 @@ pub struct FrameEstimator {
     /// The reference as measured against (flat-fielded).
     refimg: Image,
     /// The static layer's spline once separated ([`FrameEstimator::learn_static`]).
-    statics: Option<Spline>,
+    statics: Option<Arc<Spline>>,
     /// The poses of the frames [`FrameEstimator::separate_static`] measured last (None where
     /// not `ok`).
     learned: Vec<Option<Pose>>,
@@ -516,7 +519,7 @@ impl FrameEstimator {
             height: h,
             centres: layout.centres(),
             layout,
-            templates,
+            templates: Arc::new(templates),
             sigma_f2,
             weights,
             gain,
@@ -686,7 +689,7 @@ impl FrameEstimator {
             return None;
         }
         let mut region = vec![false; w * h];
-        for tp in &self.templates {
+        for tp in self.templates.iter() {
             for p in &tp.px {
                 region[p[1] as usize * w + p[0] as usize] = true;
             }
@@ -717,7 +720,7 @@ impl FrameEstimator {
     pub fn install_layers(&mut self, plate: &[f32], hole: &[f32], statics: Vec<f32>) {
         let (w, h) = (self.width, self.height);
         assert!(plate.len() == w * h && hole.len() == w * h && statics.len() == w * h);
-        for tp in &mut self.templates {
+        for tp in Arc::make_mut(&mut self.templates).iter_mut() {
             tp.refv.clear();
             tp.hole.clear();
             for p in &tp.px {
@@ -731,11 +734,15 @@ impl FrameEstimator {
                 .map(|r| r.iter().any(|v| v.abs() > 1e-3))
                 .collect();
         }
-        self.statics = Some(Spline::from_image(&Image {
-            width: w,
-            height: h,
-            data: statics,
-        }));
+        // only sampled: the coefficients alone, without the fit's scratch planes
+        self.statics = Some(Arc::new(
+            Spline::from_image(&Image {
+                width: w,
+                height: h,
+                data: statics,
+            })
+            .detached(),
+        ));
     }
 
     /// Measures one frame (`stride` pixels per row, values below 2^bit_depth).
@@ -828,7 +835,7 @@ impl FrameEstimator {
     /// [`NEAR_ROWS`] beyond; None when that is most of the frame.
     fn rows_near(&self, pose: Pose) -> Option<(usize, usize)> {
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for tp in &self.templates {
+        for tp in self.templates.iter() {
             let (a, b) = (tp.offs[0], tp.offs[tp.offs.len() - 1]);
             for q in [a, b, [a[0], b[1]], [b[0], a[1]]] {
                 let p = [tp.centre[0] + q[0] as f64, tp.centre[1] + q[1] as f64];
@@ -880,7 +887,7 @@ impl FrameEstimator {
             let mut fr = periods::Frame {
                 templates: &self.templates,
                 spline: &self.spline,
-                statics: self.statics.as_ref(),
+                statics: self.statics.as_deref(),
                 stride: if self.shifts.len() > periods::DENSE_MAX {
                     periods::SPARSE
                 } else {
@@ -1104,7 +1111,7 @@ impl FrameEstimator {
         periods::whiteness(
             &self.templates,
             &self.spline,
-            self.statics.as_ref(),
+            self.statics.as_deref(),
             est.angle_deg.to_radians(),
             &self.t,
             &self.keep,

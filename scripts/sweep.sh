@@ -78,3 +78,19 @@ case_ calibration-109 1 64 --scenario calibration --seed 109
 for seed in 7 20 21 22 23; do
     case_ "long-run-$seed-320" 16 32 --scenario long-run --seed "$seed" --width 320 --height 240 --cycles 20
 done
+# devices and optics unlike the generator's default (`synth --scene NAME=VALUE`):
+# magnification (holes of 9 and 3.9 px), a blurrier objective (NA 0.25: PSF sigma 1.0 px),
+# a substrate brighter than the plate, denser holes, the pivot inside the frame, a plate
+# with almost no grain (only the holes to go by), more dust
+case_ scene-mag-0.3 16 64 --scenario sinusoid --seed 201 --scene um_per_px=0.3
+case_ scene-mag-0.7 16 64 --scenario sinusoid --seed 202 --scene um_per_px=0.7
+case_ scene-na-0.25 16 64 --scenario sinusoid --seed 203 --scene numerical_aperture=0.25
+case_ scene-bright-substrate 16 64 --scenario sinusoid --seed 204 --scene substrate_dn=700 --scene plate_dn=300
+case_ scene-dense-holes 16 64 --scenario sinusoid --seed 206 --scene hole_pitch_um=4 --scene hole_side_um=2
+case_ scene-pivot-inside 16 64 --scenario sinusoid --seed 207 --scene 'pivot_frac=[0.5,0.4]'
+case_ scene-weak-grain 16 64 --scenario sinusoid --seed 208 --scene grain_rms=0.005
+case_ scene-dusty 16 64 --scenario sinusoid --seed 209 --scene specks=20
+case_ wide-scene-mag-0.7 1 64 --scenario wide-periodic --seed 212 --scene um_per_px=0.7
+case_ wide-scene-mag-0.3 1 64 --scenario wide-periodic --seed 213 --scene um_per_px=0.3
+case_ wide-scene-weak-grain 1 64 --scenario wide-periodic --seed 214 --scene grain_rms=0.005
+case_ long-run-scene-mag-0.3 16 32 --scenario long-run --seed 218 --width 320 --height 240 --cycles 20 --scene um_per_px=0.3

@@ -65,6 +65,11 @@ pub struct SynthArgs {
     /// grain's contrast, as on real devices; the default), faint (low-frequency) or uniform.
     #[arg(long, value_enum, default_value = "in-focus")]
     pub substrate: SubstrateArg,
+    /// Override one scene or optics parameter, `NAME=VALUE` (repeatable; VALUE in JSON, e.g.
+    /// `--scene um_per_px=0.3 --scene hole_pitch_um=8 --scene pivot_frac=[-0.3,0.5]`), after
+    /// `--substrate`. The names are the fields of `scene` in the recording's `scene.json`.
+    #[arg(long = "scene", value_name = "NAME=VALUE")]
+    pub scene: Vec<String>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq)]
@@ -130,6 +135,7 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         SubstrateArg::Faint => base.scene.clone().with_faint_substrate(),
         SubstrateArg::Uniform => base.scene.clone(),
     };
+    let scene = with_overrides(scene, &a.scene)?;
     let cfg = SynthConfig {
         width: a.width,
         height: a.height,
@@ -159,6 +165,30 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
     Ok(rec)
 }
 
+/// `scene` with each `NAME=VALUE` of `overrides` set (VALUE parsed as JSON).
+fn with_overrides(scene: synth::SceneParams, overrides: &[String]) -> Result<synth::SceneParams> {
+    if overrides.is_empty() {
+        return Ok(scene);
+    }
+    let mut v = serde_json::to_value(&scene)?;
+    let fields = v.as_object_mut().expect("the scene is a JSON object");
+    for o in overrides {
+        let Some((name, value)) = o.split_once('=') else {
+            bail!("--scene {o}: expected NAME=VALUE");
+        };
+        let value: serde_json::Value = serde_json::from_str(value)
+            .with_context(|| format!("--scene {o}: VALUE is not JSON"))?;
+        match fields.get_mut(name) {
+            Some(slot) => *slot = value,
+            None => bail!(
+                "--scene {o}: no scene parameter {name:?}; the parameters are {}",
+                fields.keys().cloned().collect::<Vec<_>>().join(", ")
+            ),
+        }
+    }
+    serde_json::from_value(v).context("--scene: a value has the wrong type")
+}
+
 pub fn demo(a: DemoArgs) -> Result<Outcome> {
     let rec_dir = a.out.join("recording");
     let results = a.out.join("results");
@@ -173,6 +203,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         pp_deg: None,
         wide_plate: false,
         no_noise: false,
+        scene: Vec::new(),
         format: FormatArg::Png,
         substrate: SubstrateArg::Faint,
     })?;
@@ -219,4 +250,27 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         results.display()
     );
     Ok(outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_overrides;
+    use synth::SceneParams;
+
+    #[test]
+    fn scene_overrides_set_fields_and_name_the_wrong_ones() {
+        let base = SceneParams::default();
+        let s = with_overrides(
+            base.clone(),
+            &["um_per_px=0.3".into(), "pivot_frac=[0.5,0.4]".into()],
+        )
+        .unwrap();
+        assert_eq!(s.um_per_px, 0.3);
+        assert_eq!(s.pivot_frac, [0.5, 0.4]);
+        assert_eq!(s.hole_pitch_um, base.hole_pitch_um);
+        let e = with_overrides(base.clone(), &["hole_pitch=8".into()]).unwrap_err();
+        assert!(e.to_string().contains("hole_pitch_um"), "{e}");
+        assert!(with_overrides(base.clone(), &["um_per_px".into()]).is_err());
+        assert!(with_overrides(base, &["um_per_px=\"a\"".into()]).is_err());
+    }
 }

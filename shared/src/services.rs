@@ -13,7 +13,7 @@
 //! (4096 x 4096 x u16), 42 MiB for a 1534 x 1024 camera.
 //!
 //! Publishers of frames size their slices from the first frame
-//! (`initial_max_slice_len(stride * height)`) with [`AllocationStrategy::BestFit`]
+//! (`initial_max_slice_len(stride * height)`) with `AllocationStrategy::BestFit`
 //! (`iceoryx2::prelude::AllocationStrategy`) so that a later, larger frame still fits (the
 //! segment grows once) while the normal case never reallocates.
 //!

@@ -806,7 +806,7 @@ struct Ports<'p> {
     frames: Subscriber<Ipc, [u16], FrameHeader>,
     frames_f: PubSub<Ipc, [u16], FrameHeader>,
     /// Tells the producer that `frames` attached to its new publisher (see
-    /// [`services::open_attached`]); None when the service could not be opened.
+    /// [`services::attached_notifier`]); None when the service could not be opened.
     attached: Option<Notifier<Ipc>>,
     /// The frames publishers `frames` was last connected to.
     publishers: usize,
@@ -845,12 +845,7 @@ impl<'p> Ports<'p> {
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
             .map_err(|e| anyhow::anyhow!("cannot publish harmonics: {e:?}"))?;
-        let attached = services::open_attached(&node, pipeline)
-            .and_then(|f| {
-                f.notifier_builder()
-                    .create()
-                    .map_err(|e| format!("cannot notify on it: {e:?}"))
-            })
+        let attached = services::attached_notifier(&node, pipeline)
             .inspect_err(|e| tracing::warn!("{e}; the producer waits a fixed pause instead"))
             .ok();
         let roi_pub = services::open_roi_state(&node, pipeline)?

@@ -4,7 +4,7 @@
 //! (backpressure for replay, drop-oldest for a camera), read ahead to the first good frame
 //! to size the publisher, wait for the estimator's subscriber and for its word that it has
 //! attached to the new publisher (without that the first samples can vanish, iceoryx2 #923:
-//! see [`services::open_attached`]; at most [`RunOptions::connect_settle`], the fixed pause
+//! see [`services::attached_listener`]; at most [`RunOptions::connect_settle`], the fixed pause
 //! of earlier versions, when no word comes), then one sample per frame:
 //! loan `stride * height` pixels, fill the [`FrameHeader`], copy the decoded pixels in once
 //! (`write_from_slice`; writing into the loan in place would need `unsafe`
@@ -271,12 +271,7 @@ pub fn run_with(
     let backpressure = !source.is_live();
     let factory = services::open_frames(&node, pipeline, backpressure)?;
     // listening before the publisher exists, so that no word of its subscribers is missed
-    let attached = services::open_attached(&node, pipeline)
-        .and_then(|f| {
-            f.listener_builder()
-                .create()
-                .map_err(|e| format!("cannot listen on it: {e:?}"))
-        })
+    let attached = services::attached_listener(&node, pipeline)
         .inspect_err(|e| tracing::warn!("{e}; the first frame waits a fixed pause instead"))
         .ok();
     let sup = Arc::new(Supervision::default());
@@ -639,12 +634,8 @@ impl Publishing<'_> {
                 break;
             }
             let wait = (until - now).min(SLEEP_SLICE);
-            match attached {
-                Some(l) => match l.timed_wait(|_| words += 1, wait) {
-                    Ok(_) => {}
-                    Err(_) => std::thread::sleep(wait),
-                },
-                None => std::thread::sleep(wait),
+            if attached.is_none_or(|l| l.timed_wait(|_| words += 1, wait).is_err()) {
+                std::thread::sleep(wait);
             }
         }
         let _ = publisher.update_connections();

@@ -43,59 +43,29 @@ fn recording(dir: &Path, n: u16, bad: &[u16]) {
 type Received = Vec<(FrameHeader, Vec<u16>)>;
 
 /// Subscribes as `mv-estimator` in its own thread and collects samples until END_OF_STREAM.
-fn collect(pipeline: &str, backpressure: bool) -> std::thread::JoinHandle<Received> {
+/// With `word`, it also gives the word that the estimator gives once it has attached to a
+/// new publisher ([`shared::services::attached_notifier`]).
+fn collect(pipeline: &str, backpressure: bool, word: bool) -> std::thread::JoinHandle<Received> {
     let pipeline = pipeline.to_string();
     let (tx, rx) = std::sync::mpsc::channel();
     let h = std::thread::spawn(move || {
         let node = create_node("mv-estimator", &pipeline).unwrap();
         let svc = open_frames(&node, &pipeline, backpressure).unwrap();
         let sub = svc.subscriber_builder().create().unwrap();
-        tx.send(()).unwrap();
-        let mut got = Vec::new();
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while Instant::now() < deadline {
-            match sub.receive().unwrap() {
-                Some(s) => {
-                    let h = *s.user_header();
-                    got.push((h, s.payload().to_vec()));
-                    if h.is_end() {
-                        break;
-                    }
-                }
-                None => std::thread::sleep(Duration::from_micros(200)),
-            }
-        }
-        got
-    });
-    rx.recv().unwrap();
-    h
-}
-
-/// As [`collect`], but gives the word that the estimator gives once it has attached to the
-/// new publisher ([`shared::services::open_attached`]).
-fn collect_with_word(pipeline: &str) -> std::thread::JoinHandle<Received> {
-    let pipeline = pipeline.to_string();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let h = std::thread::spawn(move || {
-        let node = create_node("mv-estimator", &pipeline).unwrap();
-        let svc = open_frames(&node, &pipeline, true).unwrap();
-        let sub = svc.subscriber_builder().create().unwrap();
-        let word = shared::services::open_attached(&node, &pipeline)
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let word = word.then(|| shared::services::attached_notifier(&node, &pipeline).unwrap());
         tx.send(()).unwrap();
         let mut got = Vec::new();
         let mut publishers = 0;
         let deadline = Instant::now() + Duration::from_secs(30);
         while Instant::now() < deadline {
-            let n = svc.dynamic_config().number_of_publishers();
-            if n > publishers {
-                sub.update_connections().unwrap();
-                word.notify().unwrap();
+            if let Some(word) = &word {
+                let n = svc.dynamic_config().number_of_publishers();
+                if n > publishers {
+                    sub.update_connections().unwrap();
+                    word.notify().unwrap();
+                }
+                publishers = n;
             }
-            publishers = n;
             match sub.receive().unwrap() {
                 Some(s) => {
                     let h = *s.user_header();
@@ -130,7 +100,7 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
         phases: 3,
         ..Default::default()
     };
-    let sub = collect(&pipeline, true);
+    let sub = collect(&pipeline, true, false);
     let stats = run_with(&cfg, &pipeline, 42, &AtomicBool::new(false), &opts()).unwrap();
     let got = sub.join().unwrap();
     assert_eq!(stats.frames, 5);
@@ -174,7 +144,7 @@ fn the_first_frame_goes_out_on_the_word_that_the_subscriber_attached() {
         replay: Some(dir.path().to_path_buf()),
         ..Default::default()
     };
-    let sub = collect_with_word(&pipeline);
+    let sub = collect(&pipeline, true, true);
     let o = RunOptions {
         connect_settle: Duration::from_secs(20),
         ..opts()
@@ -201,7 +171,7 @@ fn replay(path: &Path, tag: &str) -> Received {
         replay: Some(path.to_path_buf()),
         ..Default::default()
     };
-    let sub = collect(&pipeline, true);
+    let sub = collect(&pipeline, true, false);
     run_with(&cfg, &pipeline, 3, &AtomicBool::new(false), &opts()).unwrap();
     sub.join().unwrap()
 }
@@ -273,7 +243,7 @@ fn shutdown_flag_ends_a_looping_replay_with_end_of_stream() {
         phases: 4,
         ..Default::default()
     };
-    let sub = collect(&pipeline, true);
+    let sub = collect(&pipeline, true, false);
     let shutdown = AtomicBool::new(false);
     let stats = std::thread::scope(|s| {
         s.spawn(|| {

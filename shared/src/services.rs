@@ -23,6 +23,8 @@
 use crate::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, HeartbeatMsg, RoiStateMsg};
 use core::fmt::Debug;
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure, NodeState, NodeView};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, NodeName, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::PortFactory as _;
@@ -121,7 +123,12 @@ pub fn heartbeat_service(pipeline: &str) -> String {
 }
 
 /// Name of the event service by which the estimator says that its frames subscriber has
-/// attached to a new frames publisher (see [`open_attached`]).
+/// attached to a new frames publisher. A subscriber created before a publisher attaches to
+/// it only in its next `receive()` (or `update_connections()`), and samples sent before that
+/// are lost (iceoryx2 #923). So the estimator notifies on this service
+/// ([`attached_notifier`]) once its frames subscriber has connected to a publisher it had not
+/// seen, and the producer, listening ([`attached_listener`]) from before it creates its
+/// publisher, sends its first frame on that notification instead of after a fixed pause.
 pub fn attached_service(pipeline: &str) -> String {
     format!("microvision/{pipeline}/frames-attached")
 }
@@ -288,19 +295,30 @@ pub fn open_roi_state(
         .map_err(|e| open_error(service, e))
 }
 
-/// Opens (or creates) the frames-attached event service of `pipeline`. A subscriber created
-/// before a publisher attaches to it only in its next `receive()` (or
-/// `update_connections()`), and samples sent before that are lost (iceoryx2 #923). So the
-/// estimator notifies on this service once its frames subscriber has connected to a
-/// publisher it had not seen, and the producer, listening from before it creates its
-/// publisher, sends its first frame on that notification instead of after a fixed pause.
-/// Errors are returned as text: the producer then falls back to the pause.
-pub fn open_attached(node: &Node<Ipc>, pipeline: &str) -> Result<EventFactory<Ipc>, String> {
+/// Opens (or creates) the event service named by [`attached_service`]. Errors are returned
+/// as text: the producer then falls back to the fixed pause.
+fn open_attached(node: &Node<Ipc>, pipeline: &str) -> Result<EventFactory<Ipc>, String> {
     let service = attached_service(pipeline);
     node.service_builder(&service_name(&service).map_err(|e| e.to_string())?)
         .event()
         .open_or_create()
         .map_err(|e| format!("cannot open {service}: {e:?}"))
+}
+
+/// The estimator's port on the frames-attached service (see [`attached_service`]).
+pub fn attached_notifier(node: &Node<Ipc>, pipeline: &str) -> Result<Notifier<Ipc>, String> {
+    open_attached(node, pipeline)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| format!("cannot notify on {}: {e:?}", attached_service(pipeline)))
+}
+
+/// The producer's port on the frames-attached service (see [`attached_service`]).
+pub fn attached_listener(node: &Node<Ipc>, pipeline: &str) -> Result<Listener<Ipc>, String> {
+    open_attached(node, pipeline)?
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("cannot listen on {}: {e:?}", attached_service(pipeline)))
 }
 
 /// Opens (or creates) the heartbeat service of `pipeline`. Unlike the result services it
@@ -420,7 +438,7 @@ pub fn peer_state(pipeline: &str, role: &str) -> PeerState {
 /// A registered subscriber has not necessarily attached to a publisher created after it:
 /// it does so in its next `receive()`, and samples sent before that can be lost (measured
 /// here with iceoryx2 0.10; upstream issue #923). Publishers should call
-/// `update_connections()` and wait for the subscribers' word on [`open_attached`] (or, without
+/// `update_connections()` and wait for the subscribers' word on [`attached_listener`] (or, without
 /// one, a short settle time: the producer waits at most 100 ms) before the first sample;
 /// subscribers should call `receive()` regularly from the start.
 pub fn wait_for_subscribers<Payload, UserHeader>(

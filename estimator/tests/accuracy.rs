@@ -962,7 +962,7 @@ fn sinusoid_frame_rms_against_the_cramer_rao_bound() {
     let mut ratios = Vec::new();
     for seed in [1u64, 2, 5, 7] {
         let rec = Recording::new(cfg(Scenario::sinusoid(), seed, true)).unwrap();
-        let (rms, crb) = frame_rms_and_crb(&rec);
+        let (rms, crb) = frame_rms_and_crb(&rec, 64);
         println!(
             "sinusoid seed {seed}: rms angle error per frame {rms:.4} mdeg, Cramer-Rao bound {crb:.4} mdeg, ratio {:.2}",
             rms / crb
@@ -980,16 +980,53 @@ fn sinusoid_frame_rms_against_the_cramer_rao_bound() {
     );
 }
 
-/// (rms angle error per frame after frame 0, the angle's Cramer-Rao bound), mdeg.
-fn frame_rms_and_crb(rec: &Recording) -> (f64, f64) {
+/// The same on the geometry of the long run (320x240 frames, 32-px ROIs, drift):
+/// 4 cycles of 16 phases. Measured: rms / bound 1.11 (seed 1), 1.29 (2), 1.34 (30) and
+/// 4.54 (7, the static layer's separation), median 1.32; the bound is 0.87 mdeg per frame. With that bound
+/// a cycle's p-p from 16 frames has a standard error of about 0.44 mdeg (the reference's
+/// own noise, common to the frames, cancels in the p-p), so the worst of 300 cycles lies
+/// near 1.3 mdeg at the shot-noise limit itself.
+#[test]
+fn long_run_frame_rms_against_the_cramer_rao_bound_on_small_frames() {
+    let mut ratios = Vec::new();
+    for seed in [1u64, 2, 7, 30] {
+        let mut scenario = Scenario::long_run();
+        if let Scenario::LongRun { cycles, .. } = &mut scenario {
+            *cycles = 4;
+        }
+        let mut c = cfg(scenario, seed, true);
+        (c.width, c.height, c.supersample) = (320, 240, 2);
+        let rec = Recording::new(c).unwrap();
+        let (rms, crb) = frame_rms_and_crb(&rec, 32);
+        println!(
+            "long run 320x240 seed {seed}: rms angle error per frame {rms:.4} mdeg, Cramer-Rao bound {crb:.4} mdeg, ratio {:.2}",
+            rms / crb
+        );
+        ratios.push(rms / crb);
+    }
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = 0.5 * (sorted[1] + sorted[2]);
+    // regression guards at about 1.5x the measured figures (goal: 1.5x the bound)
+    assert!(median <= 2.0, "median ratio {median:.2} over {ratios:.2?}");
+    assert!(
+        sorted[3] <= 6.8,
+        "worst ratio {:.2} over {ratios:.2?}",
+        sorted[3]
+    );
+}
+
+/// (rms angle error per frame after frame 0, the angle's Cramer-Rao bound), mdeg, with
+/// `roi`-px ROIs.
+fn frame_rms_and_crb(rec: &Recording, roi: usize) -> (f64, f64) {
     let (w, h) = (rec.width(), rec.height());
-    let res = run(rec, Settings::default(), 64);
+    let res = run(rec, Settings::default(), roi);
     let errs: Vec<f64> = res[1..]
         .iter()
         .map(|(t, e)| (e.angle_deg - t) * 1e3)
         .collect();
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
-    let fe = estimator_for_quiet(rec, Settings::default(), 64);
+    let fe = estimator_for_quiet(rec, Settings::default(), roi);
     let o = fe.reference_point();
     let mut img = vec![0.0f32; w * h];
     rec.render_optical_into(&rec.pose(0), &mut img);

@@ -17,7 +17,7 @@
 //!
 //! Supervision: a watchdog thread owns the node. It sleeps in `node.wait()` (which returns
 //! on SIGINT/SIGTERM), watches the caller's shutdown flag and polls
-//! [`peer_state`] of the estimator every 200 ms. A blocked `send()` (backpressure, the
+//! [`peer_state`](shared::services::peer_state) of the estimator every 200 ms. A blocked `send()` (backpressure, the
 //! estimator is slow) is released through the publisher's backpressure handler when the
 //! estimator is gone, so the producer exits within about 0.5 s with an error naming it.
 //!

@@ -45,6 +45,8 @@ pub struct CycleTracker {
     plan: Option<HarmonicsPlan>,
     out: Vec<Harmonic>,
     closed: u64,
+    /// The relative scale uncertainty each p-p SE includes ([`widen_by_scale`]).
+    scale_se: f64,
 }
 
 impl CycleTracker {
@@ -64,7 +66,14 @@ impl CycleTracker {
             plan: (reportable > 0).then(|| HarmonicsPlan::new(phases)),
             out: vec![Harmonic::default(); reportable],
             closed: 0,
+            scale_se: 0.0,
         }
+    }
+
+    /// Sets the relative scale uncertainty every cycle's p-p SE includes
+    /// ([`widen_by_scale`]; 0 by default).
+    pub fn set_scale_se(&mut self, scale_se: f64) {
+        self.scale_se = scale_se;
     }
 
     /// Harmonics each complete cycle reports (0 when N < 3).
@@ -116,11 +125,21 @@ impl CycleTracker {
             (Some(plan), true) => {
                 let mean = plan.analyze(&self.angles, &self.ses, &mut self.out);
                 widen_by_jackknife(&mut self.out, self.phases, &self.leave_out);
+                widen_by_scale(&mut self.out, self.scale_se);
                 Some((&self.out[..], mean))
             }
             _ => None,
         };
         Some(ClosedCycle { cycle, harmonics })
+    }
+}
+
+/// Adds a relative uncertainty of the motion's scale (common to every frame, see
+/// [`crate::plan::FrameEstimator::scale_se`]) to each harmonic's p-p SE: `hypot(pp_se,
+/// scale_se * pp)`. The phase does not depend on the scale.
+pub fn widen_by_scale(out: &mut [Harmonic], scale_se: f64) {
+    for h in out.iter_mut() {
+        h.pp_se = h.pp_se.hypot(scale_se * h.pp);
     }
 }
 
@@ -163,6 +182,28 @@ pub fn jumped_a_period(t: [f64; 2], prev: [f64; 2], angle: f64, periods: &[[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A relative scale uncertainty adds to the p-p SE in quadrature, in proportion to the
+    /// p-p, and leaves the phase alone; a frame's SE without it gives the SE back.
+    #[test]
+    fn scale_uncertainty_widens_the_pp_only() {
+        let mut hs = vec![Harmonic {
+            pp: 0.4,
+            pp_se: 3e-4,
+            phase: 0.5,
+            phase_se: 0.01,
+            ..Harmonic::default()
+        }];
+        widen_by_scale(&mut hs, 0.0025);
+        assert!((hs[0].pp_se - (3e-4f64).hypot(0.0025 * 0.4)).abs() < 1e-15);
+        assert_eq!((hs[0].phase, hs[0].phase_se), (0.5, 0.01));
+        let (se, angle, scale) = (0.0012f64, -0.3f64, 0.0025f64);
+        let total = se.hypot(scale * angle);
+        let back = crate::plan::without_scale_se(total, angle, scale);
+        assert!((back - se).abs() < 1e-15, "{back} vs {se}");
+        // never below 0 (an SE that was not widened)
+        assert_eq!(crate::plan::without_scale_se(1e-4, 1.0, 0.01), 0.0);
+    }
 
     #[test]
     fn a_jump_of_one_period_is_told_from_drift() {

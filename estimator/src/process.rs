@@ -311,11 +311,17 @@ impl<'a> Run<'a> {
             .map(|(h, px)| (&px[..], h.stride as usize))
             .collect();
         let plan = self.plan.as_mut().expect("initialised above");
-        match plan.learn_static(&frames, h0.bit_depth) {
+        let learnt = plan.learn_static(&frames, h0.bit_depth);
+        let scale_se = plan.scale_se();
+        self.cycles.set_scale_se(scale_se);
+        if let Some(win) = self.window.as_mut() {
+            win.set_scale_se(scale_se);
+        }
+        match learnt {
             Some(r) => tracing::info!(
                 "static layer separated from {} frames: the {} class shows it (its texture \
                  changes along the plate's path by {:.3} DN^2, the plate's own by {:.3}; on \
-                 the sensor it changes by {:.3})",
+                 the sensor it changes by {:.3}); {}",
                 r.frames,
                 if r.bright_static {
                     "brighter"
@@ -324,7 +330,17 @@ impl<'a> Run<'a> {
                 },
                 r.change[0],
                 r.change[1],
-                r.change[2]
+                r.change[2],
+                r.scale.map_or(
+                    "too little of it seen to size its uncertainty".to_string(),
+                    |u| format!(
+                        "seen through the holes at {} of {} px, the rest filled: the motion's \
+                         scale is uncertain by {:.3} % (in every SE)",
+                        u.observed,
+                        u.observed + u.filled,
+                        100.0 * u.scale_se
+                    )
+                )
             ),
             None => tracing::info!(
                 "no static layer inside the ROIs (or too little motion in the first {} frames)",
@@ -661,7 +677,13 @@ impl<'a> Run<'a> {
         }
         let leave_out = measured_by.map_or(&[][..], |p| p.leave_one_out_deg());
         // the cycle pools its frames: their SEs without the few-ROI widening
-        let se = crate::rigid::unwidened_se(msg.angle_se_deg, msg.rois_used as usize);
+        // (and without the static layer's scale term, common to the cycle's frames: the
+        // cycle's p-p SE takes it whole)
+        let scale_se = measured_by.map_or(0.0, |p| p.scale_se());
+        let se = crate::rigid::unwidened_se(
+            crate::plan::without_scale_se(msg.angle_se_deg, msg.angle_deg, scale_se),
+            msg.rois_used as usize,
+        );
         let measured = ok.then_some((msg.angle_deg, se, leave_out));
         let Some(closed) = self.cycles.push(msg.cycle, phase, measured) else {
             return;

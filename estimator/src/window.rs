@@ -59,6 +59,9 @@ pub struct Window {
     leave_out: Vec<f64>,
     loo: Vec<f64>,
     plan: Option<HarmonicsPlan>,
+    /// The relative scale uncertainty each p-p SE includes
+    /// ([`crate::cycle::widen_by_scale`]).
+    scale_se: f64,
 }
 
 /// The window's result: per-phase angles (degrees) and the harmonics.
@@ -95,7 +98,13 @@ impl Window {
             leave_out: vec![0.0; rois * phases],
             loo: vec![0.0; rois],
             plan: (phases >= 3).then(|| HarmonicsPlan::new(phases)),
+            scale_se: 0.0,
         }
+    }
+
+    /// Sets the relative scale uncertainty every p-p SE includes (0 by default).
+    pub fn set_scale_se(&mut self, scale_se: f64) {
+        self.scale_se = scale_se;
     }
 
     /// Adds the sums of the frame of `cycle` at `phase` (None = the frame could not be
@@ -218,6 +227,7 @@ impl Window {
             Some(plan) if harmonics > 0 => {
                 let mean = plan.analyze(&self.angles, &self.ses, &mut hs);
                 crate::cycle::widen_by_jackknife(&mut hs, phases, &self.leave_out);
+                crate::cycle::widen_by_scale(&mut hs, self.scale_se);
                 mean
             }
             _ => self.angles.iter().sum::<f64>() / phases as f64,

@@ -250,13 +250,18 @@ fn sinusoid_cycles(rec: &Recording, settings: Settings) -> Vec<CycleFigures> {
             .unwrap()
     };
     let mut tracker = CycleTracker::new(phases, 3);
+    tracker.set_scale_se(fe.scale_se());
     let mut out = Vec::new();
     for i in 0..rec.frame_count() {
         let t = rec.truth(i);
         let e = fe.estimate(&rec.render_frame(i), rec.width(), 10);
         assert_eq!(e.status, Status::Ok, "frame {i}: {}", e.reason);
-        // as the pipeline pools them: without the few-ROI widening
-        let se = estimator::rigid::unwidened_se(e.angle_se_deg, e.rois_used);
+        // as the pipeline pools them: without the few-ROI widening and the static layer's
+        // scale term (the cycle's p-p SE takes that whole)
+        let se = estimator::rigid::unwidened_se(
+            estimator::plan::without_scale_se(e.angle_se_deg, e.angle_deg, fe.scale_se()),
+            e.rois_used,
+        );
         let m = (e.angle_deg, se, fe.leave_one_out_deg());
         if let Some(closed) = tracker.push(u64::from(t.cycle), t.phase as usize, Some(m)) {
             let (h, _) = closed.harmonics.expect("every phase measured");
@@ -980,22 +985,22 @@ fn sinusoid_frame_rms_against_the_cramer_rao_bound() {
     );
 }
 
-/// The same on the geometry of the long run (320x240 frames, 32-px ROIs, drift):
-/// 4 cycles of 16 phases. Measured: rms / bound 1.11 (seed 1), 1.29 (2), 1.34 (30) and
-/// 4.54 (7, the static layer's separation), median 1.32; the bound is 0.87 mdeg per frame. With that bound
-/// a cycle's p-p from 16 frames has a standard error of about 0.44 mdeg (the reference's
-/// own noise, common to the frames, cancels in the p-p), so the worst of 300 cycles lies
-/// near 1.3 mdeg at the shot-noise limit itself.
+/// The same on the geometry of the long run (320x240 frames, 32-px ROIs): 4 cycles of
+/// 16 phases with the drift rates of the generator's 200-cycle long run. Measured: rms /
+/// bound 0.95 (seed 1), 1.03 (2), 1.82 (30) and 4.63 (7, the static layer's separation),
+/// median 1.43; the bound is 0.87-0.88 mdeg per frame. With that bound a cycle's p-p from
+/// 16 frames has a standard error of about 0.44 mdeg (the reference's own noise, common to
+/// the frames, cancels in the p-p), so the worst of 300 cycles lies near 1.3 mdeg at the
+/// shot-noise limit itself. (With a drift 50 times as fast, 0.45 px a cycle, the plate's
+/// class changes along its path by 3.1-4.8 DN^2 under the pixel gain and dust, against
+/// 5.5-8.4 through the holes, and the static layer is separated on one seed of the four.)
 #[test]
 fn long_run_frame_rms_against_the_cramer_rao_bound_on_small_frames() {
     let mut ratios = Vec::new();
     for seed in [1u64, 2, 7, 30] {
-        let mut scenario = Scenario::long_run();
-        if let Scenario::LongRun { cycles, .. } = &mut scenario {
-            *cycles = 4;
-        }
+        let scenario = long_run_cycles(4);
         let mut c = cfg(scenario, seed, true);
-        (c.width, c.height, c.supersample) = (320, 240, 2);
+        (c.width, c.height) = (320, 240);
         let rec = Recording::new(c).unwrap();
         let (rms, crb) = frame_rms_and_crb(&rec, 32);
         println!(
@@ -1008,12 +1013,31 @@ fn long_run_frame_rms_against_the_cramer_rao_bound_on_small_frames() {
     sorted.sort_by(f64::total_cmp);
     let median = 0.5 * (sorted[1] + sorted[2]);
     // regression guards at about 1.5x the measured figures (goal: 1.5x the bound)
-    assert!(median <= 2.0, "median ratio {median:.2} over {ratios:.2?}");
+    assert!(median <= 2.1, "median ratio {median:.2} over {ratios:.2?}");
     assert!(
-        sorted[3] <= 6.8,
+        sorted[3] <= 7.0,
         "worst ratio {:.2} over {ratios:.2?}",
         sorted[3]
     );
+}
+
+/// The generator's long run cut to `n` cycles, with its drift rates (the totals scaled by
+/// `n` / 200 cycles).
+fn long_run_cycles(n: u32) -> Scenario {
+    let mut scenario = Scenario::long_run();
+    if let Scenario::LongRun {
+        cycles,
+        drift_px,
+        phase_drift_deg,
+        ..
+    } = &mut scenario
+    {
+        let k = f64::from(n) / f64::from(*cycles);
+        *cycles = n;
+        *drift_px = [drift_px[0] * k, drift_px[1] * k];
+        *phase_drift_deg *= k;
+    }
+    scenario
 }
 
 /// (rms angle error per frame after frame 0, the angle's Cramer-Rao bound), mdeg, with
@@ -1051,4 +1075,141 @@ fn frame_rms_and_crb(rec: &Recording, roi: usize) -> (f64, f64) {
     }
     let inv = f.try_inverse().expect("the Fisher matrix inverts");
     (rms, (2.0 * inv[(0, 0)]).sqrt().to_degrees() * 1e3)
+}
+
+/// Slope of `y` on `x` (both centred).
+fn slope(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    sxy / x.iter().map(|a| (a - mx).powi(2)).sum::<f64>()
+}
+
+/// The static layer's scale uncertainty (`FrameEstimator::scale_se`, computed in closed form
+/// to first order) against random draws of what it models, through the whole estimator:
+/// the filled pixels of the separated static layer get a random texture with the observed
+/// one's spread and neighbour correlation (a Gaussian-filtered white noise), the layers are
+/// installed again (the plate taken from the reference), and the frames measured; each
+/// draw's scale change is the slope of the angles' change on the angles. Measured on the
+/// 320x240 long run (4 cycles), seed 30: closed form 0.243 %, 16 draws 0.266 % (mean
+/// -0.040 %); the scale errors left on 16 seeds of a 320x240 long run spread by 0.23 % rms.
+#[test]
+fn static_layer_scale_uncertainty_matches_random_draws() {
+    let mut c = cfg(long_run_cycles(4), 30, true);
+    (c.width, c.height) = (320, 240);
+    let rec = Recording::new(c).unwrap();
+    let (w, h) = (rec.width(), rec.height());
+    let frames: Vec<Vec<u16>> = (0..rec.frame_count())
+        .map(|i| rec.render_frame(i))
+        .collect();
+    let held: Vec<(&[u16], usize)> = frames[..16].iter().map(|f| (&f[..], w)).collect();
+    let mut fe = estimator_for_quiet(&rec, Settings::default(), 32);
+    let (fit, _) = fe.separate_static(&held, 10).expect("separated");
+    let report = fe.learn_static(&held, 10).expect("learnt");
+    let closed = report
+        .scale
+        .expect("the static layer is seen in part")
+        .scale_se;
+    assert!((fe.scale_se() - closed).abs() < 1e-15);
+    let measure = |plate: &[f32], statics: Vec<f32>| -> Vec<f64> {
+        let mut f = estimator_for_quiet(&rec, Settings::default(), 32);
+        f.install_layers(plate, &fit.hole, statics);
+        frames
+            .iter()
+            .map(|fr| f.estimate(fr, w, 10).angle_deg)
+            .collect()
+    };
+    let base = measure(&fit.plate, fit.statics.clone());
+    // the observed texture's spread and neighbour correlation, as the closed form takes them
+    let obs = &fit.observed;
+    let ks: Vec<usize> = (0..w * h).filter(|&k| obs[k]).collect();
+    let mean = ks.iter().map(|&k| fit.statics[k] as f64).sum::<f64>() / ks.len() as f64;
+    let var = ks
+        .iter()
+        .map(|&k| (fit.statics[k] as f64 - mean).powi(2))
+        .sum::<f64>()
+        / ks.len() as f64;
+    let (mut c1, mut n1) = (0.0, 0.0);
+    for &k in &ks {
+        if k % w + 1 < w && obs[k + 1] {
+            c1 += (fit.statics[k] as f64 - mean) * (fit.statics[k + 1] as f64 - mean);
+            n1 += 1.0;
+        }
+    }
+    let sigma = (-1.0 / (4.0 * (c1 / n1 / var).clamp(0.05, 0.95).ln())).sqrt();
+    let r = (3.0 * sigma).ceil() as i64;
+    let kern: Vec<f64> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut normal = move || {
+        let mut u = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    };
+    let draws = 16;
+    let mut betas = Vec::new();
+    for _ in 0..draws {
+        let white: Vec<f64> = (0..w * h).map(|_| normal()).collect();
+        let blur = |src: &[f64], dx: i64, dy: i64| -> Vec<f64> {
+            (0..w * h)
+                .map(|k| {
+                    let (x, y) = ((k % w) as i64, (k / w) as i64);
+                    kern.iter()
+                        .enumerate()
+                        .map(|(j, kv)| {
+                            let d = j as i64 - r;
+                            let (xx, yy) = (x + d * dx, y + d * dy);
+                            if xx >= 0 && yy >= 0 && xx < w as i64 && yy < h as i64 {
+                                kv * src[yy as usize * w + xx as usize]
+                            } else {
+                                0.0
+                            }
+                        })
+                        .sum()
+                })
+                .collect()
+        };
+        let field = blur(&blur(&white, 1, 0), 0, 1);
+        let knorm = kern.iter().map(|v| v * v).sum::<f64>();
+        let scale = var.sqrt() / knorm;
+        let statics: Vec<f32> = (0..w * h)
+            .map(|k| {
+                fit.statics[k]
+                    + if obs[k] {
+                        0.0
+                    } else {
+                        (scale * field[k]) as f32
+                    }
+            })
+            .collect();
+        let plate: Vec<f32> = (0..w * h)
+            .map(|k| fit.plate[k] - fit.hole[k] * (statics[k] - fit.statics[k]))
+            .collect();
+        let a = measure(&plate, statics);
+        let d: Vec<f64> = a.iter().zip(&base).map(|(x, y)| x - y).collect();
+        betas.push(slope(&base, &d));
+    }
+    let mb = betas.iter().sum::<f64>() / draws as f64;
+    let sd = (betas.iter().map(|b| (b - mb).powi(2)).sum::<f64>() / (draws - 1) as f64).sqrt();
+    println!(
+        "static layer scale uncertainty: closed form {:.4} %, {draws} random draws {:.4} % (mean {:+.4} %)",
+        100.0 * closed,
+        100.0 * sd,
+        100.0 * mb
+    );
+    // 16 draws know a standard deviation to about +/-18 %
+    assert!(
+        sd > 0.6 * closed && sd < 1.6 * closed,
+        "closed form {closed} against draws {sd}"
+    );
+    assert!(
+        mb.abs() < 2.0 * sd / (draws as f64).sqrt() + 1e-4,
+        "draws' mean {mb}"
+    );
 }

@@ -51,10 +51,11 @@ impl FrameEstimator {
             status: Status::Ok,
             reason: "",
             angle_deg: fit.angle.to_degrees(),
-            angle_se_deg: fit.angle_se.to_degrees(),
+            // the static layer's filled pixels: an uncertainty of the motion's scale
+            angle_se_deg: fit.angle_se.hypot(self.scale_se * fit.angle).to_degrees(),
             tx_px: fit.t[0],
             ty_px: fit.t[1],
-            t_se_px: fit.t_se,
+            t_se_px: fit.t_se.hypot(self.scale_se * fit.t[0].hypot(fit.t[1])),
             rms_px: fit.rms,
             lsq_deg: lsq.map_or(f64::NAN, |v| -v.to_degrees()),
             wlsq_deg: wlsq.map_or(f64::NAN, |v| -v.to_degrees()),

@@ -333,6 +333,17 @@ pub struct StaticReport {
     pub change: [f64; 3],
     /// Whether the brighter of the reference's two classes shows the static layer.
     pub bright_static: bool,
+    /// The angle's relative uncertainty left where the static layer was filled (None when
+    /// it cannot be told: too little of it observed).
+    pub scale: Option<layers::ScaleUncertainty>,
+}
+
+/// A frame's angle SE (degrees) without the static layer's scale term of
+/// [`FrameEstimator::scale_se`]: the part that is independent from frame to frame, which a
+/// cycle pools (the scale term is common to the cycle's frames and enters its p-p SE whole).
+pub fn without_scale_se(angle_se_deg: f64, angle_deg: f64, scale_se: f64) -> f64 {
+    let s = scale_se * angle_deg;
+    (angle_se_deg * angle_se_deg - s * s).max(0.0).sqrt()
 }
 
 /// The estimator plan. Build once per run; call [`FrameEstimator::estimate`] per frame.
@@ -396,6 +407,9 @@ pub struct FrameEstimator {
     direct: bool,
     /// Confirmed same-phase starts since the last period check, and that check's z.
     unchecked: usize,
+    /// The angle's relative standard error from the static layer's filled pixels
+    /// ([`layers::scale_uncertainty`]), 0 without a learnt layer.
+    scale_se: f64,
     last_z: f64,
     /// The period check's shifts and their fits (scratch), and the largest move of a
     /// frame from its start in this run, px.
@@ -550,6 +564,7 @@ impl FrameEstimator {
             prev: Pose::default(),
             direct: false,
             unchecked: 0,
+            scale_se: 0.0,
             last_z: f64::INFINITY,
             shifts: Vec::with_capacity(periods::MAX_HYPOTHESES),
             start: Pose::default(),
@@ -569,6 +584,13 @@ impl FrameEstimator {
     pub fn settings(&self) -> &Settings {
         &self.settings
     }
+    /// The angle's relative standard error left by the static layer where no hole interior
+    /// showed it ([`layers::scale_uncertainty`]); 0 without a learnt layer. It is part of
+    /// every frame's `angle_se_deg` (`hypot(se, scale_se * angle)`) and of a cycle's p-p SE.
+    pub fn scale_se(&self) -> f64 {
+        self.scale_se
+    }
+
     /// ROI centres (x, y).
     pub fn centres(&self) -> &[[f64; 2]] {
         &self.centres
@@ -652,8 +674,20 @@ impl FrameEstimator {
         frames: &[(&[u16], usize)],
         bit_depth: u32,
     ) -> Option<StaticReport> {
-        let (fit, report) = self.separate_static(frames, bit_depth)?;
-        self.install_layers(&fit.plate, &fit.hole, fit.statics);
+        let (fit, mut report) = self.separate_static(frames, bit_depth)?;
+        self.install_layers(&fit.plate, &fit.hole, fit.statics.clone());
+        let poses: Vec<Pose> = self.learned.iter().flatten().copied().collect();
+        report.scale = layers::scale_uncertainty(
+            &self.templates,
+            &self.centres,
+            &self.weights,
+            self.o,
+            &poses,
+            &fit.observed,
+            &fit.statics,
+            (self.width, self.height),
+        );
+        self.scale_se = report.scale.map_or(0.0, |u| u.scale_se);
         Some(report)
     }
 
@@ -701,6 +735,7 @@ impl FrameEstimator {
             reach_px: reach,
             change: fit.change,
             bright_static: fit.bright_static,
+            scale: None,
         };
         Some((fit, report))
     }
@@ -720,6 +755,7 @@ impl FrameEstimator {
     pub fn install_layers(&mut self, plate: &[f32], hole: &[f32], statics: Vec<f32>) {
         let (w, h) = (self.width, self.height);
         assert!(plate.len() == w * h && hole.len() == w * h && statics.len() == w * h);
+        self.scale_se = 0.0;
         for tp in Arc::make_mut(&mut self.templates).iter_mut() {
             tp.refv.clear();
             tp.hole.clear();

@@ -1,6 +1,8 @@
 //! The estimate does not depend on the number of worker threads: the same frames measured
 //! on pools of 1, 2 and 3 threads give bit-identical results (every field of every frame,
-//! and every ROI's translation), in both modes, with a background and flat field.
+//! and every ROI's translation), in both modes, with a background and flat field; in the
+//! iterative mode with the static layer learnt from the first cycle, as the pipeline does
+//! (its separation and its scale uncertainty included).
 
 use estimator::image::Image;
 use estimator::plan::{FrameEstimate, FrameEstimator, Mode, Settings};
@@ -60,13 +62,21 @@ fn measure(mode: Mode, threads: usize, rec: &Recording, frames: &[Vec<u16>]) -> 
     pool.install(|| {
         let mut fe =
             FrameEstimator::new(&reference, layout, Some(&bg), Some(&mask), settings).unwrap();
-        frames[1..]
-            .iter()
-            .map(|f| {
-                let e = fe.estimate(f, w, 10);
-                bits(&e, fe.roi_translations())
-            })
-            .collect()
+        let mut out = Vec::new();
+        if mode == Mode::Iterative {
+            let held: Vec<(&[u16], usize)> = frames[..16].iter().map(|f| (&f[..], w)).collect();
+            let r = fe
+                .learn_static(&held, 10)
+                .expect("the in-focus substrate is separated");
+            let u = r.scale.expect("its scale uncertainty is sized");
+            assert!(u.scale_se > 0.0 && fe.scale_se() == u.scale_se);
+            out.push(vec![u.scale_se.to_bits(), r.frames as u64]);
+        }
+        out.extend(frames[1..].iter().map(|f| {
+            let e = fe.estimate(f, w, 10);
+            bits(&e, fe.roi_translations())
+        }));
+        out
     })
 }
 
@@ -81,10 +91,13 @@ fn results_are_bit_identical_on_1_2_and_3_threads() {
         ..SynthConfig::default()
     })
     .unwrap();
-    let frames: Vec<Vec<u16>> = (0..10).map(|i| rec.render_frame(i)).collect();
+    let frames: Vec<Vec<u16>> = (0..20).map(|i| rec.render_frame(i)).collect();
     for mode in [Mode::Iterative, Mode::Thesis] {
         let one = measure(mode, 1, &rec, &frames);
-        assert!(one.iter().all(|f| f[9] == 0), "{mode:?}: every frame ok");
+        assert!(
+            one.iter().filter(|f| f.len() > 2).all(|f| f[9] == 0),
+            "{mode:?}: every frame ok"
+        );
         for threads in [2, 3] {
             let many = measure(mode, threads, &rec, &frames);
             for (k, (a, b)) in one.iter().zip(&many).enumerate() {

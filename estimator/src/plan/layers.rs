@@ -43,6 +43,9 @@ use crate::image::Image;
 use crate::interp::Spline;
 use rayon::prelude::*;
 
+/// ROIs per partial sum of [`scale_uncertainty`].
+const SCALE_CHUNK: usize = 16;
+
 /// The width of the band around a class boundary where the point-spread function mixes the
 /// two layers, px (a well-focused objective sampled at about 2 px per resolution element).
 pub const EDGE_PX: usize = 2;
@@ -460,20 +463,48 @@ pub(super) fn scale_uncertainty(
     if saa <= 0.0 {
         return None;
     }
-    // G: the slope's linear functional of dS, on the sensor's pixels
-    let mut g = vec![0.0f64; w * h];
-    for pose in poses {
-        let ak = (pose.angle - am) / saa;
-        for (tp, s) in templates.iter().zip(&sens) {
-            if tp.hole.is_empty() {
-                continue;
+    // G: the slope's linear functional of dS, on a box of sensor pixels that holds every
+    // point the ROIs' pixels reach, with the blur's margin
+    let r = (3.0 * sigma).ceil() as usize;
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for tp in templates.iter().filter(|tp| !tp.hole.is_empty()) {
+        for p in [tp.px[0], tp.px[tp.px.len() - 1]] {
+            for pose in poses.iter().chain([&Pose::default()]) {
+                let x = pose.apply(o, [p[0] as f64, p[1] as f64]);
+                for i in 0..2 {
+                    lo[i] = lo[i].min(x[i]);
+                    hi[i] = hi[i].max(x[i]);
+                }
             }
+        }
+    }
+    if lo[0] > hi[0] {
+        return None;
+    }
+    let pad = (r + 3) as f64;
+    let x0 = (lo[0] - pad).floor().max(0.0) as usize;
+    let y0 = (lo[1] - pad).floor().max(0.0) as usize;
+    let x1 = ((hi[0] + pad).ceil() as usize).min(w);
+    let y1 = ((hi[1] + pad).ceil() as usize).min(h);
+    let (bw, bh) = (x1 - x0, y1 - y0);
+    let trig: Vec<(f64, f64, f64)> = poses
+        .iter()
+        .map(|p| {
+            let (sn, cs) = p.angle.sin_cos();
+            (sn, cs, (p.angle - am) / saa)
+        })
+        .collect();
+    let scatter = |mut g: Vec<f64>, (tp, s): (&super::template::Template, &[f64; 2])| {
+        if tp.hole.is_empty() {
+            return g;
+        }
+        for (pose, &(sn, cs, ak)) in poses.iter().zip(&trig) {
             // v = N^T R(-a) s: the angle's sensitivity to the template-axes step
-            let r = crate::rigid::rotate(-pose.angle, *s);
+            let rr = [cs * s[0] - sn * s[1], sn * s[0] + cs * s[1]];
             let n = tp.newton;
             let v = [
-                n[0][0] * r[0] + n[1][0] * r[1],
-                n[0][1] * r[0] + n[1][1] * r[1],
+                n[0][0] * rr[0] + n[1][0] * rr[1],
+                n[0][1] * rr[0] + n[1][1] * rr[1],
             ];
             for (k, p) in tp.px.iter().enumerate() {
                 let hv = tp.hole[k] as f64;
@@ -481,29 +512,53 @@ pub(super) fn scale_uncertainty(
                     continue;
                 }
                 let coef = ak * hv * (v[0] * tp.gx[k] as f64 + v[1] * tp.gy[k] as f64);
-                let q = [p[0] as f64, p[1] as f64];
-                let x = pose.apply(o, q);
-                let (fx, fy) = (x[0].floor(), x[1].floor());
-                if fx < 0.0 || fy < 0.0 || fx + 1.0 >= w as f64 || fy + 1.0 >= h as f64 {
+                let (qx, qy) = (p[0] as f64 - o[0], p[1] as f64 - o[1]);
+                // `Pose::apply` with the pose's sine and cosine
+                let x = cs * qx + sn * qy + o[0] + pose.t[0] - x0 as f64;
+                let y = -sn * qx + cs * qy + o[1] + pose.t[1] - y0 as f64;
+                let (fx, fy) = (x.floor(), y.floor());
+                if fx < 0.0 || fy < 0.0 || fx + 1.0 >= bw as f64 || fy + 1.0 >= bh as f64 {
                     continue;
                 }
-                let (tx, ty) = (x[0] - fx, x[1] - fy);
-                let b = fy as usize * w + fx as usize;
+                let (tx, ty) = (x - fx, y - fy);
+                let b = fy as usize * bw + fx as usize;
                 g[b] += coef * (1.0 - tx) * (1.0 - ty);
                 g[b + 1] += coef * tx * (1.0 - ty);
-                g[b + w] += coef * (1.0 - tx) * ty;
-                g[b + w + 1] += coef * tx * ty;
-                g[p[1] as usize * w + p[0] as usize] -= coef;
+                g[b + bw] += coef * (1.0 - tx) * ty;
+                g[b + bw + 1] += coef * tx * ty;
+                g[(p[1] as usize - y0) * bw + p[0] as usize - x0] -= coef;
+            }
+        }
+        g
+    };
+    // boxes of a fixed number of ROIs each (a few MB each at 1534x1024), summed in their
+    // order: the same arithmetic on any number of threads
+    let grids: Vec<Vec<f64>> = templates
+        .par_chunks(SCALE_CHUNK)
+        .zip(sens.par_chunks(SCALE_CHUNK))
+        .map(|(tps, ss)| {
+            tps.iter()
+                .zip(ss)
+                .fold(vec![0.0f64; bw * bh], |g, (tp, s)| scatter(g, (tp, s)))
+        })
+        .collect();
+    let mut g = vec![0.0f64; bw * bh];
+    g.par_chunks_mut(bw).enumerate().for_each(|(y, row)| {
+        for grid in &grids {
+            for (a, b) in row.iter_mut().zip(&grid[y * bw..(y + 1) * bw]) {
+                *a += b;
+            }
+        }
+    });
+    drop(grids);
+    // only the filled pixels are uncertain
+    for (y, row) in g.chunks_exact_mut(bw).enumerate() {
+        for (x, gv) in row.iter_mut().enumerate() {
+            if observed[(y + y0) * w + x + x0] {
+                *gv = 0.0;
             }
         }
     }
-    // only the filled pixels are uncertain
-    for (gv, obs) in g.iter_mut().zip(observed) {
-        if *obs {
-            *gv = 0.0;
-        }
-    }
-    let r = (3.0 * sigma).ceil() as usize;
     let kern: Vec<f64> = (0..=2 * r)
         .map(|i| {
             let d = i as f64 - r as f64;
@@ -515,8 +570,8 @@ pub(super) fn scale_uncertainty(
         s1 * s1
     };
     let blur = |src: &[f64], along_x: bool| -> Vec<f64> {
-        let mut out = vec![0.0f64; w * h];
-        out.par_chunks_exact_mut(w)
+        let mut out = vec![0.0f64; bw * bh];
+        out.par_chunks_exact_mut(bw)
             .enumerate()
             .for_each(|(y, row)| {
                 for (x, o) in row.iter_mut().enumerate() {
@@ -528,8 +583,8 @@ pub(super) fn scale_uncertainty(
                         } else {
                             (x as isize, y as isize + d)
                         };
-                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                            s += kv * src[yy as usize * w + xx as usize];
+                        if xx >= 0 && yy >= 0 && (xx as usize) < bw && (yy as usize) < bh {
+                            s += kv * src[yy as usize * bw + xx as usize];
                         }
                     }
                     *o = s;

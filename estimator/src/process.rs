@@ -334,10 +334,11 @@ impl<'a> Run<'a> {
                 r.scale.map_or(
                     "too little of it seen to size its uncertainty".to_string(),
                     |u| format!(
-                        "seen through the holes at {} of {} px, the rest filled: the motion's \
-                         scale is uncertain by {:.3} % (in every SE)",
+                        "a hole interior showed it at {} of the {} px the model samples, the \
+                         rest is filled: the motion's scale is uncertain by {:.3} % (in every \
+                         SE)",
                         u.observed,
-                        u.observed + u.filled,
+                        u.sampled,
                         100.0 * u.scale_se
                     )
                 )

@@ -551,11 +551,16 @@ pub(super) fn scale_uncertainty(
         }
     });
     drop(grids);
-    // only the filled pixels are uncertain
+    // only the filled pixels are uncertain (counted among those the model samples)
+    let (mut sampled, mut seen) = (0usize, 0usize);
     for (y, row) in g.chunks_exact_mut(bw).enumerate() {
         for (x, gv) in row.iter_mut().enumerate() {
-            if observed[(y + y0) * w + x + x0] {
-                *gv = 0.0;
+            if *gv != 0.0 {
+                sampled += 1;
+                if observed[(y + y0) * w + x + x0] {
+                    seen += 1;
+                    *gv = 0.0;
+                }
             }
         }
     }
@@ -598,8 +603,8 @@ pub(super) fn scale_uncertainty(
         scale_se: (var / knorm2 * norm2).sqrt(),
         spread: var.sqrt(),
         sigma_px: sigma,
-        observed: ks.len(),
-        filled: observed.iter().filter(|v| !**v).count(),
+        observed: seen,
+        sampled,
     })
 }
 
@@ -611,7 +616,8 @@ pub struct ScaleUncertainty {
     /// The observed static layer's spread, DN, and correlation length, px.
     pub spread: f64,
     pub sigma_px: f64,
-    /// Sensor pixels of the model where the static layer was observed, and filled.
+    /// Sensor pixels whose static layer the model samples (through a transmission above
+    /// 1e-4), and those of them a hole interior showed (the others are filled).
     pub observed: usize,
-    pub filled: usize,
+    pub sampled: usize,
 }

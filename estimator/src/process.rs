@@ -691,7 +691,7 @@ impl<'a> Run<'a> {
         };
         self.report.cycles += 1;
         if let Some((hs, mean)) = closed.harmonics {
-            out.push(harmonics_msg(
+            let m = harmonics_msg(
                 self.run_id,
                 harmonics_kind::CYCLE,
                 closed.cycle,
@@ -699,14 +699,15 @@ impl<'a> Run<'a> {
                 self.phases,
                 hs,
                 mean,
-            ));
+            );
+            out.push(HarmonicsMsg { scale_se, ..m });
         }
         let nh = self.cycles.reportable();
         if nh > 0
             && let (Some(win), Some(plan)) = (self.window.as_mut(), self.plan.as_ref())
             && let Some(r) = win.result(plan.centres(), plan.weights(), plan.reference_point(), nh)
         {
-            out.push(harmonics_msg(
+            let m = harmonics_msg(
                 self.run_id,
                 harmonics_kind::WINDOW,
                 msg.cycle,
@@ -714,7 +715,8 @@ impl<'a> Run<'a> {
                 self.phases,
                 &r.harmonics,
                 r.mean_deg,
-            ));
+            );
+            out.push(HarmonicsMsg { scale_se, ..m });
         }
     }
 }

@@ -7,7 +7,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this wire format. A receiver refuses messages of another version.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Length of the fixed text field carried by messages (bytes, UTF-8, NUL padded).
 pub const TEXT_LEN: usize = 160;
@@ -253,7 +253,8 @@ pub mod harmonics_kind {
 
 /// Harmonics of one cycle (or of the running window): peak-to-peak amplitude and phase per
 /// harmonic k = 1..=count, with their standard errors: the whole one (`pp_se_deg`,
-/// `phase_se_deg`: propagated, widened by the ROI jackknife, see `estimator::cycle`) and
+/// `phase_se_deg`: propagated, widened by the ROI jackknife and, the p-p, by the static
+/// layer's scale uncertainty `scale_se`, see `estimator::cycle`) and
 /// the part that varies from cycle to cycle (`*_noise_se_deg`: propagated from the frames'
 /// SEs), which is what a change between cycles is measured against.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -279,6 +280,9 @@ pub struct HarmonicsMsg {
     pub phase_noise_se_deg: [f64; MAX_HARMONICS],
     /// Mean angle over the cycle (DC term), degrees.
     pub mean_deg: f64,
+    /// The static layer's relative uncertainty of the motion's scale that `pp_se_deg`
+    /// includes (`estimator::plan::FrameEstimator::scale_se`; 0 without a learnt layer).
+    pub scale_se: f64,
 }
 
 impl Default for HarmonicsMsg {
@@ -299,6 +303,7 @@ impl Default for HarmonicsMsg {
             pp_noise_se_deg: [f64::NAN; MAX_HARMONICS],
             phase_noise_se_deg: [f64::NAN; MAX_HARMONICS],
             mean_deg: f64::NAN,
+            scale_se: 0.0,
         }
     }
 }

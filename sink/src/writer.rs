@@ -317,6 +317,10 @@ pub struct Summary {
     /// Every change alarm so far, as in `events.csv`.
     #[serde(default)]
     pub alarms: Vec<Alarm>,
+    /// The static layer's relative uncertainty of the motion's scale that every `pp_se_deg`
+    /// (and frame `angle_se_deg`) includes, from the latest harmonics; None before any.
+    #[serde(default)]
+    pub static_layer_scale_se: Option<f64>,
 }
 
 /// What [`ResultWriter::finish`] hands back.
@@ -408,6 +412,8 @@ pub struct ResultWriter {
     counts: Counts,
     skipped: Vec<Skipped>,
     window: Option<WindowHarmonics>,
+    /// See [`Summary::static_layer_scale_se`].
+    scale_se: Option<f64>,
     compute: LogHistogram,
     /// `latency_ms` of the rows, ms.
     latency: LogHistogram,
@@ -507,6 +513,7 @@ impl ResultWriter {
             counts: Counts::default(),
             skipped: Vec::new(),
             window: None,
+            scale_se: None,
             compute: LogHistogram::default(),
             latency: LogHistogram::default(),
             plot: PlotData::new(cfg.phases),
@@ -679,6 +686,7 @@ impl ResultWriter {
     /// raised (already in `events.csv` and the summary).
     pub fn write_harmonics(&mut self, m: &HarmonicsMsg) -> Result<Vec<Alarm>, WriterError> {
         let is_window = m.kind == harmonics_kind::WINDOW;
+        self.scale_se = opt(m.scale_se);
         let (w, name) = if is_window {
             (&mut self.window_csv, WINDOW_CSV)
         } else {
@@ -821,6 +829,7 @@ impl ResultWriter {
             counts: self.counts.clone(),
             skipped: self.skipped.clone(),
             window: self.window.clone(),
+            static_layer_scale_se: self.scale_se,
             timings: Timings {
                 started_unix_s: self.started_unix_s,
                 wall_s,

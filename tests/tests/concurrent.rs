@@ -94,4 +94,18 @@ fn two_concurrent_pipelines_keep_their_own_data() {
         "sinusoid summary counts: {}",
         sb["counts"]
     );
+    // the static layer is learnt from the sinusoid's first cycle: the scale uncertainty its
+    // SEs include (0.09-0.11 % on the generator's 640x480 sinusoids); none without a cycle
+    let scale = sb["static_layer_scale_se"]
+        .as_f64()
+        .expect("a scale SE in the summary");
+    assert!(
+        scale > 1e-4 && scale < 5e-3,
+        "static_layer_scale_se {scale}"
+    );
+    assert!(
+        sa["static_layer_scale_se"].is_null(),
+        "{}",
+        sa["static_layer_scale_se"]
+    );
 }

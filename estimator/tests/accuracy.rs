@@ -964,22 +964,45 @@ fn warm_started_frames_agree_with_the_coarse_path() {
 /// rims, see the README's known limits).
 #[test]
 fn sinusoid_frame_rms_against_the_cramer_rao_bound() {
-    let mut ratios = Vec::new();
-    for seed in [1u64, 2, 5, 7] {
-        let rec = Recording::new(cfg(Scenario::sinusoid(), seed, true)).unwrap();
-        let (rms, crb) = frame_rms_and_crb(&rec, 64);
-        println!(
-            "sinusoid seed {seed}: rms angle error per frame {rms:.4} mdeg, Cramer-Rao bound {crb:.4} mdeg, ratio {:.2}",
+    let recs = [1u64, 2, 5, 7].map(|seed| {
+        (
+            seed,
+            Recording::new(cfg(Scenario::sinusoid(), seed, true)).unwrap(),
+        )
+    });
+    assert_crb_ratios("sinusoid", &recs, 64, 1.5, 6.0);
+}
+
+/// Over four recordings `(seed, recording)` measured with `roi`-px ROIs: prints each one's
+/// rms angle error per frame against its Cramer-Rao bound, and asserts the median ratio
+/// (of the middle two) and the worst one.
+fn assert_crb_ratios(
+    what: &str,
+    recs: &[(u64, Recording); 4],
+    roi: usize,
+    median_max: f64,
+    worst_max: f64,
+) {
+    let ratios: Vec<f64> = recs
+        .iter()
+        .map(|(seed, rec)| {
+            let (rms, crb) = frame_rms_and_crb(rec, roi);
+            println!(
+                "{what} seed {seed}: rms angle error per frame {rms:.4} mdeg, Cramer-Rao bound {crb:.4} mdeg, ratio {:.2}",
+                rms / crb
+            );
             rms / crb
-        );
-        ratios.push(rms / crb);
-    }
+        })
+        .collect();
     let mut sorted = ratios.clone();
     sorted.sort_by(f64::total_cmp);
     let median = 0.5 * (sorted[1] + sorted[2]);
-    assert!(median <= 1.5, "median ratio {median:.2} over {ratios:.2?}");
     assert!(
-        sorted[3] <= 6.0,
+        median <= median_max,
+        "median ratio {median:.2} over {ratios:.2?}"
+    );
+    assert!(
+        sorted[3] <= worst_max,
         "worst ratio {:.2} over {ratios:.2?}",
         sorted[3]
     );
@@ -996,29 +1019,13 @@ fn sinusoid_frame_rms_against_the_cramer_rao_bound() {
 /// 5.5-8.4 through the holes, and the static layer is separated on one seed of the four.)
 #[test]
 fn long_run_frame_rms_against_the_cramer_rao_bound_on_small_frames() {
-    let mut ratios = Vec::new();
-    for seed in [1u64, 2, 7, 30] {
-        let scenario = long_run_cycles(4);
-        let mut c = cfg(scenario, seed, true);
+    let recs = [1u64, 2, 7, 30].map(|seed| {
+        let mut c = cfg(long_run_cycles(4), seed, true);
         (c.width, c.height) = (320, 240);
-        let rec = Recording::new(c).unwrap();
-        let (rms, crb) = frame_rms_and_crb(&rec, 32);
-        println!(
-            "long run 320x240 seed {seed}: rms angle error per frame {rms:.4} mdeg, Cramer-Rao bound {crb:.4} mdeg, ratio {:.2}",
-            rms / crb
-        );
-        ratios.push(rms / crb);
-    }
-    let mut sorted = ratios.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = 0.5 * (sorted[1] + sorted[2]);
+        (seed, Recording::new(c).unwrap())
+    });
     // regression guards at about 1.5x the measured figures (goal: 1.5x the bound)
-    assert!(median <= 2.1, "median ratio {median:.2} over {ratios:.2?}");
-    assert!(
-        sorted[3] <= 7.0,
-        "worst ratio {:.2} over {ratios:.2?}",
-        sorted[3]
-    );
+    assert_crb_ratios("long run 320x240", &recs, 32, 2.1, 7.0);
 }
 
 /// The generator's long run cut to `n` cycles, with its drift rates (the totals scaled by
@@ -1106,10 +1113,8 @@ fn static_layer_scale_uncertainty_matches_random_draws() {
     let mut fe = estimator_for_quiet(&rec, Settings::default(), 32);
     let (fit, _) = fe.separate_static(&held, 10).expect("separated");
     let report = fe.learn_static(&held, 10).expect("learnt");
-    let closed = report
-        .scale
-        .expect("the static layer is seen in part")
-        .scale_se;
+    let u = report.scale.expect("the static layer is seen in part");
+    let closed = u.scale_se;
     assert!((fe.scale_se() - closed).abs() < 1e-15);
     let measure = |plate: &[f32], statics: Vec<f32>| -> Vec<f64> {
         let mut f = estimator_for_quiet(&rec, Settings::default(), 32);
@@ -1120,23 +1125,8 @@ fn static_layer_scale_uncertainty_matches_random_draws() {
             .collect()
     };
     let base = measure(&fit.plate, fit.statics.clone());
-    // the observed texture's spread and neighbour correlation, as the closed form takes them
-    let obs = &fit.observed;
-    let ks: Vec<usize> = (0..w * h).filter(|&k| obs[k]).collect();
-    let mean = ks.iter().map(|&k| fit.statics[k] as f64).sum::<f64>() / ks.len() as f64;
-    let var = ks
-        .iter()
-        .map(|&k| (fit.statics[k] as f64 - mean).powi(2))
-        .sum::<f64>()
-        / ks.len() as f64;
-    let (mut c1, mut n1) = (0.0, 0.0);
-    for &k in &ks {
-        if k % w + 1 < w && obs[k + 1] {
-            c1 += (fit.statics[k] as f64 - mean) * (fit.statics[k + 1] as f64 - mean);
-            n1 += 1.0;
-        }
-    }
-    let sigma = (-1.0 / (4.0 * (c1 / n1 / var).clamp(0.05, 0.95).ln())).sqrt();
+    // the observed texture's spread and correlation length, as the closed form took them
+    let (obs, sigma) = (&fit.observed, u.sigma_px);
     let r = (3.0 * sigma).ceil() as i64;
     let kern: Vec<f64> = (-r..=r)
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
@@ -1177,7 +1167,7 @@ fn static_layer_scale_uncertainty_matches_random_draws() {
         };
         let field = blur(&blur(&white, 1, 0), 0, 1);
         let knorm = kern.iter().map(|v| v * v).sum::<f64>();
-        let scale = var.sqrt() / knorm;
+        let scale = u.spread / knorm;
         let statics: Vec<f32> = (0..w * h)
             .map(|k| {
                 fit.statics[k]

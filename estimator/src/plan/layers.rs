@@ -376,6 +376,49 @@ pub fn separate(
     })
 }
 
+/// The observed static layer's variance, DN^2, and the sigma, px, of the Gaussian-filtered
+/// white noise whose neighbours correlate as its do (see [`scale_uncertainty`]).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ObservedTexture {
+    var: f64,
+    sigma: f64,
+}
+
+/// [`ObservedTexture`] of `statics` over the `observed` pixels (`w` per row); None with too
+/// few of them or no spread.
+pub(super) fn observed_texture(
+    observed: &[bool],
+    statics: &[f32],
+    w: usize,
+) -> Option<ObservedTexture> {
+    let ks: Vec<usize> = (0..observed.len()).filter(|&k| observed[k]).collect();
+    if ks.len() < 16 {
+        return None;
+    }
+    let mean = ks.iter().map(|&k| statics[k] as f64).sum::<f64>() / ks.len() as f64;
+    let var = ks
+        .iter()
+        .map(|&k| (statics[k] as f64 - mean).powi(2))
+        .sum::<f64>()
+        / ks.len() as f64;
+    let (mut c1, mut n1) = (0.0f64, 0usize);
+    for &k in &ks {
+        if k % w + 1 < w && observed[k + 1] {
+            c1 += (statics[k] as f64 - mean) * (statics[k + 1] as f64 - mean);
+            n1 += 1;
+        }
+    }
+    if n1 < 8 || var <= 0.0 {
+        return None;
+    }
+    // a Gaussian-filtered white noise correlates at lag 1 as exp(-1 / (4 sigma^2))
+    let rho = (c1 / n1 as f64 / var).clamp(0.05, 0.95);
+    Some(ObservedTexture {
+        var,
+        sigma: (-1.0 / (4.0 * rho.ln())).sqrt(),
+    })
+}
+
 /// The angle's relative (scale) uncertainty left by the static layer where no hole interior
 /// showed it during the learning frames (there it is filled from its neighbours, and wrong
 /// by about its own texture's spread).
@@ -406,47 +449,20 @@ pub(super) fn scale_uncertainty(
     o: [f64; 2],
     poses: &[Pose],
     observed: &[bool],
-    statics: &[f32],
+    ObservedTexture { var, sigma }: ObservedTexture,
     (w, h): (usize, usize),
 ) -> Option<ScaleUncertainty> {
-    // the observed texture: spread and neighbour correlation
-    let ks: Vec<usize> = (0..w * h).filter(|&k| observed[k]).collect();
-    if ks.len() < 16 || poses.len() < 3 {
+    if poses.len() < 3 {
         return None;
     }
-    let mean = ks.iter().map(|&k| statics[k] as f64).sum::<f64>() / ks.len() as f64;
-    let var = ks
-        .iter()
-        .map(|&k| (statics[k] as f64 - mean).powi(2))
-        .sum::<f64>()
-        / ks.len() as f64;
-    let (mut c1, mut n1) = (0.0f64, 0usize);
-    for &k in &ks {
-        if k % w + 1 < w && observed[k + 1] {
-            c1 += (statics[k] as f64 - mean) * (statics[k + 1] as f64 - mean);
-            n1 += 1;
-        }
-    }
-    if n1 < 8 || var <= 0.0 {
-        return None;
-    }
-    // a Gaussian-filtered white noise correlates at lag 1 as exp(-1 / (4 sigma^2))
-    let rho = (c1 / n1 as f64 / var).clamp(0.05, 0.95);
-    let sigma = (-1.0 / (4.0 * rho.ln())).sqrt();
     // the rigid fit's angle sensitivity to each ROI's translation (sensor axes)
-    let sw: f64 = weights.iter().sum();
-    let cx = centres
+    let (sw, sx, sy) = centres
         .iter()
         .zip(weights)
-        .map(|(c, w)| w * c[0])
-        .sum::<f64>()
-        / sw;
-    let cy = centres
-        .iter()
-        .zip(weights)
-        .map(|(c, w)| w * c[1])
-        .sum::<f64>()
-        / sw;
+        .fold((0.0, 0.0, 0.0), |(s, x, y), (c, w)| {
+            (s + w, x + w * c[0], y + w * c[1])
+        });
+    let (cx, cy) = (sx / sw, sy / sw);
     let suu: f64 = centres
         .iter()
         .zip(weights)

@@ -675,18 +675,21 @@ impl FrameEstimator {
         bit_depth: u32,
     ) -> Option<StaticReport> {
         let (fit, mut report) = self.separate_static(frames, bit_depth)?;
-        self.install_layers(&fit.plate, &fit.hole, fit.statics.clone());
+        let texture = layers::observed_texture(&fit.observed, &fit.statics, self.width);
+        self.install_layers(&fit.plate, &fit.hole, fit.statics);
         let poses: Vec<Pose> = self.learned.iter().flatten().copied().collect();
-        report.scale = layers::scale_uncertainty(
-            &self.templates,
-            &self.centres,
-            &self.weights,
-            self.o,
-            &poses,
-            &fit.observed,
-            &fit.statics,
-            (self.width, self.height),
-        );
+        report.scale = texture.and_then(|t| {
+            layers::scale_uncertainty(
+                &self.templates,
+                &self.centres,
+                &self.weights,
+                self.o,
+                &poses,
+                &fit.observed,
+                t,
+                (self.width, self.height),
+            )
+        });
         self.scale_se = report.scale.map_or(0.0, |u| u.scale_se);
         Some(report)
     }

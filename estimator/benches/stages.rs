@@ -8,6 +8,8 @@
 //! ROI and frame (a converged ROI sits out the later sweeps).
 //!
 //!     cargo bench -p estimator --bench stages
+//!
+//! `MV_STAGES_SIZES=1534x1024` (comma-separated) measures those frame sizes only.
 
 use estimator::image::Image;
 use estimator::plan::{FrameEstimator, Settings, StageTimes, Status};
@@ -57,7 +59,7 @@ fn run(
 }
 
 fn main() {
-    // `cargo bench` passes --bench; nothing else is read
+    // `cargo bench` passes --bench; no argument is read (MV_STAGES_SIZES: see above)
     let frames_per_size = 48;
     println!(
         "{:>3} {:>10} {:>5} {:>5} | {:>15} {:>15} {:>15} {:>15} {:>15} {:>15} | {:>17} | {:>6} {:>5} | {:>7} | {:>8}",
@@ -81,7 +83,14 @@ fn main() {
         1,
         std::thread::available_parallelism().map_or(1, |n| n.get()),
     ];
+    let only = std::env::var("MV_STAGES_SIZES").ok();
     for (w, h, roi) in [(320u32, 240u32, 32usize), (640, 480, 64), (1534, 1024, 64)] {
+        if only
+            .as_deref()
+            .is_some_and(|o| !o.split(',').any(|s| s.trim() == format!("{w}x{h}")))
+        {
+            continue;
+        }
         let rec = Recording::new(SynthConfig {
             width: w,
             height: h,

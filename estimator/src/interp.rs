@@ -285,6 +285,20 @@ pub fn sample_lines<const N: usize>(
     });
 }
 
+/// The values of `v` (at most [`LANES`] of them) as a block's lanes, 0 from `v.len()` on. A
+/// full block is a fixed-size copy (a copy of a run-time length is a call to `memcpy`).
+#[inline(always)]
+pub fn lane(v: &[f32]) -> [f32; LANES] {
+    match <[f32; LANES]>::try_from(v) {
+        Ok(a) => a,
+        Err(_) => {
+            let mut a = [0.0f32; LANES];
+            a[..v.len()].copy_from_slice(v);
+            a
+        }
+    }
+}
+
 /// [`sample_lines`] by blocks of [`LANES`] points, for callers that go on lane by lane:
 /// `f(k0, m, values)` gets points `k0..k0 + m` (m <= LANES), `values[i][j]` spline `i`'s at
 /// point `k0 + j`; lanes from `m` on are 0.
@@ -346,7 +360,9 @@ pub fn sample_blocks<const N: usize>(
                 v[g..g + 4].copy_from_slice(&sum.to_array());
             }
             // lanes from m on are 0 (the clamped repeats of the last point are dropped)
-            v[m..].iter_mut().for_each(|x| *x = 0.0);
+            if m < B {
+                v[m..].iter_mut().for_each(|x| *x = 0.0);
+            }
         }
         f(k0, m, out);
         k0 += m;
@@ -354,7 +370,7 @@ pub fn sample_blocks<const N: usize>(
 }
 
 /// [`weights`] of B fractions at once, one array per tap (vectorisable).
-#[inline]
+#[inline(always)]
 fn weights_lanes<const B: usize>(t: &[f32; B]) -> [[f32; B]; 4] {
     let mut w = [[0.0f32; B]; 4];
     for j in 0..B {
@@ -367,7 +383,7 @@ fn weights_lanes<const B: usize>(t: &[f32; B]) -> [[f32; B]; 4] {
     w
 }
 
-#[inline]
+#[inline(always)]
 fn weights(t: f32) -> [f32; 4] {
     let t2 = t * t;
     let t3 = t2 * t;

@@ -6,7 +6,7 @@ use super::template::Template;
 use super::{FrameEstimate, FrameEstimator, Mode, Pose, Status};
 use crate::gradient::GradSums;
 use crate::image::Image;
-use crate::interp::{LANES, Spline};
+use crate::interp::{LANES, Spline, lane};
 use crate::rigid::rotate;
 use rayon::prelude::*;
 
@@ -254,10 +254,7 @@ pub(super) fn refine_step(
         // hundred terms), the rows in f64
         let (mut ax, mut ay) = ([0.0f32; LANES], [0.0f32; LANES]);
         tp.residual_blocks(spline, statics, row, at(offs[0]), [c, -s], |k0, m, r| {
-            let mut gx = [0.0f32; LANES];
-            let mut gy = [0.0f32; LANES];
-            gx[..m].copy_from_slice(&tp.gx[k0..k0 + m]);
-            gy[..m].copy_from_slice(&tp.gy[k0..k0 + m]);
+            let (gx, gy) = (lane(&tp.gx[k0..k0 + m]), lane(&tp.gy[k0..k0 + m]));
             for j in 0..LANES {
                 ax[j] += gx[j] * r[j];
                 ay[j] += gy[j] * r[j];

@@ -3,7 +3,7 @@
 
 use crate::gradient::{DERIVATIVE, GradSums, PREFILTER, filter_separable, filter_separable_into};
 use crate::image::Image;
-use crate::interp::{LANES, Spline, sample_blocks, sample_lines};
+use crate::interp::{LANES, Spline, lane, sample_blocks, sample_lines};
 
 /// Per-ROI data fixed at plan time.
 #[derive(Clone)]
@@ -95,11 +95,7 @@ impl Template {
     ) {
         let k0 = row * self.cols;
         let refv = &self.refv[k0..k0 + self.cols];
-        let lane = |v: &[f32], j0: usize, m: usize| -> [f32; LANES] {
-            let mut a = [0.0f32; LANES];
-            a[..m].copy_from_slice(&v[j0..j0 + m]);
-            a
-        };
+        let lane = |v: &[f32], j0: usize, m: usize| lane(&v[j0..j0 + m]);
         match statics {
             Some(st) if self.hole_rows.get(row).copied().unwrap_or(false) => {
                 let hole = &self.hole[k0..k0 + self.cols];

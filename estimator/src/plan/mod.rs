@@ -96,7 +96,12 @@ pub const SEARCH_BETTER: f64 = 0.8;
 const NEAR_ROWS: f64 = 8.0;
 
 /// Of the frames started from a confirmed same-phase pose, every RECHECK_EVERY-th goes
-/// through the period check (see `estimate_prepared`).
+/// through the period check (see `estimate_prepared`). The gap alternates between
+/// RECHECK_EVERY and RECHECK_EVERY + 1, two checks in every 17 frames, and 17 is prime to
+/// every phase count (and to the 8 phases one of two workers taking alternate frames
+/// sees), so that every phase is rechecked in turn. A fixed gap of 8
+/// with 16 phases on two workers rechecked the same phase of every cycle and never the
+/// other 15.
 pub const RECHECK_EVERY: usize = 8;
 
 /// Settings of the estimator (defaults chosen by measurement; see the tests).
@@ -407,6 +412,8 @@ pub struct FrameEstimator {
     direct: bool,
     /// Confirmed same-phase starts since the last period check, and that check's z.
     unchecked: usize,
+    /// The checks so far, whose parity picks the next gap ([`RECHECK_EVERY`]).
+    checks: usize,
     /// The angle's relative standard error from the static layer's filled pixels
     /// ([`layers::scale_uncertainty`]), 0 without a learnt layer.
     scale_se: f64,
@@ -564,6 +571,7 @@ impl FrameEstimator {
             prev: Pose::default(),
             direct: false,
             unchecked: 0,
+            checks: 0,
             scale_se: 0.0,
             last_z: f64::INFINITY,
             shifts: Vec::with_capacity(periods::MAX_HYPOTHESES),
@@ -1023,7 +1031,7 @@ impl FrameEstimator {
         }
         // a confirmed same-phase start samples only near its pose: the spline over those
         // rows (a recheck of the periods scores shifted poses: over every row)
-        let recheck = self.unchecked + 1 >= RECHECK_EVERY;
+        let recheck = self.unchecked + 1 >= RECHECK_EVERY + (self.checks & 1);
         let rows = (self.direct && !recheck).then(|| self.rows_near(self.prev));
         match self.settings.mode {
             Mode::Iterative => self.fit_spline(raw, rows.flatten()),
@@ -1236,6 +1244,7 @@ impl FrameEstimator {
             self.times.periods_us += micros(t);
             self.last_z = est.period_z;
             self.unchecked = 0;
+            self.checks += 1;
         } else if est.status == Status::Ok {
             est.period_z = self.last_z;
             self.unchecked += 1;
@@ -1404,5 +1413,63 @@ mod tests {
             );
             assert!((e.tx_px - cold.tx_px).abs() < 1e-3 && (e.ty_px - cold.ty_px).abs() < 1e-3);
         }
+    }
+
+    /// The phases whose frames went through the period check, of `cycles` cycles after the
+    /// first, for one estimator that sees the phases `seen` of a 16-phase recording (all of
+    /// them, or every other one as one of two workers taking alternate frames does).
+    fn rechecked_phases(seen: &[usize], cycles: usize) -> Vec<usize> {
+        let (w, h) = (320, 240);
+        let o = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+        let scene = Blobs::new(w, h, 900, 5);
+        let reference = scene.render(w, h, o, Pose::default());
+        let roi = crate::roi::Roi {
+            x: 16,
+            y: 16,
+            w: w - 32,
+            h: h - 32,
+        };
+        let layout = RoiLayout::rectangle(w, h, roi, 48).unwrap();
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, None, Settings::default()).unwrap();
+        let frames: Vec<_> = (0..16)
+            .map(|k| {
+                let a = (2.0 * std::f64::consts::PI * k as f64 / 16.0).sin();
+                let pose = Pose {
+                    angle: f64::to_radians(0.5 * a),
+                    t: [0.7 * a, -0.3 * a],
+                };
+                scene.render(w, h, o, pose)
+            })
+            .collect();
+        let mut last: Vec<Option<FrameEstimate>> = vec![None; 16];
+        let mut checked = Vec::new();
+        for cycle in 0..=cycles {
+            for &k in seen {
+                match &last[k] {
+                    Some(e) => fe.set_phase_warm_start(e.angle_deg, [e.tx_px, e.ty_px]),
+                    None => fe.reset_warm_start(),
+                }
+                let e = fe.estimate_image(&frames[k]);
+                assert_eq!(e.status, Status::Ok, "cycle {cycle} phase {k}: {e:?}");
+                if cycle > 0 && fe.stage_times().periods_us > 0.0 {
+                    checked.push(k);
+                }
+                last[k] = Some(e);
+            }
+        }
+        checked.sort_unstable();
+        checked.dedup();
+        checked
+    }
+
+    #[test]
+    fn every_phase_is_rechecked_for_periods_in_turn() {
+        // 17 frames hold two rechecks: after 9 cycles of 16 phases (or 17 of the 8 phases
+        // one of two workers sees) every phase has had one
+        let all: Vec<usize> = (0..16).collect();
+        assert_eq!(rechecked_phases(&all, 9), all);
+        let even: Vec<usize> = (0..16).step_by(2).collect();
+        assert_eq!(rechecked_phases(&even, 17), even);
     }
 }

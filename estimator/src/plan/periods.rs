@@ -23,7 +23,7 @@
 
 use super::template::Template;
 use crate::image::Image;
-use crate::interp::Spline;
+use crate::interp::{LANES, Spline, lane};
 use crate::rigid::rotate;
 use rayon::prelude::*;
 
@@ -364,6 +364,49 @@ fn roi_fit(
     Some(f)
 }
 
+/// [`roi_fit`]'s sums that [`RoiFit::after_step`] takes (the squared and weighted
+/// residuals, the weights' moments and the pixel count), without the whiteness sums: what
+/// [`check`] scores each hypothesis by. Lane by lane, each row's sums in f32 (at most a few
+/// hundred terms) and the rows in f64, as the fine stage sums them; a third of the check's
+/// time went to the per-pixel sums of the whiteness it did not use.
+fn roi_step_fit(
+    tp: &Template,
+    spline: &Spline,
+    statics: Option<&Spline>,
+    (s, c): (f64, f64),
+    t: [f64; 2],
+    stride: usize,
+) -> Option<RoiFit> {
+    let at = |q| tp.point(t, (s, c), q);
+    let mut f = RoiFit::default();
+    for row in (0..tp.offs.len() / tp.cols).step_by(stride) {
+        let k0 = row * tp.cols;
+        let (p0, p1) = (at(tp.offs[k0]), at(tp.offs[k0 + tp.cols - 1]));
+        if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
+            return None;
+        }
+        // r r, gx r, gy r, gx gx, gx gy, gy gy (the lanes from m on: r and g are 0)
+        let mut acc = [[0.0f32; LANES]; 6];
+        tp.residual_blocks(spline, statics, row, p0, [c, -s], |k, m, r| {
+            let (gx, gy) = (lane(&tp.gx[k..k + m]), lane(&tp.gy[k..k + m]));
+            for j in 0..LANES {
+                acc[0][j] += r[j] * r[j];
+                acc[1][j] += gx[j] * r[j];
+                acc[2][j] += gy[j] * r[j];
+                acc[3][j] += gx[j] * gx[j];
+                acc[4][j] += gx[j] * gy[j];
+                acc[5][j] += gy[j] * gy[j];
+            }
+        });
+        let [ss, bx, by, axx, axy, ayy] = acc.map(|a| a.iter().map(|v| *v as f64).sum::<f64>());
+        f.ss += ss;
+        f.b = [f.b[0] + bx, f.b[1] + by];
+        f.a = [f.a[0] + axx, f.a[1] + axy, f.a[2] + ayy];
+        f.n += tp.cols;
+    }
+    Some(f)
+}
+
 /// Most hypotheses one check scores (the lattice of [`lattice`] is cut to the nearest).
 pub(super) const MAX_HYPOTHESES: usize = 1024;
 
@@ -563,7 +606,7 @@ pub(super) fn check(
         .zip(templates.par_iter().zip(t.par_iter().zip(valid.par_iter())))
         .for_each(|(f, (tp, (ti, v)))| {
             *f = if *v {
-                roi_fit(tp, spline, statics, sc, *ti, stride)
+                roi_step_fit(tp, spline, statics, sc, *ti, stride)
             } else {
                 None
             }
@@ -584,7 +627,7 @@ pub(super) fn check(
         for (i, tp) in templates.iter().enumerate() {
             let Some(e) = &roi_fits[i] else { continue };
             let ti = [t[i][0] + d[0], t[i][1] + d[1]];
-            if let Some(h) = roi_fit(tp, spline, statics, sc, ti, stride) {
+            if let Some(h) = roi_step_fit(tp, spline, statics, sc, ti, stride) {
                 hyp.add(&h);
                 est.add(e);
             }
@@ -804,5 +847,57 @@ mod tests {
         assert!(out.len() <= MAX_HYPOTHESES && out.len() > MAX_HYPOTHESES / 2);
         lattice(&[], 50.0, &mut out);
         assert!(out.is_empty());
+    }
+
+    /// The check's lane-by-lane sums are the scalar ones (to f32 rounding per row), and
+    /// leave the frame where those do.
+    #[test]
+    fn step_fit_sums_are_the_full_fits() {
+        use super::super::Pose;
+        use super::super::scene::Blobs;
+        use super::super::template::{make_template, reference_gradients, spline_gradients};
+        use crate::gradient::{PREFILTER, filter_separable};
+        use crate::roi::Roi;
+        let (w, h) = (200, 160);
+        let o = [99.5, 79.5];
+        let scene = Blobs::new(w, h, 400, 9);
+        let reference = scene.render(w, h, o, Pose::default());
+        let pose = Pose {
+            angle: f64::to_radians(1.3),
+            t: [2.7, -1.6],
+        };
+        let frame = scene.render(w, h, o, pose);
+        let (gx, gy) = reference_gradients(&reference);
+        let (sx, sy) = spline_gradients(&Spline::from_image(&reference));
+        let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
+        let roi = Roi {
+            x: 60,
+            y: 40,
+            w: 61,
+            h: 50,
+        };
+        let tp = make_template(&reference, [&gx, &gy], [&sx, &sy], &pp, &roi);
+        let spline = Spline::from_image(&frame);
+        let sc = pose.angle.sin_cos();
+        for stride in [1, 3, STRIDE] {
+            for t in [[2.0, -1.0], [15.0, 4.0]] {
+                let full = roi_fit(&tp, &spline, None, sc, t, stride).unwrap();
+                let fast = roi_step_fit(&tp, &spline, None, sc, t, stride).unwrap();
+                assert_eq!(fast.n, full.n);
+                let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1.0);
+                assert!(close(fast.ss, full.ss), "{} vs {}", fast.ss, full.ss);
+                for k in 0..2 {
+                    assert!(close(fast.b[k], full.b[k]), "{:?} {:?}", fast.b, full.b);
+                }
+                for k in 0..3 {
+                    assert!(close(fast.a[k], full.a[k]), "{:?} {:?}", fast.a, full.a);
+                }
+                let (x, y) = (fast.after_step().unwrap(), full.after_step().unwrap());
+                assert!(close(x, y), "{x} vs {y}");
+            }
+        }
+        let out = [200.0, 0.0];
+        assert!(roi_fit(&tp, &spline, None, sc, out, 1).is_none());
+        assert!(roi_step_fit(&tp, &spline, None, sc, out, 1).is_none());
     }
 }

@@ -2,7 +2,8 @@
 //! pyramid, coarse stage, fine sweeps with the rigid fits, period check), median and p99
 //! over consecutive frames of a sinusoid at 320x240 (32-px ROIs), 640x480 and 1534x1024
 //! (64-px ROIs), warm-started as in a run, without and with the static layer learnt from
-//! the first cycle as the pipeline does (`layer`; `learn ms` is that step's time). A plain
+//! the first cycle as the pipeline does (`layer`; `learn ms` is that step's time, and the
+//! line below a `layer on` row splits it: its learning frames' stages, summed). A plain
 //! table on stdout (a bench binary: the stages are timed inside one call, which criterion
 //! cannot split). `sweeps` is the fine sweeps per frame, `steps` the Gauss-Newton steps per
 //! ROI and frame (a converged ROI sits out the later sweeps).
@@ -158,6 +159,26 @@ fn main() {
                 col(|s| s.fine_us),
                 col(|s| s.periods_us),
             );
+            if layer {
+                // start-up: the learning frames' stages, summed over them (ms)
+                let l = fe.learned_times();
+                let staged = l.prepare_us
+                    + l.prefilter_us
+                    + l.pyramid_us
+                    + l.coarse_us
+                    + l.fine_us
+                    + l.periods_us;
+                println!(
+                    "    learning {PHASES} frames, ms: prepare {:.1} prefilter {:.1} pyramid {:.1} coarse {:.1} fine+fit {:.1} periods {:.1}; separation and the rest {:.1}",
+                    l.prepare_us / 1e3,
+                    l.prefilter_us / 1e3,
+                    l.pyramid_us / 1e3,
+                    l.coarse_us / 1e3,
+                    l.fine_us / 1e3,
+                    l.periods_us / 1e3,
+                    learn_ms - staged / 1e3,
+                );
+            }
         }
     }
 }

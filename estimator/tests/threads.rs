@@ -70,6 +70,15 @@ fn measure(mode: Mode, threads: usize, rec: &Recording, frames: &[Vec<u16>]) -> 
                 .expect("the in-focus substrate is separated");
             let u = r.scale.expect("its scale uncertainty is sized");
             assert!(u.scale_se > 0.0 && fe.scale_se() == u.scale_se);
+            // the learning frames' stage times are their sums: every ok frame took at
+            // least one Gauss-Newton step per ROI
+            let lt = fe.learned_times();
+            let rois = fe.roi_translations().len();
+            assert!(
+                lt.roi_steps >= r.frames * rois && lt.fine_us > 0.0 && lt.coarse_us > 0.0,
+                "learning frames' times {lt:?} for {} frames of {rois} ROIs",
+                r.frames
+            );
             out.push(vec![u.scale_se.to_bits(), r.frames as u64]);
         }
         out.extend(frames[1..].iter().map(|f| {

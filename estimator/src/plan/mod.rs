@@ -326,6 +326,19 @@ pub struct StageTimes {
     pub roi_steps: usize,
 }
 
+impl StageTimes {
+    /// Adds `o`'s times and counts to these.
+    pub fn add(&mut self, o: &StageTimes) {
+        self.prepare_us += o.prepare_us;
+        self.prefilter_us += o.prefilter_us;
+        self.pyramid_us += o.pyramid_us;
+        self.coarse_us += o.coarse_us;
+        self.fine_us += o.fine_us;
+        self.periods_us += o.periods_us;
+        self.roi_steps += o.roi_steps;
+    }
+}
+
 /// What [`FrameEstimator::learn_static`] fitted the layers to.
 #[derive(Debug, Clone)]
 pub struct StaticReport {
@@ -373,6 +386,8 @@ pub struct FrameEstimator {
     /// The poses of the frames [`FrameEstimator::separate_static`] measured last (None where
     /// not `ok`).
     learned: Vec<Option<Pose>>,
+    /// The stage times of those frames, summed.
+    learned_times: StageTimes,
     o: [f64; 2],
     levels: Vec<Level>,
     /// Candidate periods of the reference (content shifts, px, reference axes).
@@ -547,6 +562,7 @@ impl FrameEstimator {
             refimg,
             statics: None,
             learned: Vec::new(),
+            learned_times: StageTimes::default(),
             o,
             levels,
             periods,
@@ -716,10 +732,12 @@ impl FrameEstimator {
         let mut reach = 0.0f64;
         let (w, h) = (self.width, self.height);
         self.learned.clear();
+        self.learned_times = StageTimes::default();
         // every frame through the coarse stage and a full spline (its copy is kept)
         self.reset_warm_start();
         for &(px, stride) in frames {
             let e = self.estimate(px, stride, bit_depth);
+            self.learned_times.add(&self.times);
             if e.status != Status::Ok {
                 self.learned.push(None);
                 continue;
@@ -757,6 +775,12 @@ impl FrameEstimator {
     /// (they passed the period check, so a start confirmed from them needs no coarse stage).
     pub fn learned_poses(&self) -> &[Option<Pose>] {
         &self.learned
+    }
+
+    /// The stage times of the frames the last [`FrameEstimator::separate_static`] measured,
+    /// summed over them (start-up's share of each stage).
+    pub fn learned_times(&self) -> StageTimes {
+        self.learned_times
     }
 
     /// Measures every later frame with the two-layer model of [`layers`]: `plate` (the

@@ -94,3 +94,15 @@ case_ wide-scene-mag-0.7 1 64 --scenario wide-periodic --seed 212 --scene um_per
 case_ wide-scene-mag-0.3 1 64 --scenario wide-periodic --seed 213 --scene um_per_px=0.3
 case_ wide-scene-weak-grain 1 64 --scenario wide-periodic --seed 214 --scene grain_rms=0.005
 case_ long-run-scene-mag-0.3 16 32 --scenario long-run --seed 218 --width 320 --height 240 --cycles 20 --scene um_per_px=0.3
+# the camera and the substrate unlike the generator's default (`synth --camera NAME=VALUE`):
+# low light (a quarter of the full well, 3 DN read noise), 3 % pixel gain (one mirror
+# exposure: no flat field), heavy dust, a substrate texture of 10 % contrast, larger holes
+# (more substrate in view), the pivot far outside the frame (nearly a translation), 8 phases
+# at 5 deg p-p
+case_ camera-low-light 16 64 --scenario sinusoid --seed 301 --camera full_well_e=2500 --camera read_noise_dn=3
+case_ camera-prnu-3pc 16 64 --scenario sinusoid --seed 302 --camera prnu=0.03
+case_ camera-dust-heavy 16 64 --scenario sinusoid --seed 303 --camera dust_spots=15 --camera 'dust_depth=[0.1,0.3]'
+case_ scene-strong-substrate 16 64 --scenario sinusoid --seed 304 --scene substrate_texture_rms=0.1
+case_ scene-big-holes 16 64 --scenario sinusoid --seed 305 --scene hole_side_um=4
+case_ scene-pivot-far 1 64 --scenario calibration --seed 306 --scene 'pivot_frac=[-1.5,0.4]'
+case_ sinusoid-311-8-phases-5deg 8 64 --scenario sinusoid --seed 311 --phases 8 --pp-deg 5 --cycles 4

@@ -70,6 +70,11 @@ pub struct SynthArgs {
     /// `--substrate`. The names are the fields of `scene` in the recording's `scene.json`.
     #[arg(long = "scene", value_name = "NAME=VALUE")]
     pub scene: Vec<String>,
+    /// Override one camera parameter, `NAME=VALUE` (repeatable; VALUE in JSON, e.g.
+    /// `--camera full_well_e=2500 --camera prnu=0.03 --camera dust_spots=15`). The names are
+    /// the fields of `camera` in the recording's `scene.json`.
+    #[arg(long = "camera", value_name = "NAME=VALUE")]
+    pub camera: Vec<String>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq)]
@@ -135,7 +140,8 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         SubstrateArg::Faint => base.scene.clone().with_faint_substrate(),
         SubstrateArg::Uniform => base.scene.clone(),
     };
-    let scene = with_overrides(scene, &a.scene)?;
+    let scene = with_overrides(scene, &a.scene, "scene")?;
+    let camera = with_overrides(base.camera.clone(), &a.camera, "camera")?;
     let cfg = SynthConfig {
         width: a.width,
         height: a.height,
@@ -145,6 +151,7 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
         fpn: !a.no_noise,
         substrate_texture: base.substrate_texture && a.substrate != SubstrateArg::Uniform,
         scene,
+        camera,
         ..base
     };
     let rec = Recording::new(cfg).context("invalid synthetic recording")?;
@@ -165,28 +172,33 @@ pub fn synth(a: SynthArgs) -> Result<Recording> {
     Ok(rec)
 }
 
-/// `scene` with each `NAME=VALUE` of `overrides` set (VALUE parsed as JSON).
-fn with_overrides(scene: synth::SceneParams, overrides: &[String]) -> Result<synth::SceneParams> {
+/// `params` with each `NAME=VALUE` of `overrides` set (VALUE parsed as JSON); `flag` names
+/// the option (and the part of `scene.json`) in the errors.
+fn with_overrides<T: serde::Serialize + serde::de::DeserializeOwned>(
+    params: T,
+    overrides: &[String],
+    flag: &str,
+) -> Result<T> {
     if overrides.is_empty() {
-        return Ok(scene);
+        return Ok(params);
     }
-    let mut v = serde_json::to_value(&scene)?;
-    let fields = v.as_object_mut().expect("the scene is a JSON object");
+    let mut v = serde_json::to_value(&params)?;
+    let fields = v.as_object_mut().expect("the parameters are a JSON object");
     for o in overrides {
         let Some((name, value)) = o.split_once('=') else {
-            bail!("--scene {o}: expected NAME=VALUE");
+            bail!("--{flag} {o}: expected NAME=VALUE");
         };
         let value: serde_json::Value = serde_json::from_str(value)
-            .with_context(|| format!("--scene {o}: VALUE is not JSON"))?;
+            .with_context(|| format!("--{flag} {o}: VALUE is not JSON"))?;
         match fields.get_mut(name) {
             Some(slot) => *slot = value,
             None => bail!(
-                "--scene {o}: no scene parameter {name:?}; the parameters are {}",
+                "--{flag} {o}: no {flag} parameter {name:?}; the parameters are {}",
                 fields.keys().cloned().collect::<Vec<_>>().join(", ")
             ),
         }
     }
-    serde_json::from_value(v).context("--scene: a value has the wrong type")
+    serde_json::from_value(v).with_context(|| format!("--{flag}: a value has the wrong type"))
 }
 
 pub fn demo(a: DemoArgs) -> Result<Outcome> {
@@ -204,6 +216,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
         wide_plate: false,
         no_noise: false,
         scene: Vec::new(),
+        camera: Vec::new(),
         format: FormatArg::Png,
         substrate: SubstrateArg::Faint,
     })?;
@@ -255,7 +268,7 @@ pub fn demo(a: DemoArgs) -> Result<Outcome> {
 #[cfg(test)]
 mod tests {
     use super::with_overrides;
-    use synth::SceneParams;
+    use synth::{CameraParams, SceneParams};
 
     #[test]
     fn scene_overrides_set_fields_and_name_the_wrong_ones() {
@@ -263,14 +276,35 @@ mod tests {
         let s = with_overrides(
             base.clone(),
             &["um_per_px=0.3".into(), "pivot_frac=[0.5,0.4]".into()],
+            "scene",
         )
         .unwrap();
         assert_eq!(s.um_per_px, 0.3);
         assert_eq!(s.pivot_frac, [0.5, 0.4]);
         assert_eq!(s.hole_pitch_um, base.hole_pitch_um);
-        let e = with_overrides(base.clone(), &["hole_pitch=8".into()]).unwrap_err();
+        let e = with_overrides(base.clone(), &["hole_pitch=8".into()], "scene").unwrap_err();
         assert!(e.to_string().contains("hole_pitch_um"), "{e}");
-        assert!(with_overrides(base.clone(), &["um_per_px".into()]).is_err());
-        assert!(with_overrides(base, &["um_per_px=\"a\"".into()]).is_err());
+        assert!(with_overrides(base.clone(), &["um_per_px".into()], "scene").is_err());
+        assert!(with_overrides(base, &["um_per_px=\"a\"".into()], "scene").is_err());
+    }
+
+    #[test]
+    fn camera_overrides_set_fields_and_name_the_wrong_ones() {
+        let base = CameraParams::default();
+        let c = with_overrides(
+            base.clone(),
+            &["full_well_e=2500".into(), "dust_depth=[0.1,0.3]".into()],
+            "camera",
+        )
+        .unwrap();
+        assert_eq!(c.full_well_e, 2500.0);
+        assert_eq!(c.dust_depth, [0.1, 0.3]);
+        assert_eq!(c.prnu, base.prnu);
+        let e = with_overrides(base.clone(), &["um_per_px=0.3".into()], "camera").unwrap_err();
+        assert!(
+            e.to_string().contains("--camera") && e.to_string().contains("prnu"),
+            "{e}"
+        );
+        assert!(with_overrides(base, &["dust_spots=-1".into()], "camera").is_err());
     }
 }

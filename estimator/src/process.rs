@@ -17,7 +17,7 @@
 use crate::cycle::CycleTracker;
 use crate::harmonics::Harmonic;
 use crate::image::Image;
-use crate::plan::{FrameEstimate, FrameEstimator, Settings};
+use crate::plan::{FrameEstimate, FrameEstimator, Settings, StageTimes};
 use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
@@ -311,7 +311,9 @@ impl<'a> Run<'a> {
             .map(|(h, px)| (&px[..], h.stride as usize))
             .collect();
         let plan = self.plan.as_mut().expect("initialised above");
+        let t0 = Instant::now();
         let learnt = plan.learn_static(&frames, h0.bit_depth);
+        let took = learning_times(plan.learned_times(), t0.elapsed());
         let scale_se = plan.scale_se();
         self.cycles.set_scale_se(scale_se);
         if let Some(win) = self.window.as_mut() {
@@ -321,7 +323,7 @@ impl<'a> Run<'a> {
             Some(r) => tracing::info!(
                 "static layer separated from {} frames: the {} class shows it (its texture \
                  changes along the plate's path by {:.3} DN^2, the plate's own by {:.3}; on \
-                 the sensor it changes by {:.3}); {}",
+                 the sensor it changes by {:.3}); {}; {took}",
                 r.frames,
                 if r.bright_static {
                     "brighter"
@@ -344,7 +346,8 @@ impl<'a> Run<'a> {
                 )
             ),
             None => tracing::info!(
-                "no static layer inside the ROIs (or too little motion in the first {} frames)",
+                "no static layer inside the ROIs (or too little motion in the first {} frames); \
+                 {took}",
                 frames.len()
             ),
         }
@@ -1305,4 +1308,23 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
             std::thread::sleep(Duration::from_micros(500));
         }
     }
+}
+
+/// The learning step's time as the log reports it: the learning frames' stages (summed over
+/// them), then the separation of the layers with the rest.
+fn learning_times(l: StageTimes, total: Duration) -> String {
+    let staged =
+        l.prepare_us + l.prefilter_us + l.pyramid_us + l.coarse_us + l.fine_us + l.periods_us;
+    let total = total.as_secs_f64() * 1e3;
+    format!(
+        "learning took {total:.0} ms: measuring the frames {:.0} (prefilter {:.0}, pyramid \
+         {:.0}, coarse {:.0}, fine {:.0}, period check {:.0}), the separation and the rest {:.0}",
+        staged / 1e3,
+        l.prefilter_us / 1e3,
+        l.pyramid_us / 1e3,
+        l.coarse_us / 1e3,
+        l.fine_us / 1e3,
+        l.periods_us / 1e3,
+        (total - staged / 1e3).max(0.0),
+    )
 }

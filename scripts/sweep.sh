@@ -96,7 +96,7 @@ case_ wide-scene-weak-grain 1 64 --scenario wide-periodic --seed 214 --scene gra
 case_ long-run-scene-mag-0.3 16 32 --scenario long-run --seed 218 --width 320 --height 240 --cycles 20 --scene um_per_px=0.3
 # the camera and the substrate unlike the generator's default (`synth --camera NAME=VALUE`):
 # low light (a quarter of the full well, 3 DN read noise), 3 % pixel gain (one mirror
-# exposure: no flat field), heavy dust, a substrate texture of 10 % contrast, larger holes
+# exposure, whose pattern the flat field then keeps by its gain share), heavy dust, a substrate texture of 10 % contrast, larger holes
 # (more substrate in view), the pivot far outside the frame (nearly a translation), 8 phases
 # at 5 deg p-p
 case_ camera-low-light 16 64 --scenario sinusoid --seed 301 --camera full_well_e=2500 --camera read_noise_dn=3

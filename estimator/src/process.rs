@@ -423,12 +423,31 @@ impl<'a> Run<'a> {
             }
             _ => layout_for(self.cfg, w, hgt, mask.as_ref())?,
         };
+        // one exposure: how much of its pixel-to-pixel pattern is pixel gain
+        let share = match &background {
+            Some(b) if exposures < 4 => crate::fpn::gain_share(b, &reference),
+            _ => None,
+        };
+        let flat_field = self
+            .cfg
+            .flat_field
+            .unwrap_or_else(|| Settings::flat_field_default_for(exposures, share));
+        if let Some(s) = share {
+            tracing::info!(
+                "one mirror exposure: {:.0} % of its pixel-to-pixel pattern is pixel gain, the \
+                 rest its shot noise; flat field {}",
+                100.0 * s,
+                match (flat_field, s >= crate::fpn::GAIN_SHARE_MIN) {
+                    (true, true) => "on, with that share of the pattern",
+                    (true, false) => "on, smoothed (vignetting and dust only)",
+                    (false, _) => "off",
+                }
+            );
+        }
         let settings = Settings {
             mode: self.cfg.mode,
-            flat_field: self
-                .cfg
-                .flat_field
-                .unwrap_or_else(|| Settings::flat_field_default(exposures)),
+            flat_field,
+            pixel_gain_share: share,
             max_angle_deg: self.cfg.max_angle_deg,
             background_exposures: exposures,
             ..Settings::default()

@@ -568,6 +568,68 @@ fn flat_field_default_is_chosen_by_measurement() {
     }
 }
 
+#[test]
+fn strong_pixel_gain_from_one_exposure_is_flat_fielded() {
+    // One mirror exposure holds the pixel gain and its own shot noise. `fpn::gain_share`
+    // tells them apart with the reference frame (which has the gain, not that noise): it
+    // must match var(gain) / (var(gain) + var(shot)) of the generator's camera.
+    let recording = |prnu: f64, full_well_e: f64, seed: u64| {
+        let mut c = cfg(Scenario::sinusoid(), seed, true);
+        c.camera.prnu = prnu;
+        c.camera.full_well_e = full_well_e;
+        Recording::new(c).unwrap()
+    };
+    let share = |rec: &Recording| {
+        let (w, h) = (rec.width(), rec.height());
+        let bg = to_image(w, h, &rec.background());
+        estimator::fpn::gain_share(&bg, &to_image(w, h, &rec.render_frame(0))).unwrap()
+    };
+    for (prnu, full_well_e) in [(0.01, 10_000.0), (0.03, 10_000.0), (0.01, 2_500.0)] {
+        let rec = recording(prnu, full_well_e, 321);
+        let mirror_e = rec.config().camera.mirror_dn / 1023.0 * full_well_e;
+        let expected = prnu * prnu / (prnu * prnu + 1.0 / mirror_e);
+        let got = share(&rec);
+        println!(
+            "pixel gain {prnu}, full well {full_well_e} e-: share {got:.3}, expected {expected:.3}"
+        );
+        // measured 0.474 / 0.895 / 0.188 against 0.468 / 0.888 / 0.180
+        assert!(
+            (got - expected).abs() < 0.04,
+            "share {got} against {expected}"
+        );
+    }
+    // 3 % gain (the default is 1 %): the pipeline's default flat field is on, with that
+    // share of the exposure's pattern, and takes the gain's pull out of the p-p
+    let (mut on, mut off) = (Vec::new(), Vec::new());
+    for seed in [321u64, 323] {
+        let rec = recording(0.03, 10_000.0, seed);
+        let s = share(&rec);
+        assert!(Settings::flat_field_default_for(1, Some(s)), "share {s}");
+        assert!(!Settings::flat_field_default_for(1, Some(0.46)));
+        let with = |flat_field| Settings {
+            flat_field,
+            pixel_gain_share: Some(s),
+            ..Settings::default()
+        };
+        on.extend(sinusoid_pp_errors(&rec, with(true)));
+        off.extend(sinusoid_pp_errors(&rec, with(false)));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
+    println!(
+        "3 % pixel gain, one exposure, 8 cycles: p-p error mean {:+.3} / rms {:.3} mdeg with the flat field, {:+.3} / {:.3} without",
+        mean(&on),
+        rms(&on),
+        mean(&off),
+        rms(&off)
+    );
+    // measured: mean +0.174 / rms 0.199 mdeg with it, +0.895 / 0.960 without
+    assert!(
+        rms(&on) <= 0.3 && rms(&on) < 0.5 * rms(&off),
+        "on {on:?} off {off:?}"
+    );
+}
+
 /// The running window over W = 1 cycle holds just the last frame: its angle must be the
 /// frame's own, in both modes (in thesis mode the window's sums must carry the linear bias
 /// compensation, as the per-frame estimate does).

@@ -137,6 +137,10 @@ pub struct Settings {
     /// the comb) no period along the rows was found at all, and frames came back `ok` one or
     /// two common periods (53 and 106 px) off (800x600, seeds 42-44).
     pub period_radius_px: usize,
+    /// With fewer than 4 background exposures: the share of the background's pixel-to-pixel
+    /// pattern that is pixel gain ([`fpn::gain_share`]), from [`fpn::GAIN_SHARE_MIN`] kept
+    /// in the flat field with that weight. None: the plan measures it when it needs it.
+    pub pixel_gain_share: Option<f64>,
 }
 
 impl Settings {
@@ -145,6 +149,13 @@ impl Settings {
     /// static pattern on every frame). Measured: `flat_field_default_is_chosen_by_measurement`.
     pub fn flat_field_default(exposures: usize) -> bool {
         exposures >= 4
+    }
+
+    /// [`Settings::flat_field_default`], and on for a single exposure whose pixel-to-pixel
+    /// pattern is mostly pixel gain (`share` of it, [`fpn::gain_share`], at least
+    /// [`fpn::GAIN_SHARE_MIN`]).
+    pub fn flat_field_default_for(exposures: usize, share: Option<f64>) -> bool {
+        Self::flat_field_default(exposures) || share.is_some_and(|s| s >= fpn::GAIN_SHARE_MIN)
     }
 }
 
@@ -164,6 +175,7 @@ impl Default for Settings {
             background_exposures: 1,
             check_periods: true,
             period_radius_px: 64,
+            pixel_gain_share: None,
         }
     }
 }
@@ -486,7 +498,19 @@ impl FrameEstimator {
             return Err(PlanError::TooFewRois);
         }
         let gain = match (background, settings.flat_field) {
-            (Some(b), true) => Some(fpn::flat_field_gain(b, settings.background_exposures < 4)),
+            (Some(b), true) => {
+                let single = settings.background_exposures < 4;
+                let keep = if single {
+                    settings
+                        .pixel_gain_share
+                        .or_else(|| fpn::gain_share(b, reference))
+                        .filter(|s| *s >= fpn::GAIN_SHARE_MIN)
+                        .map_or(0.0, |s| s.min(1.0) as f32)
+                } else {
+                    1.0
+                };
+                Some(fpn::flat_field_gain(b, single, keep))
+            }
             _ => None,
         };
         let sigma_f2 = match background {

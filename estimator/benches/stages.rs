@@ -162,12 +162,7 @@ fn main() {
             if layer {
                 // start-up: the learning frames' stages, summed over them (ms)
                 let l = fe.learned_times();
-                let staged = l.prepare_us
-                    + l.prefilter_us
-                    + l.pyramid_us
-                    + l.coarse_us
-                    + l.fine_us
-                    + l.periods_us;
+                let staged = l.total_us();
                 println!(
                     "    learning {PHASES} frames, ms: prepare {:.1} prefilter {:.1} pyramid {:.1} coarse {:.1} fine+fit {:.1} periods {:.1}; separation and the rest {:.1}",
                     l.prepare_us / 1e3,

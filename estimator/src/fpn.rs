@@ -32,24 +32,25 @@ pub fn roi_variances(background: &Image, layout: &RoiLayout, floor: f64) -> Vec<
 /// The flat-field gain map: `mean(background) / background`, so that `frame * gain` removes
 /// multiplicative fixed-pattern noise (vignetting, pixel gain, dust on the optics). Pixels
 /// of the background below 5% of its mean (dead) get gain 1.
-pub fn flat_field_gain(background: &Image, smooth: bool, keep: f32) -> Vec<f32> {
+/// `keep`: None for an averaged background (the per-pixel gain), Some for a single
+/// exposure (its gain smoothed, with that share of its pixel-to-pixel pattern put back; see
+/// [`gain_share`]).
+pub fn flat_field_gain(background: &Image, keep: Option<f32>) -> Vec<f32> {
     let mean = background.mean() as f32;
-    if !smooth {
+    let Some(keep) = keep else {
         // an averaged background (many exposures): its per-pixel gain is worth keeping
         return background
             .data
             .iter()
             .map(|&b| if b > 0.05 * mean { mean / b } else { 1.0 })
             .collect();
-    }
+    };
     // A single mirror frame carries its own shot noise (about 1% per pixel at 8000 e-),
     // which dividing by it would imprint on every frame as a new static pattern. Smooth it
     // with the 5-tap prefilter twice (sigma ~1.2 px): vignetting and dust (blobs of 3-15 px)
     // survive, the per-pixel noise drops ~4x. Measured in tests/accuracy.rs.
     let (w, h) = (background.width, background.height);
-    let k = crate::gradient::PREFILTER;
-    let once = crate::gradient::filter_separable(&background.data, w, h, &k, &k);
-    let twice = crate::gradient::filter_separable(&once, w, h, &k, &k);
+    let twice = smoothed_twice(&background.data, w, h);
     let smooth: Vec<f32> = (0..w * h)
         .map(|i| {
             let (x, y) = (i % w, i / w);
@@ -67,6 +68,13 @@ pub fn flat_field_gain(background: &Image, smooth: bool, keep: f32) -> Vec<f32> 
         .map(|(&b, &raw)| b + keep * (raw - b))
         .map(|b| if b > 0.05 * mean { mean / b } else { 1.0 })
         .collect()
+}
+
+/// `data` (w x h) through the 5-tap prefilter twice along both axes (sigma ~1.2 px).
+fn smoothed_twice(data: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let k = crate::gradient::PREFILTER;
+    let once = crate::gradient::filter_separable(data, w, h, &k, &k);
+    crate::gradient::filter_separable(&once, w, h, &k, &k)
 }
 
 /// A single exposure's flat field keeps its pixel-to-pixel pattern (weighted by
@@ -91,12 +99,10 @@ pub fn gain_share(background: &Image, frame: &Image) -> Option<f64> {
     if frame.width != w || frame.height != h || w < 16 || h < 16 {
         return None;
     }
-    let k = crate::gradient::PREFILTER;
-    let sm = |d: &[f32]| {
-        let once = crate::gradient::filter_separable(d, w, h, &k, &k);
-        crate::gradient::filter_separable(&once, w, h, &k, &k)
-    };
-    let (bs, fs) = (sm(&background.data), sm(&frame.data));
+    let (bs, fs) = (
+        smoothed_twice(&background.data, w, h),
+        smoothed_twice(&frame.data, w, h),
+    );
     let (mut sxy, mut sxx) = (0.0f64, 0.0f64);
     for y in 4..h - 4 {
         for x in 4..w - 4 {
@@ -175,7 +181,7 @@ mod tests {
                 bg.data[y * w + x] = (shade(x, y) * n) as f32;
             }
         }
-        let g = flat_field_gain(&bg, true, 0.0);
+        let g = flat_field_gain(&bg, Some(0.0));
         let mean = bg.mean();
         // a frame with the shading but without the background's pixel noise comes out flat
         for y in 8..h - 8 {

@@ -425,7 +425,10 @@ impl<'a> Run<'a> {
         };
         // one exposure: how much of its pixel-to-pixel pattern is pixel gain
         let share = match &background {
-            Some(b) if exposures < 4 => crate::fpn::gain_share(b, &reference),
+            // (not measured when the flat field is forced off: nothing would use it)
+            Some(b) if exposures < 4 && self.cfg.flat_field != Some(false) => {
+                crate::fpn::gain_share(b, &reference)
+            }
             _ => None,
         };
         let flat_field = self
@@ -1332,8 +1335,7 @@ fn deliver<P: std::fmt::Debug + ZeroCopySend, E: std::fmt::Debug>(
 /// The learning step's time as the log reports it: the learning frames' stages (summed over
 /// them), then the separation of the layers with the rest.
 fn learning_times(l: StageTimes, total: Duration) -> String {
-    let staged =
-        l.prepare_us + l.prefilter_us + l.pyramid_us + l.coarse_us + l.fine_us + l.periods_us;
+    let staged = l.total_us();
     let total = total.as_secs_f64() * 1e3;
     format!(
         "learning took {total:.0} ms: measuring the frames {:.0} (prefilter {:.0}, pyramid \

@@ -349,6 +349,16 @@ impl StageTimes {
         self.periods_us += o.periods_us;
         self.roi_steps += o.roi_steps;
     }
+
+    /// The stages' times added up, microseconds.
+    pub fn total_us(&self) -> f64 {
+        self.prepare_us
+            + self.prefilter_us
+            + self.pyramid_us
+            + self.coarse_us
+            + self.fine_us
+            + self.periods_us
+    }
 }
 
 /// What [`FrameEstimator::learn_static`] fitted the layers to.
@@ -499,17 +509,15 @@ impl FrameEstimator {
         }
         let gain = match (background, settings.flat_field) {
             (Some(b), true) => {
-                let single = settings.background_exposures < 4;
-                let keep = if single {
+                // one exposure: its smoothed gain, with the pattern's gain share put back
+                let keep = (settings.background_exposures < 4).then(|| {
                     settings
                         .pixel_gain_share
                         .or_else(|| fpn::gain_share(b, reference))
                         .filter(|s| *s >= fpn::GAIN_SHARE_MIN)
                         .map_or(0.0, |s| s.min(1.0) as f32)
-                } else {
-                    1.0
-                };
-                Some(fpn::flat_field_gain(b, single, keep))
+                });
+                Some(fpn::flat_field_gain(b, keep))
             }
             _ => None,
         };

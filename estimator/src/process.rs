@@ -930,10 +930,19 @@ impl<'p> Ports<'p> {
                 return; // tried again on the next call
             }
             if let Some(notifier) = &self.attached {
-                let _ = notifier.notify();
+                let _ = notifier.notify_with_custom_event_id(services::ATTACHED);
             }
         }
         self.publishers = n;
+    }
+
+    /// Tells the producer that this estimator reads no more frames, so that it may drop its
+    /// publisher (samples still queued when it goes can be lost: see
+    /// [`services::attached_service`]).
+    fn end_taken(&self) {
+        if let Some(notifier) = &self.attached {
+            let _ = notifier.notify_with_custom_event_id(services::END_TAKEN);
+        }
     }
 
     /// Waits (beating) until the sink subscribed to both result services.
@@ -943,6 +952,8 @@ impl<'p> Ports<'p> {
             || self.harmonics.dynamic_config().number_of_subscribers() == 0
         {
             self.heartbeat.beat();
+            // a producer that started first waits for the word before its first frame
+            self.attach();
             if Instant::now() >= deadline {
                 bail!(
                     "mv-sink of pipeline {} did not subscribe within {} s",
@@ -1250,7 +1261,8 @@ fn run_on_pool(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool)
         if let Some(stop) = drain_queue(&mut ports, &mut run, &mut hout, &mut got)? {
             break stop;
         }
-        watch.producer_seen |= got;
+        // a frames publisher is the producer's: seen even when it exits between two polls
+        watch.producer_seen |= got || ports.publishers > 0;
         if watch.signal(&ports.node, shutdown, got) {
             break Stop::Interrupted;
         }
@@ -1258,6 +1270,7 @@ fn run_on_pool(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool)
             break stop;
         }
     };
+    ports.end_taken();
     // frames still held for the automatic mask keep their rows after a signal too
     let stop = match stop {
         Stop::Interrupted => release_held(&mut ports, &mut run, &mut hout)?.unwrap_or(stop),

@@ -4,8 +4,9 @@
 //! (backpressure for replay, drop-oldest for a camera), read ahead to the first good frame
 //! to size the publisher, wait for the estimator's subscriber and for its word that it has
 //! attached to the new publisher (without that the first samples can vanish, iceoryx2 #923:
-//! see [`services::attached_listener`]; at most [`RunOptions::connect_settle`], the fixed pause
-//! of earlier versions, when no word comes), then one sample per frame:
+//! see [`services::attached_listener`]; at most [`RunOptions::attach_timeout`], cut short by a
+//! stop or a dead estimator; the fixed pause [`RunOptions::connect_settle`] only when the word
+//! cannot come because its service could not be opened), then one sample per frame:
 //! loan `stride * height` pixels, fill the [`FrameHeader`], copy the decoded pixels in once
 //! (`write_from_slice`; writing into the loan in place would need `unsafe`
 //! `assume_init`, which the workspace denies), send. A good frame read from a file carries
@@ -62,9 +63,17 @@ pub struct RunOptions {
     pub shutdown_grace: Duration,
     /// Write a progress line to stderr every this many frames (0 = never).
     pub progress_every: u64,
-    /// The longest wait between seeing the subscriber and the first frame for its word that
-    /// it attached to the new publisher; the whole pause when no word comes (see [`run_with`]).
+    /// The pause between seeing the subscriber and the first frame when the frames-attached
+    /// service could not be opened, so that no word can come (see [`run_with`]).
     pub connect_settle: Duration,
+    /// The longest wait, listening, for the subscribers' word that they attached to the new
+    /// publisher. Frames sent before a subscriber attaches are lost, so this is long: a
+    /// loaded machine can delay the word by seconds. A stop or a dead peer ends it early.
+    pub attach_timeout: Duration,
+    /// The longest wait after the end of stream for the subscribers' word that they read no
+    /// more frames, before the publisher goes (see [`services::END_TAKEN`]). A dead or
+    /// exited peer ends it at once; a stop cuts it to `shutdown_grace`.
+    pub end_timeout: Duration,
 }
 
 impl Default for RunOptions {
@@ -77,6 +86,8 @@ impl Default for RunOptions {
             shutdown_grace: Duration::from_secs(2),
             progress_every: 0,
             connect_settle: Duration::from_millis(100),
+            attach_timeout: Duration::from_secs(10),
+            end_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -583,6 +594,7 @@ impl Publishing<'_> {
         let fatal = self.publish_frames(source, &publisher, &mut reader, &mut stats, start)?;
         stats.elapsed = start.elapsed();
         self.send_end(&publisher, &mut stats)?;
+        self.await_end_taken(attached);
         match fatal {
             Some(e) => Err(RunError::Source(e)),
             None => Ok(stats),
@@ -622,23 +634,87 @@ impl Publishing<'_> {
         // The subscriber count says a subscriber registered, not that it has attached to this
         // (new) publisher: a subscriber created before the publisher attaches in its next
         // `receive()`, and samples sent before that are lost (iceoryx2 #923). Connect
-        // explicitly, then wait for each subscriber's word that it attached (or, without
-        // word, the whole settle time, for it to poll once).
+        // explicitly, then wait for each subscriber's word that it attached: as long as
+        // `attach_timeout` (a stop or a dead peer ends the wait, and the frame loop reports
+        // it), or, when the word cannot come (no listener), the settle pause.
         let _ = publisher.update_connections();
-        let until = Instant::now() + self.opts.connect_settle;
+        let Some(listener) = attached else {
+            std::thread::sleep(self.opts.connect_settle);
+            let _ = publisher.update_connections();
+            return;
+        };
+        let until = Instant::now() + self.opts.attach_timeout;
         let mut words = 0usize;
         while words < self.opts.subscribers {
             beat();
+            if self.sup.stop.load(Ordering::Relaxed) || self.sup.peer_gone().is_some() {
+                return;
+            }
             let now = Instant::now();
             if now >= until {
+                tracing::warn!(
+                    "no word from {} within {} s that it attached to the frames publisher: \
+                     sending anyway (frames sent before it attaches are lost)",
+                    self.opts.peer_role,
+                    self.opts.attach_timeout.as_secs_f64()
+                );
                 break;
             }
             let wait = (until - now).min(SLEEP_SLICE);
-            if attached.is_none_or(|l| l.timed_wait(|_| words += 1, wait).is_err()) {
+            let heard = listener.timed_wait(
+                |e| {
+                    if e.id == services::ATTACHED {
+                        words += e.count.max(1) as usize;
+                    }
+                },
+                wait,
+            );
+            if heard.is_err() {
                 std::thread::sleep(wait);
             }
         }
         let _ = publisher.update_connections();
+    }
+
+    /// Keeps the publisher (the caller drops it after) until each subscriber said that it
+    /// reads no more frames: samples still queued when their publisher goes can be lost to a
+    /// subscriber that has not received from it yet (see [`services::attached_service`]).
+    /// Without a listener nothing can be heard, and nothing is waited for.
+    fn await_end_taken(&self, attached: Option<&Listener<Ipc>>) {
+        let Some(listener) = attached else {
+            return;
+        };
+        let start = Instant::now();
+        let mut words = 0usize;
+        while words < self.opts.subscribers && self.sup.peer_gone().is_none() {
+            beat();
+            let limit = if self.sup.stop.load(Ordering::Relaxed) {
+                self.opts.end_timeout.min(self.opts.shutdown_grace)
+            } else {
+                self.opts.end_timeout
+            };
+            let Some(left) = limit.checked_sub(start.elapsed()).filter(|d| !d.is_zero()) else {
+                tracing::warn!(
+                    "no word from {} within {} s that it took the end of stream: the \
+                     publisher goes (frames it had not read yet may be lost)",
+                    self.opts.peer_role,
+                    limit.as_secs_f64()
+                );
+                return;
+            };
+            let wait = left.min(SLEEP_SLICE);
+            let heard = listener.timed_wait(
+                |e| {
+                    if e.id == services::END_TAKEN {
+                        words += e.count.max(1) as usize;
+                    }
+                },
+                wait,
+            );
+            if heard.is_err() {
+                std::thread::sleep(wait);
+            }
+        }
     }
 
     /// The frame loop: sends items until the end, a stop, or a fatal source error (returned).

@@ -1,12 +1,17 @@
 //! The run loop through real iceoryx2 services: headers, bad frames, end of stream,
 //! shutdown, a missing subscriber, a dying estimator, and SIGTERM to the real binary.
 
+use iceoryx2::node::Node;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::service::port_factory::PortFactory as _;
 use image::{ImageBuffer, Luma};
 use producer::{RunError, RunOptions, run_with};
 use shared::Config;
-use shared::services::{create_node, frames_service, open_frames, open_heartbeat};
+use shared::services::{
+    ATTACHED, END_TAKEN, Ipc, attached_notifier, create_node, frames_service, open_frames,
+    open_heartbeat,
+};
 use shared::wire::{self, FrameHeader, HeartbeatMsg};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -41,31 +46,71 @@ fn recording(dir: &Path, n: u16, bad: &[u16]) {
 }
 
 type Received = Vec<(FrameHeader, Vec<u16>)>;
+type FramesFactory =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u16], FrameHeader>;
+type FramesSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, [u16], FrameHeader>;
 
-/// Subscribes as `mv-estimator` in its own thread and collects samples until END_OF_STREAM.
-/// With `word`, it also gives the word that the estimator gives once it has attached to a
-/// new publisher ([`shared::services::attached_notifier`]).
-fn collect(pipeline: &str, backpressure: bool, word: bool) -> std::thread::JoinHandle<Received> {
+/// What a test subscriber does about the word that the estimator gives once it has attached
+/// to a new publisher ([`shared::services::attached_notifier`]).
+#[derive(Clone, Copy)]
+enum Word {
+    /// Gives no word (as a subscriber that is not an estimator).
+    Never,
+    /// Attaches and gives the word as soon as it sees the publisher.
+    AtOnce,
+    /// Sees the publisher, then neither receives nor attaches for this long (an estimator
+    /// busy with its start-up on a loaded machine) before it attaches and gives the word.
+    After(Duration),
+}
+
+/// Waits (up to 30 s) for the producer's publisher, attaches `sub` to it and gives the word;
+/// returns the notifier, for the word that it took the end of stream ([`end_taken`]).
+fn attach_and_tell(
+    node: &Node<Ipc>,
+    pipeline: &str,
+    svc: &FramesFactory,
+    sub: &FramesSubscriber,
+) -> Notifier<Ipc> {
+    let word = attached_notifier(node, pipeline).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while svc.dynamic_config().number_of_publishers() == 0 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    sub.update_connections().unwrap();
+    word.notify_with_custom_event_id(ATTACHED).unwrap();
+    word
+}
+
+/// The estimator's word that it reads no more frames, after which the producer may go.
+fn end_taken(word: &Notifier<Ipc>) {
+    word.notify_with_custom_event_id(END_TAKEN).unwrap();
+}
+
+/// Subscribes as `mv-estimator` in its own thread and collects samples until END_OF_STREAM,
+/// giving the attach word as `word` says (and, when it gave that, the word that it took the
+/// end).
+fn collect(pipeline: &str, backpressure: bool, word: Word) -> std::thread::JoinHandle<Received> {
     let pipeline = pipeline.to_string();
     let (tx, rx) = std::sync::mpsc::channel();
     let h = std::thread::spawn(move || {
         let node = create_node("mv-estimator", &pipeline).unwrap();
         let svc = open_frames(&node, &pipeline, backpressure).unwrap();
         let sub = svc.subscriber_builder().create().unwrap();
-        let word = word.then(|| shared::services::attached_notifier(&node, &pipeline).unwrap());
         tx.send(()).unwrap();
+        let notifier = match word {
+            Word::Never => None,
+            Word::AtOnce => Some(attach_and_tell(&node, &pipeline, &svc, &sub)),
+            Word::After(d) => {
+                while svc.dynamic_config().number_of_publishers() == 0 {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                std::thread::sleep(d);
+                Some(attach_and_tell(&node, &pipeline, &svc, &sub))
+            }
+        };
         let mut got = Vec::new();
-        let mut publishers = 0;
         let deadline = Instant::now() + Duration::from_secs(30);
         while Instant::now() < deadline {
-            if let Some(word) = &word {
-                let n = svc.dynamic_config().number_of_publishers();
-                if n > publishers {
-                    sub.update_connections().unwrap();
-                    word.notify().unwrap();
-                }
-                publishers = n;
-            }
             match sub.receive().unwrap() {
                 Some(s) => {
                     let h = *s.user_header();
@@ -76,6 +121,9 @@ fn collect(pipeline: &str, backpressure: bool, word: bool) -> std::thread::JoinH
                 }
                 None => std::thread::sleep(Duration::from_micros(200)),
             }
+        }
+        if let Some(n) = &notifier {
+            end_taken(n);
         }
         got
     });
@@ -100,7 +148,7 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
         phases: 3,
         ..Default::default()
     };
-    let sub = collect(&pipeline, true, false);
+    let sub = collect(&pipeline, true, Word::AtOnce);
     let stats = run_with(&cfg, &pipeline, 42, &AtomicBool::new(false), &opts()).unwrap();
     let got = sub.join().unwrap();
     assert_eq!(stats.frames, 5);
@@ -132,9 +180,8 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
 }
 
 /// The first frame goes out on the subscriber's word that it attached, not after the
-/// fixed pause (here 20 s, which the run would exceed without the word), and no frame is
-/// lost. The other tests' subscribers give no word: their runs wait the pause (0.1 s).
-/// [`NAMED`] frames, more than the queue holds (see there).
+/// longest wait for it (here 20 s, which the run would exceed without the word), and no frame
+/// is lost. [`NAMED`] frames, more than the queue holds (see there).
 #[test]
 fn the_first_frame_goes_out_on_the_word_that_the_subscriber_attached() {
     let dir = tempfile::tempdir().unwrap();
@@ -144,9 +191,9 @@ fn the_first_frame_goes_out_on_the_word_that_the_subscriber_attached() {
         replay: Some(dir.path().to_path_buf()),
         ..Default::default()
     };
-    let sub = collect(&pipeline, true, true);
+    let sub = collect(&pipeline, true, Word::AtOnce);
     let o = RunOptions {
-        connect_settle: Duration::from_secs(20),
+        attach_timeout: Duration::from_secs(20),
         ..opts()
     };
     let t0 = Instant::now();
@@ -164,6 +211,55 @@ fn the_first_frame_goes_out_on_the_word_that_the_subscriber_attached() {
     );
 }
 
+/// The start-up race of a loaded machine: the estimator registered its subscriber but is
+/// busy for 1.5 s before it attaches and gives the word. The producer waits for the word (a
+/// fixed pause of 0.1 s lost every frame it sent meanwhile: they are sent to no one), so every
+/// frame arrives, in order. The recording fits in the queue, so nothing else would hold the
+/// producer back.
+#[test]
+fn a_late_word_still_gets_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 3, &[]);
+    let pipeline = unique("late");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true, Word::After(Duration::from_millis(1500)));
+    let stats = run_with(&cfg, &pipeline, 6, &AtomicBool::new(false), &opts()).unwrap();
+    let got = sub.join().unwrap();
+    assert_eq!(stats.frames, 3);
+    let seq: Vec<u64> = got.iter().map(|(h, _)| h.sequence).collect();
+    assert_eq!(seq, vec![0, 1, 2, 3], "every frame, then END_OF_STREAM");
+}
+
+/// A subscriber that never gives the word: the producer sends after `attach_timeout`
+/// (shortened here) instead of waiting for ever, and the subscriber, which receives from the
+/// start, attaches in its first `receive()` and gets the frames.
+#[test]
+fn no_word_sends_after_the_attach_timeout() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), NAMED, &[]);
+    let pipeline = unique("noword");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true, Word::Never);
+    let o = RunOptions {
+        attach_timeout: Duration::from_millis(700),
+        end_timeout: Duration::from_millis(300),
+        ..opts()
+    };
+    let t0 = Instant::now();
+    let stats = run_with(&cfg, &pipeline, 7, &AtomicBool::new(false), &o).unwrap();
+    let took = t0.elapsed();
+    let got = sub.join().unwrap();
+    assert_eq!(stats.frames, NAMED as u64);
+    assert!(took >= Duration::from_millis(700), "sent after {took:?}");
+    assert!(got.last().is_some_and(|(h, _)| h.is_end()));
+}
+
 /// Publishes the recording at `path` and returns what the estimator side received.
 fn replay(path: &Path, tag: &str) -> Received {
     let pipeline = unique(tag);
@@ -171,7 +267,7 @@ fn replay(path: &Path, tag: &str) -> Received {
         replay: Some(path.to_path_buf()),
         ..Default::default()
     };
-    let sub = collect(&pipeline, true, false);
+    let sub = collect(&pipeline, true, Word::AtOnce);
     run_with(&cfg, &pipeline, 3, &AtomicBool::new(false), &opts()).unwrap();
     sub.join().unwrap()
 }
@@ -243,7 +339,7 @@ fn shutdown_flag_ends_a_looping_replay_with_end_of_stream() {
         phases: 4,
         ..Default::default()
     };
-    let sub = collect(&pipeline, true, false);
+    let sub = collect(&pipeline, true, Word::AtOnce);
     let shutdown = AtomicBool::new(false);
     let stats = std::thread::scope(|s| {
         s.spawn(|| {
@@ -427,7 +523,8 @@ fn child_estimator_that_never_reads() {
     };
     let node = create_node("mv-estimator", &pipeline).unwrap();
     let svc = open_frames(&node, &pipeline, true).unwrap();
-    let _sub = svc.subscriber_builder().create().unwrap();
+    let sub = svc.subscriber_builder().create().unwrap();
+    let _word = attach_and_tell(&node, &pipeline, &svc, &sub);
     std::thread::sleep(Duration::from_secs(60));
 }
 
@@ -490,6 +587,7 @@ fn sigterm_ends_the_binary_cleanly_with_end_of_stream() {
         .args(["--loop", "--fps", "500"])
         .spawn()
         .unwrap();
+    let word = attach_and_tell(&node, &pipeline, &svc, &sub);
     let mut got = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut signalled = false;
@@ -512,6 +610,7 @@ fn sigterm_ends_the_binary_cleanly_with_end_of_stream() {
             signalled = true;
         }
     }
+    end_taken(&word);
     let status = child.wait().unwrap();
     assert!(status.success(), "{status}");
     let end = got.last().unwrap();

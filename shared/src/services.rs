@@ -23,6 +23,7 @@
 use crate::wire::{self, EstimateMsg, FrameHeader, HarmonicsMsg, HeartbeatMsg, RoiStateMsg};
 use core::fmt::Debug;
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure, NodeState, NodeView};
+use iceoryx2::port::event_id::EventId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, NodeName, ServiceName, ZeroCopySend};
@@ -129,9 +130,21 @@ pub fn heartbeat_service(pipeline: &str) -> String {
 /// ([`attached_notifier`]) once its frames subscriber has connected to a publisher it had not
 /// seen, and the producer, listening ([`attached_listener`]) from before it creates its
 /// publisher, sends its first frame on that notification instead of after a fixed pause.
+///
+/// The estimator also notifies ([`END_TAKEN`]) once it has stopped reading frames, at the end
+/// of the stream or for any other reason, and the producer keeps its publisher until then:
+/// samples still queued when their publisher goes away are lost to a subscriber that had not
+/// yet received from it (measured with iceoryx2 0.10: a recording that fits in the queue,
+/// sent in full before the estimator's first `receive()`, arrived as nothing).
 pub fn attached_service(pipeline: &str) -> String {
     format!("microvision/{pipeline}/frames-attached")
 }
+
+/// The event on [`attached_service`]: the subscriber attached to the new frames publisher.
+pub const ATTACHED: EventId = EventId::new(0);
+/// The event on [`attached_service`]: the subscriber stopped reading frames (it took the end
+/// of stream, or it stops for another reason); the publisher may go.
+pub const END_TAKEN: EventId = EventId::new(1);
 
 /// The node name of `role` in `pipeline`: `<role>/<pipeline>`.
 fn node_name(role: &str, pipeline: &str) -> String {

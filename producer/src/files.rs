@@ -6,8 +6,11 @@
 //!   with an image extension that does not decode is a bad frame. A TIFF file in a directory
 //!   contributes its first page.
 //! - a multi-page TIFF stack (ImageJ/Fiji style): every page is a frame, read with the
-//!   `tiff` crate (the `image` crate only reads the first page). ImageJ's ">4 GiB" stacks
-//!   that hold one IFD followed by raw data are not supported.
+//!   `tiff` crate (the `image` crate only reads the first page), in either byte order.
+//!   ImageJ's stacks of more than 4 GiB hold a single directory, whose description says
+//!   `images=N`, followed by the N images' raw pixels one after the other ([`ImageJRaw`]):
+//!   those pages are read at their offsets; a stack cut short ends with an error that names
+//!   the first page the file does not hold.
 //! - a single PNG file (one frame) or a single TIFF file (a stack of its pages).
 //!
 //! Pixels: 8- or 16-bit grayscale only. `bit_depth` is what the file says: 8 for 8-bit
@@ -403,6 +406,119 @@ impl FrameSource for DirSource {
     }
 }
 
+/// The layout of an ImageJ stack of more than 4 GiB: one TIFF directory (with the first
+/// image), whose `ImageDescription` starts with `ImageJ=` and says `images=N`, and the N
+/// images' uncompressed pixels stored one after the other from the first one's strip, in
+/// the file's byte order (ImageJ's own reader opens them so). A 32-bit TIFF cannot point
+/// past 4 GiB, so ImageJ writes no directory for the other images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageJRaw {
+    /// Images the description claims.
+    pub images: u64,
+    /// Byte offset of the first image's pixels.
+    pub first: u64,
+    pub width: u32,
+    pub height: u32,
+    /// 1 or 2 bytes per pixel.
+    pub bytes_per_pixel: u32,
+    /// Whether the pixels are big-endian ("MM" files; ImageJ's default byte order).
+    pub big_endian: bool,
+}
+
+impl ImageJRaw {
+    fn image_bytes(&self) -> u64 {
+        u64::from(self.width) * u64::from(self.height) * u64::from(self.bytes_per_pixel)
+    }
+
+    /// Pages the file holds in full.
+    pub fn pages_held(&self, file_len: u64) -> u64 {
+        (file_len.saturating_sub(self.first) / self.image_bytes()).min(self.images)
+    }
+}
+
+/// `images=N` of an ImageJ description, when it is one.
+fn imagej_images(description: &str) -> Option<u64> {
+    if !description.starts_with("ImageJ=") {
+        return None;
+    }
+    description
+        .lines()
+        .find_map(|l| l.strip_prefix("images="))
+        .and_then(|n| n.trim().parse().ok())
+}
+
+/// The [`ImageJRaw`] layout of the decoder's file, positioned on its first (and only)
+/// directory; None for every other TIFF (several directories, no ImageJ description, one
+/// image, compressed or strips that are not one run of bytes).
+fn imagej_raw<R: std::io::Read + Seek>(dec: &mut TiffDecoder<R>) -> Option<ImageJRaw> {
+    if dec.more_images() {
+        return None;
+    }
+    let description = dec
+        .get_tag_ascii_string(tiff::tags::Tag::ImageDescription)
+        .ok()?;
+    let images = imagej_images(&description).filter(|&n| n > 1)?;
+    let compression = dec
+        .find_tag_unsigned::<u16>(tiff::tags::Tag::Compression)
+        .ok()?
+        .unwrap_or(1);
+    let bytes_per_pixel = match dec.colortype().ok()? {
+        tiff::ColorType::Gray(8) => 1,
+        tiff::ColorType::Gray(16) => 2,
+        _ => return None,
+    };
+    let (width, height) = dec.dimensions().ok()?;
+    let offsets = dec.get_tag_u64_vec(tiff::tags::Tag::StripOffsets).ok()?;
+    let counts = dec.get_tag_u64_vec(tiff::tags::Tag::StripByteCounts).ok()?;
+    let layout = ImageJRaw {
+        images,
+        first: *offsets.first()?,
+        width,
+        height,
+        bytes_per_pixel,
+        big_endian: dec.byte_order() == tiff::tags::ByteOrder::BigEndian,
+    };
+    // one run of bytes: each strip starts where the one before ended, and they hold one image
+    let contiguous = offsets.len() == counts.len()
+        && offsets
+            .windows(2)
+            .zip(&counts)
+            .all(|(o, c)| o[1] == o[0] + c);
+    (compression == 1 && contiguous && counts.iter().sum::<u64>() == layout.image_bytes())
+        .then_some(layout)
+}
+
+/// Reads page `page` of an [`ImageJRaw`] stack into `frame`.
+fn read_imagej_page(
+    file: &mut File,
+    raw: &ImageJRaw,
+    page: u64,
+    frame: &mut Frame,
+    scratch: &mut Vec<u8>,
+) -> Result<(), Fault> {
+    use std::io::{Read as _, SeekFrom};
+    let (w, h) = (raw.width, raw.height);
+    let n = check_size(w, h, u64::from(raw.bytes_per_pixel), raw.image_bytes())?;
+    file.seek(SeekFrom::Start(raw.first + page * raw.image_bytes()))
+        .map_err(Fault::Io)?;
+    if raw.bytes_per_pixel == 2 {
+        frame.pixels.resize(n, 0);
+        file.read_exact(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
+            .map_err(Fault::Io)?;
+        if raw.big_endian != cfg!(target_endian = "big") {
+            for v in &mut frame.pixels {
+                *v = v.swap_bytes();
+            }
+        }
+    } else {
+        scratch.resize(n, 0);
+        file.read_exact(&mut scratch[..]).map_err(Fault::Io)?;
+        widen(scratch, &mut frame.pixels);
+    }
+    set_size(frame, w, h, 8 * raw.bytes_per_pixel);
+    Ok(())
+}
+
 /// Every page of a multi-page TIFF, in page order.
 #[derive(Debug)]
 pub struct TiffStack {
@@ -413,6 +529,9 @@ pub struct TiffStack {
     page: u32,
     done: bool,
     scratch: Vec<u8>,
+    /// An ImageJ stack of more than 4 GiB, found when the first page is read: its pages are
+    /// read from this file at their offsets (see [`ImageJRaw`]).
+    raw: Option<(ImageJRaw, File)>,
 }
 
 impl TiffStack {
@@ -429,7 +548,39 @@ impl TiffStack {
             page: 0,
             done: false,
             scratch: Vec::new(),
+            raw: None,
         })
+    }
+
+    /// The page after the first of an ImageJ stack of more than 4 GiB.
+    fn read_raw_page(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
+        let Some((raw, file)) = self.raw.as_mut() else {
+            return Ok(Read::End);
+        };
+        let page = self.page;
+        if u64::from(page) >= raw.images {
+            self.done = true;
+            return Ok(Read::End);
+        }
+        self.page += 1;
+        let at = Location {
+            file: self.path.clone(),
+            page: Some(page),
+        };
+        if u64::from(page) >= raw.pages_held(self.file_len) {
+            // a cut stack: nothing after this page can be read either
+            self.done = true;
+            let reason = format!(
+                "the ImageJ stack claims {} images, the file ({} bytes) holds {} of them",
+                raw.images,
+                self.file_len,
+                raw.pages_held(self.file_len)
+            );
+            return Err(Fault::Decode(reason).at(u64::from(page), at));
+        }
+        read_imagej_page(file, raw, u64::from(page), frame, &mut self.scratch)
+            .map_err(|f| f.at(u64::from(page), at))?;
+        Ok(Read::Frame)
     }
 
     fn at(&self, page: u32) -> Location {
@@ -441,16 +592,21 @@ impl TiffStack {
 }
 
 /// Number of pages of a TIFF file whose directories can be read, without decoding pixels
-/// (a stack cut inside its last page still counts that page). Used to check that a stack
+/// (a stack cut inside its last page still counts that page); of an ImageJ stack of more
+/// than 4 GiB ([`ImageJRaw`]), the pages the file holds in full. Used to check that a stack
 /// holds at least one cycle and to show progress.
 pub fn count_tiff_pages(path: &Path) -> Result<usize, FrameError> {
     let file = File::open(path).map_err(|cause| FrameError::OpenRecording {
         path: path.to_path_buf(),
         cause,
     })?;
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
     let Ok(mut dec) = TiffDecoder::new(BufReader::new(file)) else {
         return Ok(0);
     };
+    if let Some(raw) = imagej_raw(&mut dec) {
+        return Ok(raw.pages_held(len).max(1) as usize);
+    }
     let mut n = 1;
     while dec.more_images() {
         if dec.next_image().is_err() {
@@ -466,8 +622,13 @@ impl FrameSource for TiffStack {
         if self.done {
             return Ok(Read::End);
         }
-        let page = self.page;
         frame.timestamp_ns = now_ns();
+        if self.raw.is_some() {
+            frame.name = self.at(self.page).to_string();
+            frame.location = Some(self.at(self.page));
+            return self.read_raw_page(frame);
+        }
+        let page = self.page;
         let at = self.at(page);
         frame.name = at.to_string();
         frame.location = Some(at);
@@ -493,12 +654,30 @@ impl FrameSource for TiffStack {
         }
         self.page += 1;
         let dec = self.decoder.as_mut().expect("positioned above");
+        if page == 0
+            && let Some(raw) = imagej_raw(dec)
+        {
+            // the other pages are read at their offsets, from a file of their own
+            let at0 = Location {
+                file: self.path.clone(),
+                page: Some(0),
+            };
+            let file = File::open(&self.path).map_err(|e| Fault::Io(e).at(0, at0))?;
+            tracing::info!(
+                "{}: an ImageJ stack of {} images in one run of raw pixels (its file holds {})",
+                self.path.display(),
+                raw.images,
+                raw.pages_held(self.file_len)
+            );
+            self.raw = Some((raw, file));
+        }
         decode_tiff_page(dec, self.file_len, frame, &mut self.scratch)
             .map_err(|f| f.at(u64::from(page), self.at(page)))?;
         Ok(Read::Frame)
     }
 
     fn rewind(&mut self) -> Result<(), FrameError> {
+        self.raw = None;
         self.decoder = None;
         self.page = 0;
         self.done = false;

@@ -78,6 +78,104 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
     })
 }
 
+/// The motion test's ratio: a pixel moves with the part where the frames, sampled where the
+/// measured motion took it, differ from frame 0 by less than this share of what they differ
+/// at the pixel itself (box sums of squares over [`BOX`]). Both sums hold the same noise;
+/// two noise-only sums over a box and the frames differ by a few percent, so a ratio this far
+/// from 1 is the motion's own signature (the plate's texture carried along), not chance.
+pub const MOVES_RATIO: f64 = 0.5;
+
+/// Adds the parts whose motion the first mask missed: its threshold on the change splits
+/// fast-moving texture from noise, and nearer a pivot the same plate moves less and changes
+/// less, so its slower part can fall below that threshold while it still moves by pixels.
+/// The measured rigid motion (`poses`, as in [`refine`]) says where each pixel of frame 0
+/// would be in each frame; a pixel moves with the part when the frames sampled there match
+/// frame 0 clearly better than the frames at the pixel itself do ([`MOVES_RATIO`], sums of
+/// squares over a [`BOX`]), and it connects to the part. The added region is eroded, like the
+/// first mask, by the box's half-width plus [`MARGIN`].
+pub fn extend_by_motion(
+    rough: &Image,
+    frames: &[&[u16]],
+    poses: &[Option<(f64, [f64; 2])>],
+    o: [f64; 2],
+) -> Image {
+    let (w, h) = (rough.width, rough.height);
+    let f0 = frames[0];
+    let (mut still, mut carried) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
+    for (f, (a, t)) in frames
+        .iter()
+        .zip(poses)
+        .skip(1)
+        .filter_map(|(f, p)| p.map(|p| (f, p)))
+    {
+        let (s, c) = a.sin_cos();
+        for y in 0..h {
+            for x in 0..w {
+                let k = y * w + x;
+                let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
+                let mx = c * ux + s * uy + o[0] + t[0];
+                let my = -s * ux + c * uy + o[1] + t[1];
+                let (fx, fy) = (mx.floor(), my.floor());
+                if fx < 0.0 || fy < 0.0 || fx + 1.0 >= w as f64 || fy + 1.0 >= h as f64 {
+                    // where the motion leaves the frame the pixel cannot be told: not moving
+                    carried[k] += 1e9;
+                    continue;
+                }
+                let (tx, ty) = ((mx - fx) as f32, (my - fy) as f32);
+                let b = fy as usize * w + fx as usize;
+                let v = |j: usize| f[j] as f32;
+                let m = (1.0 - ty) * ((1.0 - tx) * v(b) + tx * v(b + 1))
+                    + ty * ((1.0 - tx) * v(b + w) + tx * v(b + w + 1));
+                let r = f0[k] as f32;
+                carried[k] += (m - r) * (m - r);
+                still[k] += (f[k] as f32 - r) * (f[k] as f32 - r);
+            }
+        }
+    }
+    let (still, carried) = (box_mean(&still, w, h, BOX), box_mean(&carried, w, h, BOX));
+    let part: Vec<bool> = rough.data.iter().map(|&v| v > 0.0).collect();
+    let candidate: Vec<bool> = (0..w * h)
+        .map(|k| part[k] || (carried[k] as f64) < MOVES_RATIO * still[k] as f64)
+        .collect();
+    let keep = connected_to(&part, &candidate, w, h);
+    let eroded = erode(&keep, w, h, BOX / 2 + MARGIN);
+    Image {
+        width: w,
+        height: h,
+        data: (0..w * h)
+            .map(|k| if part[k] || eroded[k] { 1.0 } else { 0.0 })
+            .collect(),
+    }
+}
+
+/// The `candidate` pixels 4-connected to `part` (which are candidates themselves).
+fn connected_to(part: &[bool], candidate: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut keep = part.to_vec();
+    let mut stack: Vec<usize> = (0..w * h).filter(|&k| part[k]).collect();
+    while let Some(k) = stack.pop() {
+        let (x, y) = (k % w, k / w);
+        let mut visit = |j: usize| {
+            if candidate[j] && !keep[j] {
+                keep[j] = true;
+                stack.push(j);
+            }
+        };
+        if x > 0 {
+            visit(k - 1);
+        }
+        if x + 1 < w {
+            visit(k + 1);
+        }
+        if y > 0 {
+            visit(k - w);
+        }
+        if y + 1 < h {
+            visit(k + w);
+        }
+    }
+    keep
+}
+
 /// Adds the parts that moved too little to show: near the pivot a small motion changes the
 /// pixels less than the noise. The measured rigid motion (`poses`, as in [`refine`]) says
 /// where every pixel would have moved; where that is more than [`DECISIVE_PX`], the first
@@ -151,29 +249,7 @@ pub fn extend_slow(
         .map(|k| part[k] || (!decisive[k] && dist(&mv, k) < dist(&st, k)))
         .collect();
     // keep what connects to the part (4-neighbour flood fill from it)
-    let mut keep = part.clone();
-    let mut stack: Vec<usize> = (0..w * h).filter(|&k| part[k]).collect();
-    while let Some(k) = stack.pop() {
-        let (x, y) = (k % w, k / w);
-        let mut visit = |j: usize| {
-            if candidate[j] && !keep[j] {
-                keep[j] = true;
-                stack.push(j);
-            }
-        };
-        if x > 0 {
-            visit(k - 1);
-        }
-        if x + 1 < w {
-            visit(k + 1);
-        }
-        if y > 0 {
-            visit(k - w);
-        }
-        if y + 1 < h {
-            visit(k + w);
-        }
-    }
+    let keep = connected_to(&part, &candidate, w, h);
     // the class boundary of box-averaged features lies near the edge itself (like the
     // threshold of the first mask), so the added region is eroded by the margin only
     let eroded = erode(&keep, w, h, MARGIN + 2);
@@ -193,33 +269,74 @@ fn near_mask(part: &[bool], w: usize, h: usize) -> Vec<bool> {
 }
 
 /// Drops the band the part swept over: the change seen in the first frames extends past the
-/// part's frame-0 outline by at most the part's largest displacement there, so the first mask
-/// `rough` is eroded by that displacement (from each frame's rigid pose `poses[k]`: angle in
-/// radians and translation of `o`, px; None = not measured), rounded up.
+/// part's frame-0 outline by at most the part's displacement there, so the first mask
+/// `rough` is eroded, pixel by pixel, by the largest displacement of that pixel in the
+/// frames (from each frame's rigid pose `poses[k]`: angle in radians and translation of
+/// `o`, px; None = not measured), widened by a tenth (the band's width at the nearest outline
+/// point differs from the pixel's own displacement by at most the angle times the distance
+/// to it) and rounded up; a pixel that some frame moves out of view ([`IN_VIEW_PX`]) is
+/// dropped too. The radii are taken from a few erosions ([`refine_radii`]), each
+/// pixel from the first at least its own. One erosion by the part's largest displacement,
+/// as before, cost the slower part near a pivot its edges: a 5-degree swing 600 px from the
+/// pivot moves a pixel there by 52 px and one 100 px from it by 9.
 pub fn refine(rough: &Image, poses: &[Option<(f64, [f64; 2])>], o: [f64; 2]) -> Image {
     let (w, h) = (rough.width, rough.height);
-    let mut reach = 0.0f64;
+    let m: Vec<bool> = rough.data.iter().map(|&v| v > 0.0).collect();
+    let mut need = vec![0.0f64; w * h];
+    // a point of the part that some frame moves out of view (or within IN_VIEW_PX of the
+    // border, where no ROI can sample it) cannot be measured there: not in the mask
+    let mut in_view = m.clone();
+    let (xmax, ymax) = ((w - 1) as f64 - IN_VIEW_PX, (h - 1) as f64 - IN_VIEW_PX);
     for (a, t) in poses.iter().flatten() {
         let (s, c) = a.sin_cos();
         for y in 0..h {
             for x in 0..w {
-                if rough.data[y * w + x] <= 0.0 {
+                let k = y * w + x;
+                if !m[k] {
                     continue;
                 }
                 let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
                 let mx = c * ux + s * uy + o[0] + t[0];
                 let my = -s * ux + c * uy + o[1] + t[1];
-                reach = reach.max((mx - x as f64).hypot(my - y as f64));
+                need[k] = need[k].max((mx - x as f64).hypot(my - y as f64));
+                in_view[k] &=
+                    (IN_VIEW_PX..=xmax).contains(&mx) && (IN_VIEW_PX..=ymax).contains(&my);
             }
         }
     }
-    let m: Vec<bool> = rough.data.iter().map(|&v| v > 0.0).collect();
-    let eroded = erode(&m, w, h, reach.ceil() as usize);
+    let largest = need.iter().copied().fold(0.0f64, f64::max);
+    let radii = refine_radii((1.1 * largest).ceil() as usize);
+    let erosions: Vec<Vec<bool>> = radii.iter().map(|&r| erode(&m, w, h, r)).collect();
     Image {
         width: w,
         height: h,
-        data: eroded.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect(),
+        data: (0..w * h)
+            .map(|k| {
+                let r = (1.1 * need[k]).ceil() as usize;
+                let j = radii.partition_point(|&q| q < r);
+                if in_view[k] && erosions[j][k] {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
     }
+}
+
+/// How far inside the frame's border every frame must keep a point of the part for
+/// [`refine`] to keep it, px (the fine stage's spline reads 2 px around a sample).
+pub const IN_VIEW_PX: f64 = 3.0;
+
+/// The erosion radii of [`refine`]: 0, 1, 2, ... up to 8, then steps of about a fifth, up to
+/// at least `max` (the last one).
+fn refine_radii(max: usize) -> Vec<usize> {
+    let mut radii = vec![0usize];
+    while *radii.last().unwrap() < max {
+        let r = *radii.last().unwrap();
+        radii.push((r + 1).max(r + r / 5).min(max.max(r + 1)));
+    }
+    radii
 }
 
 /// Mean over a `b x b` box (clipped at the border) by a summed-area table.
@@ -449,6 +566,77 @@ mod refine_tests {
     use super::*;
     use crate::plan::{FrameEstimator, Settings, Status};
     use crate::roi::RoiLayout;
+
+    /// Each frame's rigid pose (angle, translation), None where it was not measured.
+    type Poses = Vec<Option<(f64, [f64; 2])>>;
+
+    /// Each frame's pose measured with ROIs on `mask` (as `process::refine_mask` does), and
+    /// the reference point.
+    fn poses_on(mask: &Image, refs: &[&[u16]]) -> (Poses, [f64; 2]) {
+        let (w, h) = (mask.width, mask.height);
+        let layout = RoiLayout::from_mask(mask, 64, std::path::Path::new("m")).unwrap();
+        let reference = Image::from_u16(w, h, w, refs[0]);
+        let mut fe =
+            FrameEstimator::new(&reference, layout, None, Some(mask), Settings::default()).unwrap();
+        let poses = refs
+            .iter()
+            .map(|f| {
+                let e = fe.estimate(f, w, 16);
+                (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
+            })
+            .collect();
+        (poses, fe.reference_point())
+    }
+
+    /// On the generator's sinusoid (pivot left of the frame) the first mask misses the
+    /// plate's slower half, whose change falls below its threshold, and the frame-0 look
+    /// (`extend_slow`) does not reach it (it moves by more than `DECISIVE_PX`); the motion
+    /// test adds it back, and nothing off the moving part. The whole chain of
+    /// `process::refine_mask`, with and without the motion test. Measured: 0.56 of the
+    /// generator's mask covered without it, 0.95 with it (and the comb); off the moving part
+    /// 0 and 173 px (0.16 % of the mask: one-pixel slivers along the plate's lower edge,
+    /// beside the comb; the guard is 0.5 %).
+    #[test]
+    fn the_motion_test_finds_the_slower_half_of_the_plate() {
+        use synth::{Recording, Scenario, SynthConfig};
+        let rec = Recording::new(SynthConfig {
+            scenario: Scenario::sinusoid(),
+            ..SynthConfig::default()
+        })
+        .unwrap();
+        let (w, h) = (rec.width(), rec.height());
+        let frames: Vec<Vec<u16>> = (0..16).map(|i| rec.render_frame(i)).collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let rough = moving_mask(&refs, w, h).unwrap();
+        let (poses, o) = poses_on(&rough, &refs);
+        let chain = |m: &Image| refine(&extend_slow(m, refs[0], &poses, o), &poses, o);
+        let without = chain(&rough);
+        let with = chain(&extend_by_motion(&rough, &refs, &poses, o));
+        let (plate, region) = (rec.mask(), rec.moving_region());
+        let score = |m: &Image| {
+            let (mut covered, mut off) = (0usize, 0usize);
+            for ((&v, &p), &r) in m.data.iter().zip(&plate).zip(&region) {
+                covered += (v > 0.0 && p > 0) as usize;
+                off += (v > 0.0 && r == 0) as usize;
+            }
+            let n = plate.iter().filter(|&&p| p > 0).count();
+            (covered as f64 / n as f64, off)
+        };
+        let ((c0, off0), (c1, off1)) = (score(&without), score(&with));
+        println!(
+            "covered without the motion test {c0:.3} ({off0} px off the part), with it {c1:.3} ({off1} off)"
+        );
+        assert!(
+            c0 < 0.8,
+            "{c0:.3} covered without the motion test: this shows nothing"
+        );
+        assert!(c1 >= 0.9, "with the motion test {c1:.3} of the plate");
+        let found = with.data.iter().filter(|&&v| v > 0.0).count();
+        assert!(
+            off1 * 200 <= found,
+            "{off1} of the mask's {found} px lie off the moving part"
+        );
+    }
 
     /// A calibration series sweeps the plate over a band outside its frame-0 outline; the
     /// refined mask drops that band and keeps the plate.

@@ -418,9 +418,11 @@ impl<'a> Run<'a> {
         };
         let mask = mask.or_else(|| self.auto_mask.clone());
         let layout = match (&self.auto_mask, &self.cfg.mask, &self.cfg.rois) {
-            (Some(m), None, None) => {
-                RoiLayout::from_mask(m, self.cfg.roi_size as usize, Path::new("mask_auto.png"))?
-            }
+            (Some(m), None, None) => RoiLayout::from_mask_fitted(
+                m,
+                self.cfg.roi_size as usize,
+                Path::new("mask_auto.png"),
+            )?,
             _ => layout_for(self.cfg, w, hgt, mask.as_ref())?,
         };
         // one exposure: how much of its pixel-to-pixel pattern is pixel gain
@@ -747,8 +749,11 @@ impl<'a> Run<'a> {
 }
 
 /// The second step of the automatic mask: ROIs on the first (rough) mask measure the held
-/// frames' poses, and [`crate::automask::refine`] erodes away the band they swept. Falls
-/// back to the rough mask when it has no room for ROIs or the refined one has none.
+/// frames' poses; [`crate::automask::extend_by_motion`] adds what moves with those poses
+/// though the first mask's threshold missed it (nearer the pivot), then
+/// [`crate::automask::extend_slow`] what moves too little to tell (by its look in frame 0),
+/// and [`crate::automask::refine`] erodes away the band they swept. Falls back to the rough
+/// mask when it has no room for ROIs or the refined one has none.
 fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) -> Image {
     let size = cfg.roi_size as usize;
     let Ok(layout) = RoiLayout::from_mask(&rough, size, Path::new("mask_auto.png")) else {
@@ -768,7 +773,8 @@ fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) 
         })
         .collect();
     let o = fe.reference_point();
-    let grown = crate::automask::extend_slow(&rough, refs[0], &poses, o);
+    let moved = crate::automask::extend_by_motion(&rough, refs, &poses, o);
+    let grown = crate::automask::extend_slow(&moved, refs[0], &poses, o);
     let refined = crate::automask::refine(&grown, &poses, o);
     match RoiLayout::from_mask(&refined, size, Path::new("mask_auto.png")) {
         Ok(_) => refined,

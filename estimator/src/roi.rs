@@ -107,6 +107,18 @@ impl RoiLayout {
         size: usize,
         inside: impl Fn(usize, usize) -> bool,
     ) -> Result<Self, RoiError> {
+        Self::tile_shifted(width, height, size, [0, 0], &inside)
+    }
+
+    /// [`RoiLayout::tile`] with the grid moved by `shift` px (right and down, each below
+    /// `size`; the grid still starts inside the bounding box).
+    fn tile_shifted(
+        width: usize,
+        height: usize,
+        size: usize,
+        shift: [usize; 2],
+        inside: &impl Fn(usize, usize) -> bool,
+    ) -> Result<Self, RoiError> {
         if !(16..=256).contains(&size) {
             return Err(RoiError::Size(size));
         }
@@ -124,8 +136,11 @@ impl RoiLayout {
         let mut rois = Vec::new();
         if x1 > x0 && y1 > y0 {
             let (nx, ny) = ((x1 - x0) / size, (y1 - y0) / size);
-            let ox = x0 + ((x1 - x0) - nx * size) / 2;
-            let oy = y0 + ((y1 - y0) - ny * size) / 2;
+            let ox = x0 + (((x1 - x0) - nx * size) / 2 + shift[0]) % size.max(1);
+            let oy = y0 + (((y1 - y0) - ny * size) / 2 + shift[1]) % size.max(1);
+            // a shifted grid holds one square fewer where it no longer fits the box
+            let nx = (x1 - ox) / size;
+            let ny = (y1 - oy) / size;
             for j in 0..ny {
                 for i in 0..nx {
                     let r = Roi {
@@ -142,6 +157,32 @@ impl RoiLayout {
             }
         }
         Self::new(width, height, rois)
+    }
+
+    /// [`RoiLayout::from_mask`] with the grid placed where it holds the most ROIs: moved by
+    /// every eighth of `size` across and down (ties keep the smaller move, the centred grid
+    /// first). For a mask found from the motion, whose outline follows the part's motion
+    /// rather than a drawn rectangle: its edges slant by a few px, and the centred grid can
+    /// lose a whole row to them (a 320x240 long run: 13 ROIs centred, 20 moved).
+    pub fn from_mask_fitted(mask: &Image, size: usize, origin: &Path) -> Result<Self, RoiError> {
+        let inside = |x: usize, y: usize| mask.at(x, y) > 0.0;
+        let step = (size / 8).max(1);
+        let mut best = Self::tile_shifted(mask.width, mask.height, size, [0, 0], &inside)?;
+        for sy in (0..size).step_by(step) {
+            for sx in (0..size).step_by(step) {
+                let l = Self::tile_shifted(mask.width, mask.height, size, [sx, sy], &inside)?;
+                if l.rois.len() > best.rois.len() {
+                    best = l;
+                }
+            }
+        }
+        if best.rois.len() < 3 {
+            return Err(RoiError::NoRoom {
+                size,
+                origin: format!(" {}", origin.display()),
+            });
+        }
+        Ok(best)
     }
 
     /// Tiles the nonzero pixels of a mask image (8- or 16-bit PNG).
@@ -238,6 +279,34 @@ mod tests {
         }
         // 2x2 squares of 32 fit around the centre at least
         assert!(l.rois.len() >= 4, "{}", l.rois.len());
+    }
+
+    /// A mask whose top edge slants by 7 px over its width: the centred grid loses its top
+    /// row to the slant, the fitted one keeps it; both tile only inside.
+    #[test]
+    fn the_fitted_grid_keeps_the_row_a_slanted_edge_costs_the_centred_one() {
+        let (w, h) = (300, 120);
+        let inside = |x: usize, y: usize| {
+            (6..294).contains(&x) && y >= 10 + x / 43 && y < 10 + 6 + 3 * 32 + 1
+        };
+        let mask = Image {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|k| if inside(k % w, k / w) { 1.0 } else { 0.0 })
+                .collect(),
+        };
+        let centred = RoiLayout::from_mask(&mask, 32, Path::new("m")).unwrap();
+        let fitted = RoiLayout::from_mask_fitted(&mask, 32, Path::new("m")).unwrap();
+        for r in &fitted.rois {
+            assert!((r.y..r.y + 32).all(|y| (r.x..r.x + 32).all(|x| inside(x, y))));
+        }
+        assert_eq!(fitted.rois.len(), 3 * 9, "three full rows of nine");
+        assert!(
+            centred.rois.len() < fitted.rois.len(),
+            "{}",
+            centred.rois.len()
+        );
     }
 
     #[test]

@@ -281,6 +281,13 @@ impl Recording {
         self.scene.outline_mask(self.cfg.scene.mask_erode_px)
     }
 
+    /// 255 over the whole moving part in frame 0: the plate (holes included) and the region
+    /// of its comb (fingers and the gaps between them), not eroded; 0 elsewhere. The test
+    /// of a mask found from the motion, which takes the comb in.
+    pub fn moving_region(&self) -> Vec<u8> {
+        self.scene.moving_region()
+    }
+
     /// All frames in order with their truth, rendered one at a time.
     pub fn frames(&self) -> impl Iterator<Item = (FrameTruth, Vec<u16>)> + '_ {
         (0..self.frame_count()).map(|i| (self.truth(i), self.render_frame(i)))

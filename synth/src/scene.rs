@@ -373,6 +373,19 @@ impl Geometry {
         c
     }
 
+    /// Whether `(u, v)` lies in the comb's own region: the band of its fingers from the first
+    /// to the last, the gaps between them included (false without fingers).
+    fn in_comb(&self, u: f64, v: f64) -> bool {
+        self.fingers.as_ref().is_some_and(|f| {
+            let lo = [f.first[0] - f.half[0], f.first[1] - f.half[1]];
+            let hi = [
+                f.first[0] + f.last[0] * f.pitch[0] + f.half[0],
+                f.first[1] + f.last[1] * f.pitch[1] + f.half[1],
+            ];
+            (lo[0]..=hi[0]).contains(&u) && (lo[1]..=hi[1]).contains(&v)
+        })
+    }
+
     /// Width of a comb finger, pixels (0 without fingers).
     fn finger_width(&self) -> f64 {
         self.fingers.as_ref().map_or(0.0, |f| 2.0 * f.half[0])
@@ -623,6 +636,21 @@ impl Scene {
             }
             sink(r, &row);
         }
+    }
+
+    /// 255 over the whole moving part at the reference pose: the plate outline (holes
+    /// filled, at >= 50 % coverage) and its comb's region (fingers and the gaps between
+    /// them), not eroded. What a mask found from the motion may cover (see `outline_mask`
+    /// for the generator's own mask, which leaves the comb out).
+    pub(crate) fn moving_region(&self) -> Vec<u8> {
+        let (w, h) = (self.width, self.height);
+        (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as f64, (i / w) as f64);
+                let on = self.geom.outline_exact(u, v, false) >= 0.5 || self.geom.in_comb(u, v);
+                if on { 255 } else { 0 }
+            })
+            .collect()
     }
 
     /// 255 where the plate outline (holes filled) covers the pixel centre at the reference

@@ -38,9 +38,11 @@ fn worst_pp_mdeg(out: &Path, rec: &synth::Recording) -> f64 {
 }
 
 /// Runs the recording with the generator's mask and without any; returns the two runs'
-/// output folders. At least `inside` of the automatic mask must lie inside the generator's
-/// (0.93 on the plate alone; a frame that shows the comb below it has it taken in too).
+/// output folders. At least `inside` of the automatic mask must lie on the moving part (the
+/// plate and its comb, `synth::Recording::moving_region`: the comb moves with the plate,
+/// and the motion finds it, though the generator's own mask leaves it out).
 fn both_ways(
+    rec: &synth::Recording,
     tmp: &Path,
     rec_dir: &Path,
     replay: &Path,
@@ -64,16 +66,18 @@ fn both_ways(
     let m = image::open(auto.join("mask_auto.png"))
         .expect("mask_auto.png is written")
         .into_luma8();
-    let truth = image::open(rec_dir.join("mask.png")).unwrap().into_luma8();
-    let (mut both, mut found) = (0usize, 0usize);
-    for (a, t) in m.pixels().zip(truth.pixels()) {
-        let (a, t) = (a[0] > 0, t[0] > 0);
+    let (mut both, mut found, mut covered, mut plate) = (0usize, 0usize, 0usize, 0usize);
+    for ((a, &t), &g) in m.pixels().zip(&rec.moving_region()).zip(&rec.mask()) {
+        let (a, t, g) = (a[0] > 0, t > 0, g > 0);
         both += (a && t) as usize;
         found += a as usize;
+        covered += (a && g) as usize;
+        plate += g as usize;
     }
     println!(
-        "mask_auto.png: {found} px, {:.1}% inside the generator's mask",
-        100.0 * both as f64 / found.max(1) as f64
+        "mask_auto.png: {found} px, {:.1}% on the moving part, covering {:.1}% of the generator's mask",
+        100.0 * both as f64 / found.max(1) as f64,
+        100.0 * covered as f64 / plate.max(1) as f64
     );
     assert!(
         both as f64 >= inside * found as f64,
@@ -95,7 +99,7 @@ fn calibration_without_a_mask() {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    synth(
+    let rec = synth(
         &rec_dir,
         SynthConfig {
             scenario: Scenario::calibration(),
@@ -103,7 +107,15 @@ fn calibration_without_a_mask() {
         },
         Format::Png,
     );
-    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[], 0.93);
+    let (with, auto) = both_ways(
+        &rec,
+        tmp.path(),
+        &rec_dir,
+        &rec_dir.join("frames"),
+        1,
+        &[],
+        0.93,
+    );
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -120,7 +132,7 @@ fn calibration_without_a_mask_on_a_larger_frame() {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
-    synth(
+    let rec = synth(
         &rec_dir,
         SynthConfig {
             scenario: Scenario::calibration(),
@@ -131,8 +143,15 @@ fn calibration_without_a_mask_on_a_larger_frame() {
         },
         Format::Png,
     );
-    // the automatic mask takes in the comb: measured 81 % of it inside the generator's
-    let (with, auto) = both_ways(tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[], 0.75);
+    let (with, auto) = both_ways(
+        &rec,
+        tmp.path(),
+        &rec_dir,
+        &rec_dir.join("frames"),
+        1,
+        &[],
+        0.93,
+    );
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -144,12 +163,9 @@ fn calibration_without_a_mask_on_a_larger_frame() {
     assert!(bad.is_empty(), "every frame ok: {bad:?}");
     let (a, _) = max_angle_error_mdeg(&rows, &truth);
     println!("1024x768 calibration: without a mask {a:.4} mdeg, with the generator's {w:.4}");
-    // measured 0.31 against 0.14 mdeg: the comb's ROIs see the static substrate between
-    // the fingers
-    assert!(
-        a <= 1.5 * 0.31,
-        "{a:.4} mdeg without a mask (with the generator's {w:.4})"
-    );
+    // measured 0.12 against 0.14 mdeg (0.21 before the motion test and the local erosion
+    // of `automask::refine`, 0.31 before the comb's ROIs left the fit when they slide)
+    within(a, w, "1024x768 calibration max angle error");
 }
 
 /// Per cycle: (|harmonic-1 p-p error|, its reported SE), mdeg.
@@ -173,9 +189,11 @@ fn pp_errors_and_ses(out: &Path, rec: &synth::Recording) -> Vec<(f64, f64)> {
 /// layer and fixed pattern as the ROIs see them, about 0.45 mdeg from one recording to the
 /// next): the two runs' ROIs differ, so their worst errors differ by about that much
 /// whichever is better. What must hold: every cycle of the run without a mask lies within 2
-/// of its own SE. Its SE is 3.0x that with the generator's mask (1.78 against 0.60 mdeg):
-/// the automatic mask finds 8 ROIs against 16, missing the half of the plate near the pivot
-/// that moves less than half a pixel; the guard is at 4x.
+/// of its own SE, and its SE is not larger than with the generator's mask by more than the
+/// ROIs' layout explains. Measured 0.89x (0.64 against 0.72 mdeg): the automatic mask
+/// holds more ROIs (the comb's included) than the generator's 16. Before the motion test
+/// (`automask::extend_by_motion`) it missed the half of the plate near the pivot, whose
+/// change fell below the first mask's threshold: 8 ROIs and 3.0x the SE. The guard is 1.25x.
 #[test]
 fn sinusoid_without_a_mask() {
     ensure_built();
@@ -190,6 +208,7 @@ fn sinusoid_without_a_mask() {
         Format::Tiff,
     );
     let (with, auto) = both_ways(
+        &rec,
         tmp.path(),
         &rec_dir,
         &rec_dir.join("frames.tiff"),
@@ -212,7 +231,7 @@ fn sinusoid_without_a_mask() {
         );
     }
     assert!(
-        mean_se(&a) <= 4.0 * mean_se(&w),
+        mean_se(&a) <= 1.25 * mean_se(&w),
         "without a mask the p-p SE is {:.4} mdeg against {:.4} with the generator's",
         mean_se(&a),
         mean_se(&w)
@@ -240,6 +259,7 @@ fn long_run_without_a_mask() {
         Format::Tiff,
     );
     let (with, auto) = both_ways(
+        &rec,
         tmp.path(),
         &rec_dir,
         &rec_dir.join("frames.tiff"),

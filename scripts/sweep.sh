@@ -4,6 +4,7 @@
 # the single mirror exposure the generator writes), compared with the generator's truth.
 #
 #   scripts/sweep.sh [FOLDER]
+#   SWEEP_NO_MASK=1 scripts/sweep.sh [FOLDER]   # the same cases without --mask (automatic mask)
 #
 # One line per case: the statuses, the largest angle and translation error of the `ok`
 # frames, how many `ok` frames are wrong (angle off by more than 5 mdeg or translation by
@@ -60,7 +61,9 @@ case_() { # NAME PHASES ROI SYNTH-ARGS...
     shift 3
     local rec="$WORK/rec_$name" out="$WORK/out_$name"
     "$BIN" synth --out "$rec" --format tiff "$@" >/dev/null 2>&1
-    "$BIN" run --replay "$rec/frames.tiff" --phases "$phases" --mask "$rec/mask.png" \
+    local mask=(--mask "$rec/mask.png")
+    [ -n "${SWEEP_NO_MASK:-}" ] && mask=()
+    "$BIN" run --replay "$rec/frames.tiff" --phases "$phases" "${mask[@]}" \
         --background "$rec/background.png" --roi-size "$roi" --out "$out" --force \
         >"$out.log" 2>&1 || true
     printf '%-28s %s\n' "$name" "$(evaluate "$out" "$rec")"

@@ -753,10 +753,17 @@ impl<'a> Run<'a> {
 /// though the first mask's threshold missed it (nearer the pivot), then
 /// [`crate::automask::extend_slow`] what moves too little to tell (by its look in frame 0),
 /// and [`crate::automask::refine`] erodes away the band they swept. Falls back to the rough
-/// mask when it has no room for ROIs or the refined one has none.
+/// mask when it has no room for ROIs (down to a quarter of the run's size) or the refined one
+/// has none at the run's size.
 fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) -> Image {
     let size = cfg.roi_size as usize;
-    let Ok(layout) = RoiLayout::from_mask(&rough, size, Path::new("mask_auto.png")) else {
+    // the poses only steer the mask: where the first mask is too small for ROIs of the run's
+    // size (its threshold found only the fastest part), smaller ones measure them
+    let Some(layout) = [size, size / 2, size / 4]
+        .into_iter()
+        .filter(|&s| s >= 16)
+        .find_map(|s| RoiLayout::from_mask_fitted(&rough, s, Path::new("mask_auto.png")).ok())
+    else {
         return rough;
     };
     let reference = Image::from_u16(w, h, w, refs[0]);
@@ -776,7 +783,7 @@ fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) 
     let moved = crate::automask::extend_by_motion(&rough, refs, &poses, o);
     let grown = crate::automask::extend_slow(&moved, refs[0], &poses, o);
     let refined = crate::automask::refine(&grown, &poses, o);
-    match RoiLayout::from_mask(&refined, size, Path::new("mask_auto.png")) {
+    match RoiLayout::from_mask_fitted(&refined, size, Path::new("mask_auto.png")) {
         Ok(_) => refined,
         Err(_) => rough,
     }

@@ -238,6 +238,47 @@ fn sinusoid_without_a_mask() {
     );
 }
 
+/// At 0.3 um per pixel (the plate's holes 9 px) the first mask's threshold found only the
+/// plate's fastest corner, too small for 64-px ROIs: the run failed ("no 64x64 ROI fits
+/// inside the mask mask_auto.png") before the motion could be measured. Now smaller ROIs
+/// measure the poses that steer the mask (`process::refine_mask`), and the run must be as
+/// good as with the generator's mask. Measured: every frame ok, worst p-p error 0.26 mdeg.
+#[test]
+fn sinusoid_at_high_magnification_without_a_mask() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let rec = synth(
+        &rec_dir,
+        SynthConfig {
+            scenario: Scenario::sinusoid(),
+            seed: 201,
+            scene: synth::SceneParams {
+                um_per_px: 0.3,
+                ..Default::default()
+            },
+            ..SynthConfig::default()
+        },
+        Format::Tiff,
+    );
+    let (with, auto) = both_ways(
+        &rec,
+        tmp.path(),
+        &rec_dir,
+        &rec_dir.join("frames.tiff"),
+        16,
+        &[],
+        0.93,
+    );
+    let rows = read_rotation(&auto);
+    assert!(rows.iter().all(|r| r.status == "ok"), "every frame ok");
+    within(
+        worst_pp_mdeg(&auto, &rec),
+        worst_pp_mdeg(&with, &rec),
+        "0.3 um per pixel worst p-p error",
+    );
+}
+
 /// The long run (drift and a crack), shortened to 40 cycles to keep the suite quick. Its
 /// plate's half near the pivot moves well under a pixel at this amplitude: the automatic
 /// mask must still find it (from its look in frame 0, see `automask::extend_slow`).

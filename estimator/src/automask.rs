@@ -564,28 +564,13 @@ mod tests {
 #[cfg(test)]
 mod refine_tests {
     use super::*;
-    use crate::plan::{FrameEstimator, Settings, Status};
     use crate::roi::RoiLayout;
 
-    /// Each frame's rigid pose (angle, translation), None where it was not measured.
-    type Poses = Vec<Option<(f64, [f64; 2])>>;
-
-    /// Each frame's pose measured with ROIs on `mask` (as `process::refine_mask` does), and
-    /// the reference point.
-    fn poses_on(mask: &Image, refs: &[&[u16]]) -> (Poses, [f64; 2]) {
-        let (w, h) = (mask.width, mask.height);
+    /// Each frame's pose measured with 64-px ROIs on `mask` (as `process::refine_mask` does),
+    /// and the reference point.
+    fn poses_on(mask: &Image, refs: &[&[u16]]) -> (crate::process::Poses, [f64; 2]) {
         let layout = RoiLayout::from_mask(mask, 64, std::path::Path::new("m")).unwrap();
-        let reference = Image::from_u16(w, h, w, refs[0]);
-        let mut fe =
-            FrameEstimator::new(&reference, layout, None, Some(mask), Settings::default()).unwrap();
-        let poses = refs
-            .iter()
-            .map(|f| {
-                let e = fe.estimate(f, w, 16);
-                (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
-            })
-            .collect();
-        (poses, fe.reference_point())
+        crate::process::poses_on(refs, mask.width, mask.height, mask, layout).unwrap()
     }
 
     /// On the generator's sinusoid (pivot left of the frame) the first mask misses the
@@ -652,19 +637,8 @@ mod refine_tests {
         let frames: Vec<Vec<u16>> = (0..8).map(|i| rec.render_frame(i)).collect();
         let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
         let rough = moving_mask(&refs, w, h).unwrap();
-        let layout = RoiLayout::from_mask(&rough, 64, std::path::Path::new("m")).unwrap();
-        let reference = Image::from_u16(w, h, w, refs[0]);
-        let mut fe =
-            FrameEstimator::new(&reference, layout, None, Some(&rough), Settings::default())
-                .unwrap();
-        let poses: Vec<Option<(f64, [f64; 2])>> = refs
-            .iter()
-            .map(|f| {
-                let e = fe.estimate(f, w, 16);
-                (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
-            })
-            .collect();
-        let refined = refine(&rough, &poses, fe.reference_point());
+        let (poses, o) = poses_on(&rough, &refs);
+        let refined = refine(&rough, &poses, o);
         let truth = rec.mask();
         let score = |m: &Image| {
             let (mut both, mut found) = (0usize, 0usize);

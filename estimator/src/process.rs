@@ -766,20 +766,9 @@ fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) 
     else {
         return rough;
     };
-    let reference = Image::from_u16(w, h, w, refs[0]);
-    let Ok(mut fe) =
-        FrameEstimator::new(&reference, layout, None, Some(&rough), Settings::default())
-    else {
+    let Some((poses, o)) = poses_on(refs, w, h, &rough, layout) else {
         return rough;
     };
-    let poses: Vec<Option<(f64, [f64; 2])>> = refs
-        .iter()
-        .map(|f| {
-            let e = fe.estimate(f, w, 16);
-            (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
-        })
-        .collect();
-    let o = fe.reference_point();
     let moved = crate::automask::extend_by_motion(&rough, refs, &poses, o);
     let grown = crate::automask::extend_slow(&moved, refs[0], &poses, o);
     let refined = crate::automask::refine(&grown, &poses, o);
@@ -787,6 +776,32 @@ fn refine_mask(refs: &[&[u16]], w: usize, h: usize, rough: Image, cfg: &Config) 
         Ok(_) => refined,
         Err(_) => rough,
     }
+}
+
+/// Each frame's rigid pose: angle in radians and translation of the reference point, px;
+/// None where the frame is not `ok`.
+pub(crate) type Poses = Vec<Option<(f64, [f64; 2])>>;
+
+/// The held frames' [`Poses`] measured with `layout` on `mask`, and the reference point; None
+/// when no estimator can be built on them.
+pub(crate) fn poses_on(
+    refs: &[&[u16]],
+    w: usize,
+    h: usize,
+    mask: &Image,
+    layout: RoiLayout,
+) -> Option<(Poses, [f64; 2])> {
+    let reference = Image::from_u16(w, h, w, refs[0]);
+    let mut fe =
+        FrameEstimator::new(&reference, layout, None, Some(mask), Settings::default()).ok()?;
+    let poses = refs
+        .iter()
+        .map(|f| {
+            let e = fe.estimate(f, w, 16);
+            (e.status == Status::Ok).then(|| (e.angle_deg.to_radians(), [e.tx_px, e.ty_px]))
+        })
+        .collect();
+    Some((poses, fe.reference_point()))
 }
 
 /// Writes a 0/1 mask as an 8-bit PNG (255 = moving), owner-only like every result file.

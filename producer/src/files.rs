@@ -554,19 +554,16 @@ impl TiffStack {
 
     /// The page after the first of an ImageJ stack of more than 4 GiB.
     fn read_raw_page(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
+        let page = self.page;
+        let at = self.at(page);
         let Some((raw, file)) = self.raw.as_mut() else {
             return Ok(Read::End);
         };
-        let page = self.page;
         if u64::from(page) >= raw.images {
             self.done = true;
             return Ok(Read::End);
         }
         self.page += 1;
-        let at = Location {
-            file: self.path.clone(),
-            page: Some(page),
-        };
         if u64::from(page) >= raw.pages_held(self.file_len) {
             // a cut stack: nothing after this page can be read either
             self.done = true;
@@ -654,15 +651,9 @@ impl FrameSource for TiffStack {
         }
         self.page += 1;
         let dec = self.decoder.as_mut().expect("positioned above");
-        if page == 0
-            && let Some(raw) = imagej_raw(dec)
-        {
+        if let Some(raw) = (page == 0).then(|| imagej_raw(dec)).flatten() {
             // the other pages are read at their offsets, from a file of their own
-            let at0 = Location {
-                file: self.path.clone(),
-                page: Some(0),
-            };
-            let file = File::open(&self.path).map_err(|e| Fault::Io(e).at(0, at0))?;
+            let file = File::open(&self.path).map_err(|e| Fault::Io(e).at(0, self.at(0)))?;
             tracing::info!(
                 "{}: an ImageJ stack of {} images in one run of raw pixels (its file holds {})",
                 self.path.display(),
@@ -671,6 +662,7 @@ impl FrameSource for TiffStack {
             );
             self.raw = Some((raw, file));
         }
+        let dec = self.decoder.as_mut().expect("positioned above");
         decode_tiff_page(dec, self.file_len, frame, &mut self.scratch)
             .map_err(|f| f.at(u64::from(page), self.at(page)))?;
         Ok(Read::Frame)

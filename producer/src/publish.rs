@@ -30,6 +30,7 @@
 //! not. The watchdog thread never beats (it would hide a stuck loop).
 
 use crate::source::{Frame, FrameError, FrameSource, Read};
+use iceoryx2::port::event_id::EventId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -643,36 +644,14 @@ impl Publishing<'_> {
             let _ = publisher.update_connections();
             return;
         };
-        let until = Instant::now() + self.opts.attach_timeout;
-        let mut words = 0usize;
-        while words < self.opts.subscribers {
-            beat();
-            if self.sup.stop.load(Ordering::Relaxed) || self.sup.peer_gone().is_some() {
-                return;
-            }
-            let now = Instant::now();
-            if now >= until {
-                tracing::warn!(
-                    "no word from {} within {} s that it attached to the frames publisher: \
-                     sending anyway (frames sent before it attaches are lost)",
-                    self.opts.peer_role,
-                    self.opts.attach_timeout.as_secs_f64()
-                );
-                break;
-            }
-            let wait = (until - now).min(SLEEP_SLICE);
-            let heard = listener.timed_wait(
-                |e| {
-                    if e.id == services::ATTACHED {
-                        words += e.count.max(1) as usize;
-                    }
-                },
-                wait,
-            );
-            if heard.is_err() {
-                std::thread::sleep(wait);
-            }
-        }
+        self.await_words(
+            listener,
+            services::ATTACHED,
+            self.opts.attach_timeout,
+            None,
+            "attached to the frames publisher: sending anyway (frames sent before it attaches \
+             are lost)",
+        );
         let _ = publisher.update_connections();
     }
 
@@ -681,22 +660,42 @@ impl Publishing<'_> {
     /// subscriber that has not received from it yet (see [`services::attached_service`]).
     /// Without a listener nothing can be heard, and nothing is waited for.
     fn await_end_taken(&self, attached: Option<&Listener<Ipc>>) {
-        let Some(listener) = attached else {
-            return;
-        };
+        if let Some(listener) = attached {
+            self.await_words(
+                listener,
+                services::END_TAKEN,
+                self.opts.end_timeout,
+                Some(self.opts.shutdown_grace),
+                "took the end of stream: the publisher goes (frames it had not read yet may be \
+                 lost)",
+            );
+        }
+    }
+
+    /// Waits (beating) until each subscriber has notified `id` on `listener`, or a dead or
+    /// exited peer ends the wait, or `limit` passes (then warns that no word came: "no word
+    /// from <peer> within <limit> s that it <missing>"). A stop ends the wait at once, or with
+    /// `on_stop`, shortens `limit` to it.
+    fn await_words(
+        &self,
+        listener: &Listener<Ipc>,
+        id: EventId,
+        limit: Duration,
+        on_stop: Option<Duration>,
+        missing: &str,
+    ) {
         let start = Instant::now();
         let mut words = 0usize;
         while words < self.opts.subscribers && self.sup.peer_gone().is_none() {
             beat();
-            let limit = if self.sup.stop.load(Ordering::Relaxed) {
-                self.opts.end_timeout.min(self.opts.shutdown_grace)
-            } else {
-                self.opts.end_timeout
+            let limit = match (self.sup.stop.load(Ordering::Relaxed), on_stop) {
+                (false, _) => limit,
+                (true, None) => return,
+                (true, Some(grace)) => limit.min(grace),
             };
             let Some(left) = limit.checked_sub(start.elapsed()).filter(|d| !d.is_zero()) else {
                 tracing::warn!(
-                    "no word from {} within {} s that it took the end of stream: the \
-                     publisher goes (frames it had not read yet may be lost)",
+                    "no word from {} within {} s that it {missing}",
                     self.opts.peer_role,
                     limit.as_secs_f64()
                 );
@@ -705,7 +704,7 @@ impl Publishing<'_> {
             let wait = left.min(SLEEP_SLICE);
             let heard = listener.timed_wait(
                 |e| {
-                    if e.id == services::END_TAKEN {
+                    if e.id == id {
                         words += e.count.max(1) as usize;
                     }
                 },

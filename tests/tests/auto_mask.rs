@@ -23,6 +23,9 @@ fn without_mask(args: Vec<String>) -> Vec<String> {
     out
 }
 
+/// The share of an automatic mask that must lie on the moving part (measured 99.7-100 %).
+const ON_THE_PART: f64 = 0.93;
+
 /// Worst harmonic-1 p-p error over the cycles, mdeg.
 fn worst_pp_mdeg(out: &Path, rec: &synth::Recording) -> f64 {
     let h = read_harmonics(out);
@@ -38,7 +41,7 @@ fn worst_pp_mdeg(out: &Path, rec: &synth::Recording) -> f64 {
 }
 
 /// Runs the recording with the generator's mask and without any; returns the two runs'
-/// output folders. At least `inside` of the automatic mask must lie on the moving part (the
+/// output folders. At least [`ON_THE_PART`] of the automatic mask must lie on the moving part (the
 /// plate and its comb, `synth::Recording::moving_region`: the comb moves with the plate,
 /// and the motion finds it, though the generator's own mask leaves it out).
 fn both_ways(
@@ -48,7 +51,6 @@ fn both_ways(
     replay: &Path,
     phases: u32,
     extra: &[&str],
-    inside: f64,
 ) -> (std::path::PathBuf, std::path::PathBuf) {
     let (with, auto) = (tmp.join("with_mask"), tmp.join("auto"));
     let mut a = run_args(replay, rec_dir, phases, &with);
@@ -80,7 +82,7 @@ fn both_ways(
         100.0 * covered as f64 / plate.max(1) as f64
     );
     assert!(
-        both as f64 >= inside * found as f64,
+        both as f64 >= ON_THE_PART * found as f64,
         "the automatic mask leaks off the plate"
     );
     (with, auto)
@@ -107,15 +109,7 @@ fn calibration_without_a_mask() {
         },
         Format::Png,
     );
-    let (with, auto) = both_ways(
-        &rec,
-        tmp.path(),
-        &rec_dir,
-        &rec_dir.join("frames"),
-        1,
-        &[],
-        0.93,
-    );
+    let (with, auto) = both_ways(&rec, tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[]);
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -143,15 +137,7 @@ fn calibration_without_a_mask_on_a_larger_frame() {
         },
         Format::Png,
     );
-    let (with, auto) = both_ways(
-        &rec,
-        tmp.path(),
-        &rec_dir,
-        &rec_dir.join("frames"),
-        1,
-        &[],
-        0.93,
-    );
+    let (with, auto) = both_ways(&rec, tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[]);
     let truth = read_truth(&rec_dir);
     let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
     let rows = read_rotation(&auto);
@@ -214,7 +200,6 @@ fn sinusoid_without_a_mask() {
         &rec_dir.join("frames.tiff"),
         16,
         &[],
-        0.93,
     );
     let (w, a) = (
         pp_errors_and_ses(&with, &rec),
@@ -268,7 +253,6 @@ fn sinusoid_at_high_magnification_without_a_mask() {
         &rec_dir.join("frames.tiff"),
         16,
         &[],
-        0.93,
     );
     let rows = read_rotation(&auto);
     assert!(rows.iter().all(|r| r.status == "ok"), "every frame ok");
@@ -306,7 +290,6 @@ fn long_run_without_a_mask() {
         &rec_dir.join("frames.tiff"),
         16,
         &["--roi-size", "48"],
-        0.93,
     );
     within(
         worst_pp_mdeg(&auto, &rec),

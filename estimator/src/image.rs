@@ -83,12 +83,38 @@ impl Image {
             reason,
         };
         let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+        let file_len = file.metadata().map_err(|e| err(e.to_string()))?.len();
         let mut dec =
             Decoder::new(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
         let (w, h) = dec.dimensions().map_err(|e| err(e.to_string()))?;
         let (w, h) = (w as usize, h as usize);
         let mut sum = vec![0.0f64; w * h];
         let mut pages = 0usize;
+        if let Some(raw) = shared::imagej::layout(&mut dec) {
+            // one directory, then every page's raw pixels (an ImageJ stack of more than 4 GiB)
+            let held = raw.pages_held(file_len);
+            let mut file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+            let (mut px, mut scratch) = (Vec::new(), Vec::new());
+            let scale = if raw.bytes_per_pixel == 1 { 257.0 } else { 1.0 };
+            for page in 0..raw.images {
+                if page >= held {
+                    return Err(err(format!(
+                        "page {page}: the ImageJ stack claims {} images, the file ({file_len} \
+                         bytes) holds {held} of them",
+                        raw.images
+                    )));
+                }
+                raw.read_page(&mut file, page, &mut px, &mut scratch)
+                    .map_err(|e| err(format!("page {page}: {e}")))?;
+                for (s, &v) in sum.iter_mut().zip(&px) {
+                    *s += f64::from(v) * scale;
+                }
+            }
+            return Ok((
+                Self::averaged(w, h, &sum, raw.images as usize),
+                raw.images as usize,
+            ));
+        }
         loop {
             let dims = dec.dimensions().map_err(|e| err(e.to_string()))?;
             if (dims.0 as usize, dims.1 as usize) != (w, h) {
@@ -125,14 +151,16 @@ impl Image {
             dec.next_image()
                 .map_err(|e| err(format!("page {pages}: {e}")))?;
         }
-        Ok((
-            Self {
-                width: w,
-                height: h,
-                data: sum.iter().map(|&v| (v / pages as f64) as f32).collect(),
-            },
-            pages,
-        ))
+        Ok((Self::averaged(w, h, &sum, pages), pages))
+    }
+
+    /// The image of `sum / pages`.
+    fn averaged(width: usize, height: usize, sum: &[f64], pages: usize) -> Self {
+        Self {
+            width,
+            height,
+            data: sum.iter().map(|&v| (v / pages as f64) as f32).collect(),
+        }
     }
 
     fn load_first_page(path: &Path) -> Result<Self, ImageError> {
@@ -204,5 +232,34 @@ mod tests {
         std::fs::write(&path, b"not a tiff").unwrap();
         let e = Image::load(&path).unwrap_err().to_string();
         assert!(e.contains("bg.tif"), "{e}");
+    }
+
+    /// ImageJ's layout for stacks of more than 4 GiB (one directory, then the raw pages):
+    /// every page enters the mean, in either byte order, and a cut stack is an error that
+    /// names the page the file does not hold.
+    #[test]
+    fn an_imagej_stack_of_raw_pages_loads_as_the_mean_of_its_pages() {
+        let dir = tempfile::tempdir().unwrap();
+        let pages: Vec<Vec<u16>> = (0..4u16)
+            .map(|k| (0..12u16).map(|i| 100 * i + 2 * k).collect())
+            .collect();
+        for big in [false, true] {
+            let path = dir.path().join("mirror.tif");
+            std::fs::write(&path, shared::imagej::encode(4, 3, &pages, big)).unwrap();
+            let (img, n) = Image::load_counted(&path).unwrap();
+            assert_eq!((img.width, img.height, n), (4, 3, 4), "big-endian {big}");
+            for i in 0..12 {
+                assert!((img.data[i] - (100.0 * i as f32 + 3.0)).abs() < 1e-4);
+            }
+        }
+        let path = dir.path().join("cut.tif");
+        let mut bytes = shared::imagej::encode(4, 3, &pages, true);
+        bytes.truncate(bytes.len() - 30); // inside page 2 (24 bytes a page)
+        std::fs::write(&path, &bytes).unwrap();
+        let e = Image::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("cut.tif") && e.contains("page 2") && e.contains("claims 4 images"),
+            "{e}"
+        );
     }
 }

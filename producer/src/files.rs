@@ -26,6 +26,7 @@
 use crate::source::{Frame, FrameError, FrameSource, Location, MAX_PIXELS, Read, now_ns};
 use image::ImageDecoder;
 use image::codecs::png::PngDecoder;
+use shared::imagej::{ImageJRaw, layout as imagej_raw};
 use std::cmp::Ordering;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Cursor, Seek};
@@ -406,88 +407,6 @@ impl FrameSource for DirSource {
     }
 }
 
-/// The layout of an ImageJ stack of more than 4 GiB: one TIFF directory (with the first
-/// image), whose `ImageDescription` starts with `ImageJ=` and says `images=N`, and the N
-/// images' uncompressed pixels stored one after the other from the first one's strip, in
-/// the file's byte order (ImageJ's own reader opens them so). A 32-bit TIFF cannot point
-/// past 4 GiB, so ImageJ writes no directory for the other images.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ImageJRaw {
-    /// Images the description claims.
-    pub images: u64,
-    /// Byte offset of the first image's pixels.
-    pub first: u64,
-    pub width: u32,
-    pub height: u32,
-    /// 1 or 2 bytes per pixel.
-    pub bytes_per_pixel: u32,
-    /// Whether the pixels are big-endian ("MM" files; ImageJ's default byte order).
-    pub big_endian: bool,
-}
-
-impl ImageJRaw {
-    fn image_bytes(&self) -> u64 {
-        u64::from(self.width) * u64::from(self.height) * u64::from(self.bytes_per_pixel)
-    }
-
-    /// Pages the file holds in full.
-    pub fn pages_held(&self, file_len: u64) -> u64 {
-        (file_len.saturating_sub(self.first) / self.image_bytes()).min(self.images)
-    }
-}
-
-/// `images=N` of an ImageJ description, when it is one.
-fn imagej_images(description: &str) -> Option<u64> {
-    if !description.starts_with("ImageJ=") {
-        return None;
-    }
-    description
-        .lines()
-        .find_map(|l| l.strip_prefix("images="))
-        .and_then(|n| n.trim().parse().ok())
-}
-
-/// The [`ImageJRaw`] layout of the decoder's file, positioned on its first (and only)
-/// directory; None for every other TIFF (several directories, no ImageJ description, one
-/// image, compressed or strips that are not one run of bytes).
-fn imagej_raw<R: std::io::Read + Seek>(dec: &mut TiffDecoder<R>) -> Option<ImageJRaw> {
-    if dec.more_images() {
-        return None;
-    }
-    let description = dec
-        .get_tag_ascii_string(tiff::tags::Tag::ImageDescription)
-        .ok()?;
-    let images = imagej_images(&description).filter(|&n| n > 1)?;
-    let compression = dec
-        .find_tag_unsigned::<u16>(tiff::tags::Tag::Compression)
-        .ok()?
-        .unwrap_or(1);
-    let bytes_per_pixel = match dec.colortype().ok()? {
-        tiff::ColorType::Gray(8) => 1,
-        tiff::ColorType::Gray(16) => 2,
-        _ => return None,
-    };
-    let (width, height) = dec.dimensions().ok()?;
-    let offsets = dec.get_tag_u64_vec(tiff::tags::Tag::StripOffsets).ok()?;
-    let counts = dec.get_tag_u64_vec(tiff::tags::Tag::StripByteCounts).ok()?;
-    let layout = ImageJRaw {
-        images,
-        first: *offsets.first()?,
-        width,
-        height,
-        bytes_per_pixel,
-        big_endian: dec.byte_order() == tiff::tags::ByteOrder::BigEndian,
-    };
-    // one run of bytes: each strip starts where the one before ended, and they hold one image
-    let contiguous = offsets.len() == counts.len()
-        && offsets
-            .windows(2)
-            .zip(&counts)
-            .all(|(o, c)| o[1] == o[0] + c);
-    (compression == 1 && contiguous && counts.iter().sum::<u64>() == layout.image_bytes())
-        .then_some(layout)
-}
-
 /// Reads page `page` of an [`ImageJRaw`] stack into `frame`.
 fn read_imagej_page(
     file: &mut File,
@@ -496,25 +415,10 @@ fn read_imagej_page(
     frame: &mut Frame,
     scratch: &mut Vec<u8>,
 ) -> Result<(), Fault> {
-    use std::io::{Read as _, SeekFrom};
     let (w, h) = (raw.width, raw.height);
-    let n = check_size(w, h, u64::from(raw.bytes_per_pixel), raw.image_bytes())?;
-    file.seek(SeekFrom::Start(raw.first + page * raw.image_bytes()))
+    check_size(w, h, u64::from(raw.bytes_per_pixel), raw.image_bytes())?;
+    raw.read_page(file, page, &mut frame.pixels, scratch)
         .map_err(Fault::Io)?;
-    if raw.bytes_per_pixel == 2 {
-        frame.pixels.resize(n, 0);
-        file.read_exact(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
-            .map_err(Fault::Io)?;
-        if raw.big_endian != cfg!(target_endian = "big") {
-            for v in &mut frame.pixels {
-                *v = v.swap_bytes();
-            }
-        }
-    } else {
-        scratch.resize(n, 0);
-        file.read_exact(&mut scratch[..]).map_err(Fault::Io)?;
-        widen(scratch, &mut frame.pixels);
-    }
     set_size(frame, w, h, 8 * raw.bytes_per_pixel);
     Ok(())
 }

@@ -231,71 +231,6 @@ fn tiff_stack_with_a_cut_last_page() {
     assert!(e.contains("cut.tif") && e.contains("page 2"), "{e}");
 }
 
-/// An ImageJ stack as ImageJ writes one of more than 4 GiB: a single directory (the first
-/// page, described `images=N`) and then every page's 16-bit pixels, one after the other, in
-/// the file's byte order (`big`: "MM", ImageJ's default).
-fn imagej_raw_stack(w: u32, h: u32, pages: &[Vec<u16>], big: bool) -> Vec<u8> {
-    let u16b = |v: u16| {
-        if big {
-            v.to_be_bytes()
-        } else {
-            v.to_le_bytes()
-        }
-    };
-    let u32b = |v: u32| {
-        if big {
-            v.to_be_bytes()
-        } else {
-            v.to_le_bytes()
-        }
-    };
-    let desc = format!(
-        "ImageJ=1.54f\nimages={n}\nslices={n}\nunit=micron\nloop=false\n\0",
-        n = pages.len()
-    );
-    let entries = 10u32;
-    let desc_at = 8 + 2 + 12 * entries + 4;
-    let data_at = (desc_at + desc.len() as u32 + 1) & !1;
-    let mut b = Vec::new();
-    b.extend_from_slice(if big { b"MM\0*" } else { b"II*\0" });
-    b.extend_from_slice(&u32b(8));
-    b.extend_from_slice(&u16b(entries as u16));
-    // (tag, type: 3 SHORT / 4 LONG / 2 ASCII, count, value or offset)
-    let tags: [(u16, u16, u32, u32); 10] = [
-        (256, 4, 1, w),
-        (257, 4, 1, h),
-        (258, 3, 1, 16),
-        (259, 3, 1, 1),
-        (262, 3, 1, 1),
-        (270, 2, desc.len() as u32, desc_at),
-        (273, 4, 1, data_at),
-        (277, 3, 1, 1),
-        (278, 4, 1, h),
-        (279, 4, 1, w * h * 2),
-    ];
-    for (tag, ty, count, value) in tags {
-        b.extend_from_slice(&u16b(tag));
-        b.extend_from_slice(&u16b(ty));
-        b.extend_from_slice(&u32b(count));
-        if ty == 3 {
-            // a SHORT sits in the first two bytes of the value field
-            b.extend_from_slice(&u16b(value as u16));
-            b.extend_from_slice(&[0, 0]);
-        } else {
-            b.extend_from_slice(&u32b(value));
-        }
-    }
-    b.extend_from_slice(&u32b(0));
-    b.extend_from_slice(desc.as_bytes());
-    b.resize(data_at as usize, 0);
-    for page in pages {
-        for &v in page {
-            b.extend_from_slice(&u16b(v));
-        }
-    }
-    b
-}
-
 #[test]
 fn imagej_stacks_of_one_directory_and_raw_pages_are_read_page_by_page() {
     let dir = tempfile::tempdir().unwrap();
@@ -303,7 +238,7 @@ fn imagej_stacks_of_one_directory_and_raw_pages_are_read_page_by_page() {
     let pages: Vec<Vec<u16>> = (0..5).map(|k| ramp16(w, h, 11 * k)).collect();
     for big in [false, true] {
         let p = dir.path().join(if big { "ij-mm.tif" } else { "ij-ii.tif" });
-        std::fs::write(&p, imagej_raw_stack(w, h, &pages, big)).unwrap();
+        std::fs::write(&p, shared::imagej::encode(w, h, &pages, big)).unwrap();
         assert_eq!(files::count_tiff_pages(&p).unwrap(), 5);
         let mut src = files::open_replay(&p).unwrap();
         for pass in 0..2 {
@@ -327,7 +262,7 @@ fn a_cut_imagej_raw_stack_ends_with_an_error_naming_the_page() {
     let dir = tempfile::tempdir().unwrap();
     let (w, h) = (8, 4);
     let pages: Vec<Vec<u16>> = (0..6).map(|k| ramp16(w, h, k)).collect();
-    let mut bytes = imagej_raw_stack(w, h, &pages, true);
+    let mut bytes = shared::imagej::encode(w, h, &pages, true);
     bytes.truncate(bytes.len() - 2 * 64 - 10); // inside page 3 (64 bytes a page)
     let p = dir.path().join("cut-ij.tif");
     std::fs::write(&p, &bytes).unwrap();

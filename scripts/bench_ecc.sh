@@ -4,13 +4,19 @@
 # (32-px ROIs) and 1534x1024 (64-px ROIs). Also the pipeline's throughput from a TIFF stack
 # and its end-to-end latency.
 #
-#   scripts/bench_ecc.sh [RUNS=3] [THREADS=0]
+#   scripts/bench_ecc.sh [RUNS=3] [THREADS=0] [LENGTH=1]
+#
+# LENGTH multiplies the recordings' cycles (16 at 320x240, 8 at 1534x1024: 256 and 128
+# frames): the start-up (processes, plan, the static layer's learning) is paid once per
+# run, so a longer recording shows what a frame costs in a run of a lab's length. ECC
+# measures every frame of the same recording either way.
 #
 # Installs opencv-python-headless and numpy from PyPI into a venv of its own
 # (target/ecc-venv) the first time. Builds the workspace in release mode.
 set -euo pipefail
 RUNS=${1:-3}
 THREADS=${2:-0}
+LENGTH=${3:-1}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 VENV="$ROOT/target/ecc-venv"
 export OPENCV_LOG_LEVEL=ERROR # its TIFF reader warns about every page's predictor tag
@@ -26,6 +32,7 @@ printf '%-10s %4s %6s | %12s %12s %10s %10s | %12s %10s | %8s\n' \
     size run frames "mv ms/frame" "mv frames/s" "lat p50" "lat p99" "ECC ms/frame" "ECC err" ratio
 for spec in "320 240 32 16" "1534 1024 64 8"; do
     read -r W H ROI CYCLES <<<"$spec"
+    CYCLES=$((CYCLES * LENGTH))
     REC="$WORK/rec_${W}x${H}"
     "$BIN" synth --out "$REC" --scenario sinusoid --width "$W" --height "$H" --cycles "$CYCLES" \
         --format tiff >/dev/null 2>&1

@@ -339,7 +339,9 @@ pub fn sample_blocks<const N: usize>(
             // (4-wide vectors), the 4 points' column sums transposed into lanes, then
             // combined across with the x weights
             for g in (0..m).step_by(4) {
-                let cols: [f32x4; 4] = std::array::from_fn(|q| {
+                // (a closure called four times, not `array::from_fn`: that one was not
+                // inlined, a call per point, 18 % of a 1534x1024 run's profile)
+                let col = |q: usize| {
                     let j = (g + q).min(m - 1);
                     let taps = &s.coef[base[j]..base[j] + 3 * w + 4];
                     let row = |r: usize| {
@@ -350,7 +352,8 @@ pub fn sample_blocks<const N: usize>(
                         + row(1) * f32x4::splat(wy[1][j])
                         + row(2) * f32x4::splat(wy[2][j])
                         + row(3) * f32x4::splat(wy[3][j])
-                });
+                };
+                let cols: [f32x4; 4] = [col(0), col(1), col(2), col(3)];
                 let t = f32x4::transpose(cols);
                 let lanes = |c: usize| {
                     let a: [f32; 4] = wx[c][g..g + 4].try_into().expect("4 lanes");

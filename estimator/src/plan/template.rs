@@ -101,16 +101,21 @@ impl Template {
                 let hole = &self.hole[k0..k0 + self.cols];
                 sample_blocks([frame, st], p0, dir, self.cols, |j0, m, [v, s]| {
                     let (h, a) = (lane(hole, j0, m), lane(refv, j0, m));
-                    f(
-                        k0 + j0,
-                        m,
-                        std::array::from_fn(|j| v[j] - h[j] * s[j] - a[j]),
-                    );
+                    // (element loops, not `array::from_fn`, which was not always inlined)
+                    let mut r = [0.0f32; LANES];
+                    for j in 0..LANES {
+                        r[j] = v[j] - h[j] * s[j] - a[j];
+                    }
+                    f(k0 + j0, m, r);
                 });
             }
             _ => sample_blocks([frame], p0, dir, self.cols, |j0, m, [v]| {
                 let a = lane(refv, j0, m);
-                f(k0 + j0, m, std::array::from_fn(|j| v[j] - a[j]));
+                let mut r = [0.0f32; LANES];
+                for j in 0..LANES {
+                    r[j] = v[j] - a[j];
+                }
+                f(k0 + j0, m, r);
             }),
         }
     }

@@ -40,23 +40,37 @@ fn worst_pp_mdeg(out: &Path, rec: &synth::Recording) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Runs the recording with the generator's mask and without any; returns the two runs'
-/// output folders. At least [`ON_THE_PART`] of the automatic mask must lie on the moving part (the
+/// A recording and the two runs of [`both_ways`] on it.
+struct Both {
+    /// Holds the folders below until the test ends.
+    _tmp: tempfile::TempDir,
+    rec: synth::Recording,
+    rec_dir: std::path::PathBuf,
+    /// The run with the generator's mask, and the one without any.
+    with: std::path::PathBuf,
+    auto: std::path::PathBuf,
+}
+
+/// Writes the recording `cfg` (a folder of PNG frames or one TIFF stack) and runs it with
+/// the generator's mask and without any (`extra`: more run arguments). At least
+/// [`ON_THE_PART`] of the automatic mask must lie on the moving part (the
 /// plate and its comb, `synth::Recording::moving_region`: the comb moves with the plate,
 /// and the motion finds it, though the generator's own mask leaves it out).
-fn both_ways(
-    rec: &synth::Recording,
-    tmp: &Path,
-    rec_dir: &Path,
-    replay: &Path,
-    phases: u32,
-    extra: &[&str],
-) -> (std::path::PathBuf, std::path::PathBuf) {
-    let (with, auto) = (tmp.join("with_mask"), tmp.join("auto"));
-    let mut a = run_args(replay, rec_dir, phases, &with);
+fn both_ways(cfg: SynthConfig, format: Format, phases: u32, extra: &[&str]) -> Both {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let rec = synth(&rec_dir, cfg, format);
+    let replay = match format {
+        Format::Png => rec_dir.join("frames"),
+        _ => rec_dir.join("frames.tiff"),
+    };
+    let replay = replay.as_path();
+    let (with, auto) = (tmp.path().join("with_mask"), tmp.path().join("auto"));
+    let mut a = run_args(replay, &rec_dir, phases, &with);
     a.extend(extra.iter().map(|s| s.to_string()));
     assert_success(&run_microvision(&a), "run with the generator's mask");
-    let mut b = without_mask(run_args(replay, rec_dir, phases, &auto));
+    let mut b = without_mask(run_args(replay, &rec_dir, phases, &auto));
     b.extend(extra.iter().map(|s| s.to_string()));
     let o = run_microvision(&b);
     assert_success(&o, "run without a mask");
@@ -85,7 +99,13 @@ fn both_ways(
         both as f64 >= ON_THE_PART * found as f64,
         "the automatic mask leaks off the plate"
     );
-    (with, auto)
+    Both {
+        _tmp: tmp,
+        rec,
+        rec_dir,
+        with,
+        auto,
+    }
 }
 
 fn within(auto: f64, with: f64, what: &str) {
@@ -98,21 +118,18 @@ fn within(auto: f64, with: f64, what: &str) {
 
 #[test]
 fn calibration_without_a_mask() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let rec = synth(
-        &rec_dir,
+    let b = both_ways(
         SynthConfig {
             scenario: Scenario::calibration(),
             ..SynthConfig::default()
         },
         Format::Png,
+        1,
+        &[],
     );
-    let (with, auto) = both_ways(&rec, tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[]);
-    let truth = read_truth(&rec_dir);
-    let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
-    let rows = read_rotation(&auto);
+    let truth = read_truth(&b.rec_dir);
+    let (w, _) = max_angle_error_mdeg(&read_rotation(&b.with), &truth);
+    let rows = read_rotation(&b.auto);
     assert!(rows.iter().all(|r| r.status == "ok"), "every frame ok");
     let (a, _) = max_angle_error_mdeg(&rows, &truth);
     within(a, w, "calibration max angle error");
@@ -123,11 +140,7 @@ fn calibration_without_a_mask() {
 /// (seed 33, 1024x768), until such a ROI leaves the fit (`plan::fine::WANDER_AFTER`).
 #[test]
 fn calibration_without_a_mask_on_a_larger_frame() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let rec = synth(
-        &rec_dir,
+    let b = both_ways(
         SynthConfig {
             scenario: Scenario::calibration(),
             seed: 33,
@@ -136,11 +149,12 @@ fn calibration_without_a_mask_on_a_larger_frame() {
             ..SynthConfig::default()
         },
         Format::Png,
+        1,
+        &[],
     );
-    let (with, auto) = both_ways(&rec, tmp.path(), &rec_dir, &rec_dir.join("frames"), 1, &[]);
-    let truth = read_truth(&rec_dir);
-    let (w, _) = max_angle_error_mdeg(&read_rotation(&with), &truth);
-    let rows = read_rotation(&auto);
+    let truth = read_truth(&b.rec_dir);
+    let (w, _) = max_angle_error_mdeg(&read_rotation(&b.with), &truth);
+    let rows = read_rotation(&b.auto);
     let bad: Vec<String> = rows
         .iter()
         .filter(|r| r.status != "ok")
@@ -182,28 +196,18 @@ fn pp_errors_and_ses(out: &Path, rec: &synth::Recording) -> Vec<(f64, f64)> {
 /// change fell below the first mask's threshold: 8 ROIs and 3.0x the SE. The guard is 1.25x.
 #[test]
 fn sinusoid_without_a_mask() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let rec = synth(
-        &rec_dir,
+    let b = both_ways(
         SynthConfig {
             scenario: Scenario::sinusoid(),
             ..SynthConfig::default()
         },
         Format::Tiff,
-    );
-    let (with, auto) = both_ways(
-        &rec,
-        tmp.path(),
-        &rec_dir,
-        &rec_dir.join("frames.tiff"),
         16,
         &[],
     );
     let (w, a) = (
-        pp_errors_and_ses(&with, &rec),
-        pp_errors_and_ses(&auto, &rec),
+        pp_errors_and_ses(&b.with, &b.rec),
+        pp_errors_and_ses(&b.auto, &b.rec),
     );
     let mean_se = |v: &[(f64, f64)]| v.iter().map(|e| e.1).sum::<f64>() / v.len() as f64;
     println!(
@@ -230,11 +234,7 @@ fn sinusoid_without_a_mask() {
 /// good as with the generator's mask. Measured: every frame ok, worst p-p error 0.26 mdeg.
 #[test]
 fn sinusoid_at_high_magnification_without_a_mask() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let rec = synth(
-        &rec_dir,
+    let b = both_ways(
         SynthConfig {
             scenario: Scenario::sinusoid(),
             seed: 201,
@@ -245,20 +245,14 @@ fn sinusoid_at_high_magnification_without_a_mask() {
             ..SynthConfig::default()
         },
         Format::Tiff,
-    );
-    let (with, auto) = both_ways(
-        &rec,
-        tmp.path(),
-        &rec_dir,
-        &rec_dir.join("frames.tiff"),
         16,
         &[],
     );
-    let rows = read_rotation(&auto);
+    let rows = read_rotation(&b.auto);
     assert!(rows.iter().all(|r| r.status == "ok"), "every frame ok");
     within(
-        worst_pp_mdeg(&auto, &rec),
-        worst_pp_mdeg(&with, &rec),
+        worst_pp_mdeg(&b.auto, &b.rec),
+        worst_pp_mdeg(&b.with, &b.rec),
         "0.3 um per pixel worst p-p error",
     );
 }
@@ -268,12 +262,8 @@ fn sinusoid_at_high_magnification_without_a_mask() {
 /// mask must still find it (from its look in frame 0, see `automask::extend_slow`).
 #[test]
 fn long_run_without_a_mask() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
     let scenario = long_run_with(16, 40, 20, 0.15);
-    let rec = synth(
-        &rec_dir,
+    let b = both_ways(
         SynthConfig {
             width: 480,
             height: 360,
@@ -282,18 +272,12 @@ fn long_run_without_a_mask() {
             ..SynthConfig::default()
         },
         Format::Tiff,
-    );
-    let (with, auto) = both_ways(
-        &rec,
-        tmp.path(),
-        &rec_dir,
-        &rec_dir.join("frames.tiff"),
         16,
         &["--roi-size", "48"],
     );
     within(
-        worst_pp_mdeg(&auto, &rec),
-        worst_pp_mdeg(&with, &rec),
+        worst_pp_mdeg(&b.auto, &b.rec),
+        worst_pp_mdeg(&b.with, &b.rec),
         "long run worst p-p error",
     );
 }

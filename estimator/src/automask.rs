@@ -78,6 +78,18 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
     })
 }
 
+/// Where a rigid pose (the sine and cosine of its angle, and its translation `t` of the
+/// point `o`, px) takes pixel `(x, y)` of frame 0: `Pose::apply` with the trigonometry
+/// taken once per pose, for loops over every pixel.
+#[inline]
+fn moved((s, c): (f64, f64), t: [f64; 2], o: [f64; 2], x: usize, y: usize) -> [f64; 2] {
+    let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
+    [
+        c * ux + s * uy + o[0] + t[0],
+        -s * ux + c * uy + o[1] + t[1],
+    ]
+}
+
 /// The motion test's ratio: a pixel moves with the part where the frames, sampled where the
 /// measured motion took it, differ from frame 0 by less than this share of what they differ
 /// at the pixel itself (box sums of squares over [`BOX`]). Both sums hold the same noise;
@@ -112,9 +124,7 @@ pub fn extend_by_motion(
         for y in 0..h {
             for x in 0..w {
                 let k = y * w + x;
-                let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
-                let mx = c * ux + s * uy + o[0] + t[0];
-                let my = -s * ux + c * uy + o[1] + t[1];
+                let [mx, my] = moved((s, c), t, o, x, y);
                 let (fx, fy) = (mx.floor(), my.floor());
                 if fx < 0.0 || fy < 0.0 || fx + 1.0 >= w as f64 || fy + 1.0 >= h as f64 {
                     // where the motion leaves the frame the pixel cannot be told: not moving
@@ -194,9 +204,7 @@ pub fn extend_slow(
         let mut r = 0.0f64;
         for (a, t) in poses.iter().flatten() {
             let (s, c) = a.sin_cos();
-            let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
-            let mx = c * ux + s * uy + o[0] + t[0];
-            let my = -s * ux + c * uy + o[1] + t[1];
+            let [mx, my] = moved((s, c), *t, o, x, y);
             r = r.max((mx - x as f64).hypot(my - y as f64));
         }
         r
@@ -295,9 +303,7 @@ pub fn refine(rough: &Image, poses: &[Option<(f64, [f64; 2])>], o: [f64; 2]) -> 
                 if !m[k] {
                     continue;
                 }
-                let (ux, uy) = (x as f64 - o[0], y as f64 - o[1]);
-                let mx = c * ux + s * uy + o[0] + t[0];
-                let my = -s * ux + c * uy + o[1] + t[1];
+                let [mx, my] = moved((s, c), *t, o, x, y);
                 need[k] = need[k].max((mx - x as f64).hypot(my - y as f64));
                 in_view[k] &=
                     (IN_VIEW_PX..=xmax).contains(&mx) && (IN_VIEW_PX..=ymax).contains(&my);
@@ -527,14 +533,8 @@ mod tests {
     /// plate and covers most of the generator's own mask.
     #[test]
     fn the_moving_plate_is_found_in_a_synthetic_sinusoid() {
-        use synth::{Recording, Scenario, SynthConfig};
-        let rec = Recording::new(SynthConfig {
-            scenario: Scenario::sinusoid(),
-            ..SynthConfig::default()
-        })
-        .unwrap();
+        let (rec, frames) = super::refine_tests::rendered(synth::Scenario::sinusoid(), 16);
         let (w, h) = (rec.width(), rec.height());
-        let frames: Vec<Vec<u16>> = (0..16).map(|i| rec.render_frame(i)).collect();
         let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
         let m = moving_mask(&refs, w, h).unwrap();
         let truth = rec.mask();
@@ -566,6 +566,20 @@ mod refine_tests {
     use super::*;
     use crate::roi::RoiLayout;
 
+    /// The generator's recording of `scenario` (default settings) and its first `n` frames.
+    pub(super) fn rendered(
+        scenario: synth::Scenario,
+        n: usize,
+    ) -> (synth::Recording, Vec<Vec<u16>>) {
+        let rec = synth::Recording::new(synth::SynthConfig {
+            scenario,
+            ..synth::SynthConfig::default()
+        })
+        .unwrap();
+        let frames = (0..n).map(|i| rec.render_frame(i)).collect();
+        (rec, frames)
+    }
+
     /// Each frame's pose measured with 64-px ROIs on `mask` (as `process::refine_mask` does),
     /// and the reference point.
     fn poses_on(mask: &Image, refs: &[&[u16]]) -> (crate::process::Poses, [f64; 2]) {
@@ -583,14 +597,8 @@ mod refine_tests {
     /// beside the comb; the guard is 0.5 %).
     #[test]
     fn the_motion_test_finds_the_slower_half_of_the_plate() {
-        use synth::{Recording, Scenario, SynthConfig};
-        let rec = Recording::new(SynthConfig {
-            scenario: Scenario::sinusoid(),
-            ..SynthConfig::default()
-        })
-        .unwrap();
+        let (rec, frames) = rendered(synth::Scenario::sinusoid(), 16);
         let (w, h) = (rec.width(), rec.height());
-        let frames: Vec<Vec<u16>> = (0..16).map(|i| rec.render_frame(i)).collect();
         let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
         let rough = moving_mask(&refs, w, h).unwrap();
         let (poses, o) = poses_on(&rough, &refs);
@@ -627,14 +635,8 @@ mod refine_tests {
     /// refined mask drops that band and keeps the plate.
     #[test]
     fn refine_keeps_the_plate_of_frame_0_and_drops_the_swept_band() {
-        use synth::{Recording, Scenario, SynthConfig};
-        let rec = Recording::new(SynthConfig {
-            scenario: Scenario::calibration(),
-            ..SynthConfig::default()
-        })
-        .unwrap();
+        let (rec, frames) = rendered(synth::Scenario::calibration(), 8);
         let (w, h) = (rec.width(), rec.height());
-        let frames: Vec<Vec<u16>> = (0..8).map(|i| rec.render_frame(i)).collect();
         let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
         let rough = moving_mask(&refs, w, h).unwrap();
         let (poses, o) = poses_on(&rough, &refs);

@@ -107,21 +107,17 @@ impl RoiLayout {
         size: usize,
         inside: impl Fn(usize, usize) -> bool,
     ) -> Result<Self, RoiError> {
-        Self::tile_shifted(width, height, size, [0, 0], &inside)
+        let bbox = Self::bounding_box(width, height, &inside);
+        Self::tile_shifted(width, height, size, bbox, [0, 0], &inside)
     }
 
-    /// [`RoiLayout::tile`] with the grid moved by `shift` px (right and down, each below
-    /// `size`; the grid still starts inside the bounding box).
-    fn tile_shifted(
+    /// The bounding box `[x0, y0, x1, y1)` of the pixels where `inside(x, y)` holds, at least
+    /// `BORDER` px from the frame's edges; None where there are none.
+    fn bounding_box(
         width: usize,
         height: usize,
-        size: usize,
-        shift: [usize; 2],
         inside: &impl Fn(usize, usize) -> bool,
-    ) -> Result<Self, RoiError> {
-        if !(16..=256).contains(&size) {
-            return Err(RoiError::Size(size));
-        }
+    ) -> Option<[usize; 4]> {
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
         for y in BORDER..height.saturating_sub(BORDER) {
             for x in BORDER..width.saturating_sub(BORDER) {
@@ -133,8 +129,25 @@ impl RoiLayout {
                 }
             }
         }
+        (x1 > x0 && y1 > y0).then_some([x0, y0, x1, y1])
+    }
+
+    /// [`RoiLayout::tile`] in the region's bounding box `bbox`
+    /// ([`RoiLayout::bounding_box`]) with the grid moved by `shift` px (right and down, each
+    /// below `size`; the grid still starts inside the bounding box).
+    fn tile_shifted(
+        width: usize,
+        height: usize,
+        size: usize,
+        bbox: Option<[usize; 4]>,
+        shift: [usize; 2],
+        inside: &impl Fn(usize, usize) -> bool,
+    ) -> Result<Self, RoiError> {
+        if !(16..=256).contains(&size) {
+            return Err(RoiError::Size(size));
+        }
         let mut rois = Vec::new();
-        if x1 > x0 && y1 > y0 {
+        if let Some([x0, y0, x1, y1]) = bbox {
             let (nx, ny) = ((x1 - x0) / size, (y1 - y0) / size);
             let ox = x0 + (((x1 - x0) - nx * size) / 2 + shift[0]) % size.max(1);
             let oy = y0 + (((y1 - y0) - ny * size) / 2 + shift[1]) % size.max(1);
@@ -165,12 +178,15 @@ impl RoiLayout {
     /// rather than a drawn rectangle: its edges slant by a few px, and the centred grid can
     /// lose a whole row to them (a 320x240 long run: 13 ROIs centred, 20 moved).
     pub fn from_mask_fitted(mask: &Image, size: usize, origin: &Path) -> Result<Self, RoiError> {
+        let (w, h) = (mask.width, mask.height);
         let inside = |x: usize, y: usize| mask.at(x, y) > 0.0;
+        let bbox = Self::bounding_box(w, h, &inside);
         let step = (size / 8).max(1);
-        let mut best = Self::tile_shifted(mask.width, mask.height, size, [0, 0], &inside)?;
+        // the centred grid (shift 0) first: a later grid must hold more to replace it
+        let mut best = Self::tile_shifted(w, h, size, bbox, [0, 0], &inside)?;
         for sy in (0..size).step_by(step) {
-            for sx in (0..size).step_by(step) {
-                let l = Self::tile_shifted(mask.width, mask.height, size, [sx, sy], &inside)?;
+            for sx in (0..size).step_by(step).filter(|&sx| (sx, sy) != (0, 0)) {
+                let l = Self::tile_shifted(w, h, size, bbox, [sx, sy], &inside)?;
                 if l.rois.len() > best.rois.len() {
                     best = l;
                 }

@@ -99,9 +99,9 @@ pub fn gain_share(background: &Image, frame: &Image) -> Option<f64> {
     if frame.width != w || frame.height != h || w < 16 || h < 16 {
         return None;
     }
-    let (bs, fs) = (
-        smoothed_twice(&background.data, w, h),
-        smoothed_twice(&frame.data, w, h),
+    let (bs, fs) = rayon::join(
+        || smoothed_twice(&background.data, w, h),
+        || smoothed_twice(&frame.data, w, h),
     );
     let (mut sxy, mut sxx) = (0.0f64, 0.0f64);
     for y in 4..h - 4 {

@@ -90,6 +90,16 @@ fn mean_where(v: &[f32], m: &[bool]) -> Option<f32> {
     (n > 0).then(|| (s / n as f64) as f32)
 }
 
+/// The index of the pixel nearest to `p` in a `w` x `h` frame (`f64::round`, halves away
+/// from zero), None outside it. Without a libm call: a comparison, an addition and a
+/// truncation (two `round` calls per frame and sensor pixel were a tenth of the
+/// separation's time).
+#[inline]
+fn nearest_pixel(p: [f64; 2], w: usize, h: usize) -> Option<usize> {
+    let inside = |u: f64, n: usize| u > -0.5 && u < n as f64 - 0.5;
+    (inside(p[0], w) && inside(p[1], h)).then(|| (p[1] + 0.5) as usize * w + (p[0] + 0.5) as usize)
+}
+
 /// `region` (w*h) grown by `m` pixels (square element).
 fn dilate(region: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
     let inverse: Vec<bool> = region.iter().map(|v| !v).collect();
@@ -98,7 +108,9 @@ fn dilate(region: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
 
 /// Fills the pixels of `v` not `known` (and inside `within`) from their known 8-neighbours,
 /// ring by ring, for at most `passes` rings; what is left gets `fallback`. Each ring reads
-/// only what the rings before it filled.
+/// only what the rings before it filled. Only the ring's front is visited: the pixels next
+/// to a known one, then those next to what the last ring filled (a scan of every unknown
+/// pixel per ring took 60 ms of a 1534x1024 run's start).
 fn fill(
     v: &mut [f32],
     known: &mut [bool],
@@ -108,35 +120,55 @@ fn fill(
     passes: usize,
     fallback: f32,
 ) {
-    let mut todo: Vec<usize> = (0..w * h).filter(|&k| within[k] && !known[k]).collect();
-    let mut next = Vec::new();
+    // the 3x3 neighbourhood of pixel k (itself included), clipped to the frame, row by row
+    let near = |k: usize| {
+        let (x, y) = (k % w, k / w);
+        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+        (y.saturating_sub(1)..=(y + 1).min(h - 1)).flat_map(move |yy| yy * w + x0..=yy * w + x1)
+    };
+    let open = |k: usize, known: &[bool]| within[k] && !known[k];
+    // the first ring's front: every open pixel with a known neighbour
+    let mut front: Vec<usize> = (0..w * h)
+        .into_par_iter()
+        .with_min_len(w)
+        .filter(|&k| open(k, known) && near(k).any(|j| known[j]))
+        .collect();
+    let mut queued = vec![false; w * h];
+    let mut next: Vec<(usize, f32)> = Vec::new();
     for _ in 0..passes {
-        next.clear();
-        todo.retain(|&k| {
-            let (x, y) = (k % w, k / w);
-            let (mut s, mut n) = (0.0f32, 0u32);
-            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                    if known[yy * w + xx] {
-                        s += v[yy * w + xx];
-                        n += 1;
-                    }
-                }
-            }
-            if n > 0 {
-                next.push((k, s / n as f32));
-            }
-            n == 0
-        });
-        if next.is_empty() {
+        if front.is_empty() {
             break;
         }
+        next.clear();
+        next.par_extend(front.par_iter().filter_map(|&k| {
+            let (mut s, mut n) = (0.0f32, 0u32);
+            for j in near(k) {
+                if known[j] {
+                    s += v[j];
+                    n += 1;
+                }
+            }
+            (n > 0).then(|| (k, s / n as f32))
+        }));
         for &(k, val) in &next {
             v[k] = val;
             known[k] = true;
         }
+        // the next ring's front: the open neighbours of what this ring filled
+        front.clear();
+        for &(k, _) in &next {
+            for j in near(k) {
+                if open(j, known) && !queued[j] {
+                    queued[j] = true;
+                    front.push(j);
+                }
+            }
+        }
+        for &k in &front {
+            queued[k] = false;
+        }
     }
-    for &k in &todo {
+    for k in (0..w * h).filter(|&k| open(k, known)) {
         v[k] = fallback;
     }
 }
@@ -154,13 +186,8 @@ fn change(
     along_path: bool,
     class: &[bool],
 ) -> f64 {
-    let in_class = |p: [f64; 2]| {
-        let (x, y) = (p[0].round(), p[1].round());
-        x >= 0.0
-            && y >= 0.0
-            && (x as usize) < w
-            && class.get(y as usize * w + x as usize) == Some(&true)
-    };
+    let h = class.len() / w;
+    let in_class = |p: [f64; 2]| nearest_pixel(p, w, h).is_some_and(|k| class[k]);
     let (s, n) = pixels
         .par_iter()
         .map(|&k| {
@@ -274,13 +301,7 @@ pub fn separate(
         .for_each(|(y, (row, near))| {
             for (x, covered) in row.iter_mut().enumerate().filter(|(x, _)| near[*x]) {
                 *covered = back.iter().any(|b| {
-                    let u = b.at([x as f64, y as f64]);
-                    let (ui, vi) = (u[0].round(), u[1].round());
-                    ui >= 0.0
-                        && vi >= 0.0
-                        && ui < w as f64
-                        && vi < h as f64
-                        && near_plate[vi as usize * w + ui as usize]
+                    nearest_pixel(b.at([x as f64, y as f64]), w, h).is_some_and(|k| near_plate[k])
                 });
             }
         });
@@ -299,12 +320,10 @@ pub fn separate(
                 let xs = [x as f64, y as f64];
                 let (mut s, mut n) = (0.0f64, 0u32);
                 for ((spl, _), b) in frames.iter().zip(&back) {
-                    let u = b.at(xs);
-                    let (ui, vi) = (u[0].round(), u[1].round());
-                    if ui < 0.0 || vi < 0.0 || ui >= w as f64 || vi >= h as f64 {
+                    let Some(k) = nearest_pixel(b.at(xs), w, h) else {
                         continue;
-                    }
-                    if hole_in[vi as usize * w + ui as usize] && spl.inside(xs[0], xs[1]) {
+                    };
+                    if hole_in[k] && spl.inside(xs[0], xs[1]) {
                         s += spl.sample(xs[0], xs[1]) as f64;
                         n += 1;
                     }
@@ -532,12 +551,16 @@ pub(super) fn scale_uncertainty(
                 // `Pose::apply` with the pose's sine and cosine
                 let x = cs * qx + sn * qy + o[0] + pose.t[0] - x0 as f64;
                 let y = -sn * qx + cs * qy + o[1] + pose.t[1] - y0 as f64;
-                let (fx, fy) = (x.floor(), y.floor());
-                if fx < 0.0 || fy < 0.0 || fx + 1.0 >= bw as f64 || fy + 1.0 >= bh as f64 {
+                // x, y >= 0: truncation is the floor, without a libm call
+                if x < 0.0 || y < 0.0 {
                     continue;
                 }
-                let (tx, ty) = (x - fx, y - fy);
-                let b = fy as usize * bw + fx as usize;
+                let (ix, iy) = (x as usize, y as usize);
+                if ix + 1 >= bw || iy + 1 >= bh {
+                    continue;
+                }
+                let (tx, ty) = (x - ix as f64, y - iy as f64);
+                let b = iy * bw + ix;
                 g[b] += coef * (1.0 - tx) * (1.0 - ty);
                 g[b + 1] += coef * tx * (1.0 - ty);
                 g[b + bw] += coef * (1.0 - tx) * ty;
@@ -590,30 +613,48 @@ pub(super) fn scale_uncertainty(
         let s1: f64 = kern.iter().map(|v| v * v).sum();
         s1 * s1
     };
-    let blur = |src: &[f64], along_x: bool| -> Vec<f64> {
+    // each output the taps' sum in their order, the taps that fall outside the box left
+    // out; along y, whole rows at a time
+    let blur_x = |src: &[f64]| -> Vec<f64> {
         let mut out = vec![0.0f64; bw * bh];
         out.par_chunks_exact_mut(bw)
-            .enumerate()
-            .for_each(|(y, row)| {
+            .zip(src.par_chunks_exact(bw))
+            .for_each(|(row, s)| {
                 for (x, o) in row.iter_mut().enumerate() {
-                    let mut s = 0.0;
-                    for (j, kv) in kern.iter().enumerate() {
-                        let d = j as isize - r as isize;
-                        let (xx, yy) = if along_x {
-                            (x as isize + d, y as isize)
-                        } else {
-                            (x as isize, y as isize + d)
-                        };
-                        if xx >= 0 && yy >= 0 && (xx as usize) < bw && (yy as usize) < bh {
-                            s += kv * src[yy as usize * bw + xx as usize];
+                    let mut acc = 0.0;
+                    if x >= r && x + r < bw {
+                        for (kv, v) in kern.iter().zip(&s[x - r..=x + r]) {
+                            acc += kv * v;
+                        }
+                    } else {
+                        for (j, kv) in kern.iter().enumerate() {
+                            if let Some(v) = (x + j).checked_sub(r).and_then(|xx| s.get(xx)) {
+                                acc += kv * v;
+                            }
                         }
                     }
-                    *o = s;
+                    *o = acc;
                 }
             });
         out
     };
-    let kg = blur(&blur(&g, true), false);
+    let blur_y = |src: &[f64]| -> Vec<f64> {
+        let mut out = vec![0.0f64; bw * bh];
+        out.par_chunks_exact_mut(bw)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (j, kv) in kern.iter().enumerate() {
+                    let Some(yy) = (y + j).checked_sub(r).filter(|yy| *yy < bh) else {
+                        continue;
+                    };
+                    for (o, v) in row.iter_mut().zip(&src[yy * bw..(yy + 1) * bw]) {
+                        *o += kv * v;
+                    }
+                }
+            });
+        out
+    };
+    let kg = blur_y(&blur_x(&g));
     let norm2: f64 = kg.iter().map(|v| v * v).sum();
     Some(ScaleUncertainty {
         scale_se: (var / knorm2 * norm2).sqrt(),
@@ -636,4 +677,67 @@ pub struct ScaleUncertainty {
     /// 1e-4), and those of them a hole interior showed (the others are filled).
     pub observed: usize,
     pub sampled: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_pixel_rounds_as_f64_round_does() {
+        let (w, h) = (7usize, 5usize);
+        let plain = |p: [f64; 2]| {
+            let (x, y) = (p[0].round(), p[1].round());
+            (x >= 0.0 && y >= 0.0 && x < w as f64 && y < h as f64)
+                .then(|| y as usize * w + x as usize)
+        };
+        let values = [
+            -1.0,
+            -0.5,
+            -0.49,
+            -0.0,
+            0.0,
+            0.3,
+            0.5,
+            0.51,
+            1.5,
+            2.49,
+            3.5,
+            4.5,
+            4.51,
+            5.5,
+            6.49,
+            6.5,
+            7.0,
+            f64::NAN,
+        ];
+        for &x in &values {
+            for &y in &values {
+                assert_eq!(nearest_pixel([x, y], w, h), plain([x, y]), "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn fill_fills_ring_by_ring_from_known_neighbours() {
+        // a 6x4 frame: two known pixels, the rest within except the last column
+        let (w, h) = (6usize, 4usize);
+        let mut v = vec![0.0f32; w * h];
+        let mut known = vec![false; w * h];
+        (v[0], known[0]) = (4.0, true);
+        (v[w + 1], known[w + 1]) = (8.0, true);
+        let within: Vec<bool> = (0..w * h).map(|k| k % w != w - 1).collect();
+        fill(&mut v, &mut known, &within, w, h, 2, -1.0);
+        // ring 1: the neighbours of the known pixels, from them alone
+        assert_eq!(v[1], 6.0); // (4 + 8) / 2
+        assert_eq!(v[2], 8.0);
+        assert_eq!(v[2 * w + 2], 8.0);
+        // ring 2: from ring 1 and the known pixels; (0, 3) sees (0, 2) and (1, 2) of ring 1
+        assert_eq!(v[3 * w], (v[2 * w] + v[2 * w + 1]) / 2.0);
+        assert!(known[3 * w]);
+        // beyond two rings: the fallback; outside `within`: untouched
+        assert_eq!(v[4], -1.0);
+        assert!(!known[4]);
+        assert_eq!(v[w - 1], 0.0);
+    }
 }

@@ -538,13 +538,23 @@ impl FrameEstimator {
         if settings.presmooth {
             smooth(&mut refimg, &mut vec![0.0; w * h], &mut vec![0.0; w * h]);
         }
-        let ref_spline = Spline::from_image(&refimg);
-        let (gx, gy) = match settings.mode {
-            Mode::Iterative => residual_weights(&refimg),
-            Mode::Thesis => reference_gradients(&refimg),
-        };
-        let (sx, sy) = spline_gradients(&ref_spline);
-        let pp = filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER);
+        // independent full-frame passes, side by side
+        let ((ref_spline, (sx, sy)), ((gx, gy), pp)) = rayon::join(
+            || {
+                let s = Spline::from_image(&refimg);
+                let g = spline_gradients(&s);
+                (s, g)
+            },
+            || {
+                rayon::join(
+                    || match settings.mode {
+                        Mode::Iterative => residual_weights(&refimg),
+                        Mode::Thesis => reference_gradients(&refimg),
+                    },
+                    || filter_separable(&refimg.data, w, h, &PREFILTER, &PREFILTER),
+                )
+            },
+        );
         // the ROIs' templates in parallel; the first flat one (in ROI order) is the error
         let templates = layout
             .rois
@@ -575,12 +585,16 @@ impl FrameEstimator {
         let o = settings
             .reference_point
             .unwrap_or([(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0]);
-        let levels = build_levels(&refimg, &layout, mask);
-        let periods = if settings.check_periods && settings.mode == Mode::Iterative {
-            periods::find_periods(&refimg, &templates, settings.period_radius_px)
-        } else {
-            Vec::new()
-        };
+        let (levels, periods) = rayon::join(
+            || build_levels(&refimg, &layout, mask),
+            || {
+                if settings.check_periods && settings.mode == Mode::Iterative {
+                    periods::find_periods(&refimg, &templates, settings.period_radius_px)
+                } else {
+                    Vec::new()
+                }
+            },
+        );
         let n = layout.rois.len();
         Ok(Self {
             width: w,

@@ -70,6 +70,69 @@ const MAX_POINTS: usize = 16_384;
 const NEAR_PX: i64 = 24;
 const FAR_EVERY: usize = 4;
 
+/// The ROI points of [`find_periods`]' self-similarity (x, y, value), with their pixel
+/// indices and bounding box: a shift that keeps the box inside the frame needs no test per
+/// point.
+struct Points {
+    pts: Vec<(i64, i64, f32)>,
+    idx: Vec<(usize, f32)>,
+    lo: [i64; 2],
+    hi: [i64; 2],
+}
+
+impl Points {
+    fn new(pts: Vec<(i64, i64, f32)>, w: i64) -> Self {
+        let idx = pts
+            .iter()
+            .map(|&(x, y, v)| ((y * w + x) as usize, v))
+            .collect();
+        let (mut lo, mut hi) = ([i64::MAX; 2], [i64::MIN; 2]);
+        for &(x, y, _) in &pts {
+            lo = [lo[0].min(x), lo[1].min(y)];
+            hi = [hi[0].max(x), hi[1].max(y)];
+        }
+        Self { pts, idx, lo, hi }
+    }
+
+    /// The mean squared difference between the points' values and the image (`w` x `h`)
+    /// at the points shifted by `d`, over those that stay inside; None when fewer than half
+    /// do. Four partial sums (the additions' latency, not the loads, bound one sum).
+    fn mean_square_diff(&self, data: &[f32], w: i64, h: i64, d: [i64; 2]) -> Option<f64> {
+        let n_all = self.pts.len();
+        let inside = self.lo[0] + d[0] >= 0
+            && self.lo[1] + d[1] >= 0
+            && self.hi[0] + d[0] < w
+            && self.hi[1] + d[1] < h;
+        if inside && n_all > 0 {
+            let off = d[1] * w + d[0];
+            let at = |&(k, v): &(usize, f32)| {
+                let e = (data[(k as i64 + off) as usize] - v) as f64;
+                e * e
+            };
+            let mut acc = [0.0f64; 4];
+            let mut quads = self.idx.chunks_exact(4);
+            for q in &mut quads {
+                for (a, p) in acc.iter_mut().zip(q) {
+                    *a += at(p);
+                }
+            }
+            let rest: f64 = quads.remainder().iter().map(at).sum();
+            let sum = (acc[0] + acc[1]) + (acc[2] + acc[3]) + rest;
+            return Some(sum / n_all as f64);
+        }
+        let (mut acc, mut n) = (0.0f64, 0usize);
+        for &(x, y, v) in &self.pts {
+            let (u, q) = (x + d[0], y + d[1]);
+            if u >= 0 && q >= 0 && u < w && q < h {
+                let e = (data[(q * w + u) as usize] - v) as f64;
+                acc += e * e;
+                n += 1;
+            }
+        }
+        (n > 0 && n * 2 >= n_all).then(|| acc / n as f64)
+    }
+}
+
 /// The candidate periods of a reference (shifts of the content, px, reference axes).
 pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize) -> Vec<[f64; 2]> {
     let (w, h) = (refimg.width as i64, refimg.height as i64);
@@ -92,27 +155,19 @@ pub(super) fn find_periods(refimg: &Image, templates: &[Template], radius: usize
         pts = pts.into_iter().step_by(every).collect();
     }
     let far: Vec<(i64, i64, f32)> = pts.iter().copied().step_by(FAR_EVERY).collect();
+    let (near_set, far_set) = (Points::new(pts, w), Points::new(far, w));
     let mut s = vec![f64::NAN; side * side];
     // one row of shifts per task (each shift's sum in the same order on any thread)
     s.par_chunks_mut(side).enumerate().for_each(|(j, row)| {
         let dy = j as i64 - r;
         for dx in -r..=r {
-            let (mut acc, mut n) = (0.0f64, 0usize);
-            let pts = if dx * dx + dy * dy > NEAR_PX * NEAR_PX {
-                &far
+            let set = if dx * dx + dy * dy > NEAR_PX * NEAR_PX {
+                &far_set
             } else {
-                &pts
+                &near_set
             };
-            for &(x, y, v) in pts {
-                let (u, q) = (x + dx, y + dy);
-                if u >= 0 && q >= 0 && u < w && q < h {
-                    let d = (refimg.data[(q * w + u) as usize] - v) as f64;
-                    acc += d * d;
-                    n += 1;
-                }
-            }
-            if n * 2 >= pts.len() {
-                row[(dx + r) as usize] = acc / n as f64;
+            if let Some(m) = set.mean_square_diff(&refimg.data, w, h, [dx, dy]) {
+                row[(dx + r) as usize] = m;
             }
         }
     });
@@ -665,6 +720,51 @@ pub(super) fn check(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_self_similarity_is_the_mean_over_the_points_that_stay_inside() {
+        let (w, h) = (40i64, 30i64);
+        let data: Vec<f32> = (0..w * h)
+            .map(|k| ((k * 7919) % 113) as f32 * 0.37 - 11.0)
+            .collect();
+        let pts: Vec<(i64, i64, f32)> = (0..23)
+            .map(|i| (8 + (i * 5) % 23, 6 + (i * 3) % 17, (i as f32) * 1.5 - 4.0))
+            .collect();
+        let set = Points::new(pts.clone(), w);
+        for d in [
+            [0, 0],
+            [3, -2],
+            [-8, -6],
+            [10, 6],
+            [-9, 0],
+            [20, 0],
+            [0, -13],
+            [31, 7],
+        ] {
+            let (mut acc, mut n) = (0.0f64, 0usize);
+            for &(x, y, v) in &pts {
+                let (u, q) = (x + d[0], y + d[1]);
+                if u >= 0 && q >= 0 && u < w && q < h {
+                    acc += ((data[(q * w + u) as usize] - v) as f64).powi(2);
+                    n += 1;
+                }
+            }
+            let want = (n * 2 >= pts.len()).then(|| acc / n as f64);
+            let got = set.mean_square_diff(&data, w, h, d);
+            match (got, want) {
+                (Some(g), Some(e)) => assert!((g - e).abs() <= 1e-12 * e, "{d:?}: {g} vs {e}"),
+                (g, e) => assert_eq!(g, e, "{d:?}"),
+            }
+        }
+        // both paths occur above: [3, -2] keeps the box inside, [31, 7] does not
+        let inside = |d: [i64; 2]| {
+            set.lo[0] + d[0] >= 0
+                && set.lo[1] + d[1] >= 0
+                && set.hi[0] + d[0] < w
+                && set.hi[1] + d[1] < h
+        };
+        assert!(inside([3, -2]) && !inside([31, 7]));
+    }
 
     fn has(out: &[[f64; 2]], p: [f64; 2]) -> bool {
         out.iter().any(|d| (d[0] - p[0]).hypot(d[1] - p[1]) < 1e-9)

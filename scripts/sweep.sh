@@ -5,6 +5,7 @@
 #
 #   scripts/sweep.sh [FOLDER]
 #   SWEEP_NO_MASK=1 scripts/sweep.sh [FOLDER]   # the same cases without --mask (automatic mask)
+#   SWEEP_EXTRA='--flat-field' scripts/sweep.sh [FOLDER]   # the same cases with more `run` flags
 #
 # One line per case: the statuses, the largest angle and translation error of the `ok`
 # frames, how many `ok` frames are wrong (angle off by more than 5 mdeg or translation by
@@ -64,7 +65,7 @@ case_() { # NAME PHASES ROI SYNTH-ARGS...
     local mask=(--mask "$rec/mask.png")
     [ -n "${SWEEP_NO_MASK:-}" ] && mask=()
     "$BIN" run --replay "$rec/frames.tiff" --phases "$phases" "${mask[@]}" \
-        --background "$rec/background.png" --roi-size "$roi" --out "$out" --force \
+        --background "$rec/background.png" --roi-size "$roi" ${SWEEP_EXTRA:-} --out "$out" --force \
         >"$out.log" 2>&1 || true
     printf '%-28s %s\n' "$name" "$(evaluate "$out" "$rec")"
 }

@@ -151,9 +151,11 @@ impl RoiLayout {
             let (nx, ny) = ((x1 - x0) / size, (y1 - y0) / size);
             let ox = x0 + (((x1 - x0) - nx * size) / 2 + shift[0]) % size.max(1);
             let oy = y0 + (((y1 - y0) - ny * size) / 2 + shift[1]) % size.max(1);
-            // a shifted grid holds one square fewer where it no longer fits the box
-            let nx = (x1 - ox) / size;
-            let ny = (y1 - oy) / size;
+            // a shifted grid holds one square fewer where it no longer fits the box (and
+            // none where the box is narrower than a square and the shift takes the grid's
+            // start past its end)
+            let nx = x1.saturating_sub(ox) / size;
+            let ny = y1.saturating_sub(oy) / size;
             for j in 0..ny {
                 for i in 0..nx {
                     let r = Roi {
@@ -323,6 +325,30 @@ mod tests {
             "{}",
             centred.rois.len()
         );
+    }
+
+    /// A mask narrower than a ROI across (and tall): no shifted grid fits, and the answer is
+    /// the error that says so, not a grid started past the box's end (which wrapped around
+    /// in a release build and read outside the mask).
+    #[test]
+    fn a_mask_narrower_than_a_roi_is_no_room_for_any_shift() {
+        let (w, h) = (200, 160);
+        let mask = Image {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|k| {
+                    let (x, y) = (k % w, k / w);
+                    if (90..110).contains(&x) && (10..150).contains(&y) {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        };
+        let e = RoiLayout::from_mask_fitted(&mask, 32, Path::new("m")).unwrap_err();
+        assert!(matches!(e, RoiError::NoRoom { size: 32, .. }), "{e}");
     }
 
     #[test]

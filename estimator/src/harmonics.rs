@@ -201,6 +201,39 @@ mod tests {
         assert!((mean - 0.1).abs() < 1e-12);
     }
 
+    /// Aliasing, the limit no standard error covers: of N samples per cycle, harmonic 1 also
+    /// receives harmonic N-1 (as its conjugate) and N+1. With 3 phases a 2nd harmonic of 3 %
+    /// lands on the fundamental (the process log warns below 7 phases); with 16 it does not.
+    #[test]
+    fn few_phases_alias_the_second_harmonic_onto_the_first() {
+        let tau = 2.0 * std::f64::consts::PI;
+        let (pp1, pp2, ph1, ph2) = (0.4291f64, 0.0129f64, 0.52f64, -1.05f64);
+        for n in [3usize, 16] {
+            let x: Vec<f64> = (0..n)
+                .map(|i| {
+                    let t = tau * i as f64 / n as f64;
+                    pp1 / 2.0 * (t + ph1).cos() + pp2 / 2.0 * (2.0 * t + ph2).cos()
+                })
+                .collect();
+            let mut plan = HarmonicsPlan::new(n);
+            let mut out = vec![Harmonic::default(); 1];
+            plan.analyze(&x, &vec![0.0; n], &mut out);
+            // at N = 3 the 2nd harmonic is the 1st's conjugate: X[1] gets pp2 at phase -ph2
+            let alias = |pp: f64, ph: f64| [pp * ph.cos(), pp * ph.sin()];
+            let (a, b) = (alias(pp1, ph1), alias(pp2, -ph2));
+            let want = if n == 3 {
+                (a[0] + b[0]).hypot(a[1] + b[1])
+            } else {
+                pp1
+            };
+            assert!(
+                (out[0].pp - want).abs() < 1e-12,
+                "{n} phases: {} vs {want}",
+                out[0].pp
+            );
+        }
+    }
+
     #[test]
     fn equal_errors_propagate_to_the_closed_form() {
         // with equal sigma, A.14/A.15 give N sigma^2 / 2 each, so sigma_A = 4/N sqrt(N/2) sigma

@@ -1270,6 +1270,15 @@ pub fn run(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool) -> 
         .build()
         .context("cannot start the estimator's worker threads")?;
     tracing::info!(threads = pool.current_num_threads(), "estimator workers");
+    if (3..7).contains(&cfg.phases) {
+        // harmonic k of N samples per cycle also receives the device's harmonics N-k, N+k, ...
+        tracing::warn!(
+            "{n} phases per cycle: harmonic 1 also receives the device's harmonic {} (aliasing; \
+             no standard error covers it): use 8-16 phases for harmonics",
+            cfg.phases - 1,
+            n = cfg.phases
+        );
+    }
     pool.install(|| run_on_pool(cfg, pipeline, run_id, shutdown))
 }
 

@@ -312,7 +312,15 @@ impl FrameSource for CameraSource {
         let sequence = meta.sequence;
         frame.timestamp_ns = capture_time_ns(meta.timestamp);
         frame.skipped = match self.last_sequence {
-            Some(last) => u64::from(sequence.wrapping_sub(last).saturating_sub(1)),
+            Some(last) => skipped_between(last, sequence).unwrap_or_else(|| {
+                tracing::warn!(
+                    "{}: the buffer sequence went back from {last} to {sequence} (a driver \
+                     restart?): how many frames were lost there is not known, and the strobe \
+                     phases may have slipped",
+                    self.device.display()
+                );
+                0
+            }),
             None => 0,
         };
         self.last_sequence = Some(sequence);
@@ -362,6 +370,15 @@ impl FrameSource for CameraSource {
         )
     }
 }
+/// The frames the camera lost between buffers numbered `last` and `sequence` (V4L2's u32
+/// sequence, which wraps around); None when the number went back or repeated (a driver
+/// that restarted its count), where the loss is not known. A step of more than 2^31 is a
+/// step back: that many frames are weeks of a fast camera.
+fn skipped_between(last: u32, sequence: u32) -> Option<u64> {
+    let step = sequence.wrapping_sub(last);
+    (step != 0 && step <= u32::MAX / 2).then(|| u64::from(step - 1))
+}
+
 /// The capture time of a V4L2 buffer on the wall clock of the other timestamps (ns since
 /// the Unix epoch). Drivers stamp buffers on CLOCK_MONOTONIC (UVC and most others, flag
 /// `V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC`), so the stamp's age on that clock is taken from now.
@@ -385,7 +402,21 @@ fn wall_time_of(stamp_ns: i128, mono_now_ns: i128, wall_now_ns: u64) -> u64 {
 
 #[cfg(test)]
 mod tests {
-    use super::wall_time_of;
+    use super::{skipped_between, wall_time_of};
+
+    #[test]
+    fn lost_frames_follow_the_sequence_across_its_wrap_but_not_back() {
+        assert_eq!(skipped_between(7, 8), Some(0));
+        assert_eq!(skipped_between(7, 10), Some(2));
+        // u32 wraps around: MAX, 0 is the next buffer; MAX - 1, 1 lost two
+        assert_eq!(skipped_between(u32::MAX, 0), Some(0));
+        assert_eq!(skipped_between(u32::MAX - 1, 1), Some(2));
+        // a count that restarted or repeated: not 4e9 lost frames (which shifted every
+        // later frame's phase), unknown
+        assert_eq!(skipped_between(1000, 0), None);
+        assert_eq!(skipped_between(1000, 999), None);
+        assert_eq!(skipped_between(1000, 1000), None);
+    }
 
     #[test]
     fn a_monotonic_stamp_becomes_wall_time_by_its_age() {

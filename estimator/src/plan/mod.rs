@@ -565,7 +565,10 @@ impl FrameEstimator {
                 if t.a.solve().is_none() {
                     return Err(PlanError::Flat(i));
                 }
-                t.bias = calibrate_bias(&t, &ref_spline);
+                // (the thesis mode's one-step compensation; the iterative mode converges)
+                if settings.mode == Mode::Thesis {
+                    t.bias = calibrate_bias(&t, &ref_spline);
+                }
                 Ok(t)
             })
             .collect::<Vec<_>>()

@@ -243,33 +243,31 @@ pub(super) fn make_template(
 
 /// The thesis's linear bias compensation for one ROI: the reference resampled at known
 /// shifts s1 = (0.5, 0), s2 = (0, 0.5) gives one-step estimates e1, e2; the compensation
-/// M = [s1 s2] [e1 e2]^-1 maps a one-step estimate to the true shift.
+/// M = [s1 s2] [e1 e2]^-1 maps a one-step estimate to the true shift. A ROI at the frame's
+/// border (3 px from it, which the layout allows) cannot be resampled half a pixel outwards:
+/// it is calibrated on the shift of -0.5 px along that axis (it used to keep no
+/// compensation at all).
 pub(super) fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2] {
-    let shift = 0.5;
-    let mut est = [[0.0; 2]; 2];
-    for (col, s) in [[shift, 0.0], [0.0, shift]].iter().enumerate() {
-        // content moved by +s: F(x) = Ref(x - s); prefilter F on the ROI window
-        let (x0, y0) = (tp.px[0][0] as i64, tp.px[0][1] as i64);
-        let (x1, y1) = (
-            tp.px.last().unwrap()[0] as i64,
-            tp.px.last().unwrap()[1] as i64,
-        );
-        let (ww, wh) = ((x1 - x0 + 5) as usize, (y1 - y0 + 5) as usize);
+    let identity = [[1.0, 0.0], [0.0, 1.0]];
+    let (x0, y0) = (tp.px[0][0] as i64, tp.px[0][1] as i64);
+    let (x1, y1) = (
+        tp.px.last().unwrap()[0] as i64,
+        tp.px.last().unwrap()[1] as i64,
+    );
+    let (ww, wh) = ((x1 - x0 + 5) as usize, (y1 - y0 + 5) as usize);
+    // the one-step estimate of the content moved by +s: F(x) = Ref(x - s), prefiltered on
+    // the ROI window; None where the window leaves the spline
+    let one_step = |s: [f64; 2]| -> Option<[f64; 2]> {
         let mut win = vec![0.0f32; ww * wh];
-        let mut ok = true;
         for j in 0..wh {
             for i in 0..ww {
                 let x = (x0 - 2 + i as i64) as f64 - s[0];
                 let y = (y0 - 2 + j as i64) as f64 - s[1];
                 if !ref_spline.inside(x, y) {
-                    ok = false;
-                    continue;
+                    return None;
                 }
                 win[j * ww + i] = ref_spline.sample(x, y);
             }
-        }
-        if !ok {
-            return [[1.0, 0.0], [0.0, 1.0]];
         }
         let p = filter_separable(&win, ww, wh, &PREFILTER, &PREFILTER);
         let (mut bx, mut by) = (0.0, 0.0);
@@ -280,26 +278,36 @@ pub(super) fn calibrate_bias(tp: &Template, ref_spline: &Spline) -> [[f64; 2]; 2
             bx += tp.gx[k] as f64 * r;
             by += tp.gy[k] as f64 * r;
         }
-        let Some(d) = (GradSums {
+        GradSums {
             sxt: bx,
             syt: by,
             ..tp.a
-        })
-        .solve() else {
-            return [[1.0, 0.0], [0.0, 1.0]];
+        }
+        .solve()
+    };
+    let mut est = [[0.0; 2]; 2];
+    let mut shift = [0.0; 2];
+    for col in 0..2 {
+        let axis = |v: f64| if col == 0 { [v, 0.0] } else { [0.0, v] };
+        let Some((s, d)) = [0.5, -0.5]
+            .into_iter()
+            .find_map(|v| one_step(axis(v)).map(|d| (v, d)))
+        else {
+            return identity;
         };
+        shift[col] = s;
         est[0][col] = d[0];
         est[1][col] = d[1];
     }
-    // M = S E^-1 with S = shift * I
+    // M = S E^-1 with S = diag(shift)
     let det = est[0][0] * est[1][1] - est[0][1] * est[1][0];
     if det.abs() < 1e-12 {
-        return [[1.0, 0.0], [0.0, 1.0]];
+        return identity;
     }
-    let k = shift / det;
+    let (kx, ky) = (shift[0] / det, shift[1] / det);
     [
-        [k * est[1][1], -k * est[0][1]],
-        [-k * est[1][0], k * est[0][0]],
+        [kx * est[1][1], -kx * est[0][1]],
+        [-ky * est[1][0], ky * est[0][0]],
     ]
 }
 
@@ -383,6 +391,48 @@ mod tests {
             for y in 2..h - 2 {
                 for x in 2..w - 2 {
                     f.data[y * w + x] = spline.sample(x as f64 - s[0], y as f64 - s[1]);
+                }
+            }
+            let fp = Image {
+                width: w,
+                height: h,
+                data: filter_separable(&f.data, w, h, &PREFILTER, &PREFILTER),
+            };
+            let (d, _) = thesis_step(&tp, &fp, [0.0, 0.0]).unwrap();
+            assert!(
+                (d[0] - s[0]).abs() < 1e-3 && (d[1] - s[1]).abs() < 1e-3,
+                "{d:?} vs {s:?}"
+            );
+        }
+    }
+
+    /// A ROI 3 px from the frame's top-left corner (as close as the layout allows) cannot
+    /// be resampled half a pixel outwards: it is calibrated on -0.5 px, and its compensation
+    /// gives those shifts back (it used to keep the identity, no compensation).
+    #[test]
+    fn a_roi_at_the_border_is_calibrated_on_the_shift_that_stays_inside() {
+        let (w, h) = (128, 128);
+        let o = [63.5, 63.5];
+        let scene = Blobs::new(w, h, 200, 9);
+        let reference = scene.render(w, h, o, Pose::default());
+        let roi = Roi {
+            x: 3,
+            y: 3,
+            w: 48,
+            h: 48,
+        };
+        let (mut tp, spline) = template_of(&reference, roi);
+        tp.bias = calibrate_bias(&tp, &spline);
+        assert_ne!(tp.bias, [[1.0, 0.0], [0.0, 1.0]], "a calibration was made");
+        for s in [[-0.5, 0.0], [0.0, -0.5]] {
+            // (every pixel the spline reaches: the prefilter at the ROI's edge reads 2 px out)
+            let mut f = Image::zeros(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let (u, v) = (x as f64 - s[0], y as f64 - s[1]);
+                    if spline.inside(u, v) {
+                        f.data[y * w + x] = spline.sample(u, v);
+                    }
                 }
             }
             let fp = Image {

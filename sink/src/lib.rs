@@ -6,6 +6,8 @@
 //!   tests drive it directly;
 //! - [`alarms`]: the change detector on the per-cycle harmonics, pure (no IO) so that other
 //!   processes (the live view) run the same one;
+//! - [`period`]: whether the angles repeat every `--phases` frames (a wrong phase count
+//!   groups the wrong frames into cycles), pure;
 //! - [`hook`]: [`hook::AlarmHook`], the `--on-alarm` command, started per alarm without ever
 //!   waiting for it;
 //! - `rows`: one struct per CSV file; its fields are the columns (header and rows come from
@@ -19,6 +21,7 @@
 
 pub mod alarms;
 pub mod hook;
+pub mod period;
 mod plot;
 mod rows;
 pub mod run;

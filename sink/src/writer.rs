@@ -321,6 +321,10 @@ pub struct Summary {
     /// (and frame `angle_se_deg`) includes, from the latest harmonics; None before any.
     #[serde(default)]
     pub static_layer_scale_se: Option<f64>,
+    /// Set when the first frames' angles repeat every `repeats_every` frames rather than
+    /// every `--phases` ([`crate::period`]): the harmonics then group the wrong frames.
+    #[serde(default)]
+    pub period_check: Option<crate::period::PeriodMismatch>,
 }
 
 /// What [`ResultWriter::finish`] hands back.
@@ -414,6 +418,8 @@ pub struct ResultWriter {
     window: Option<WindowHarmonics>,
     /// See [`Summary::static_layer_scale_se`].
     scale_se: Option<f64>,
+    /// Whether the angles repeat every `phases` frames ([`crate::period`]).
+    period: crate::period::PeriodCheck,
     compute: LogHistogram,
     /// `latency_ms` of the rows, ms.
     latency: LogHistogram,
@@ -455,6 +461,20 @@ fn csv_file<T: Serialize + Default>(
         .and_then(|_| w.flush().map_err(csv::Error::from))
         .map_err(|source| WriterError::Csv { path, source })?;
     Ok(w)
+}
+
+/// The warning of a phase count the angles do not repeat with.
+fn warn_period(v: &crate::period::PeriodMismatch) {
+    tracing::warn!(
+        "the angles repeat every {} frames, not every {} (--phases): the harmonics group the \
+         wrong frames into cycles; check the strobe's phase count (their differences {} frames \
+         apart are {:.0}x those {} apart)",
+        v.repeats_every,
+        v.phases,
+        v.phases,
+        v.ratio,
+        v.repeats_every
+    );
 }
 
 fn opt(x: f64) -> Option<f64> {
@@ -514,6 +534,7 @@ impl ResultWriter {
             skipped: Vec::new(),
             window: None,
             scale_se: None,
+            period: crate::period::PeriodCheck::new(cfg.phases as usize),
             compute: LogHistogram::default(),
             latency: LogHistogram::default(),
             plot: PlotData::new(cfg.phases),
@@ -669,6 +690,12 @@ impl ResultWriter {
             self.plot
                 .add_frame(m.sequence, m.phase, m.cycle, m.angle_deg, m.angle_se_deg);
         }
+        if status != Status::Dropped {
+            let angle = if ok { m.angle_deg } else { f64::NAN };
+            if let Some(v) = self.period.push(m.sequence, angle) {
+                warn_period(&v);
+            }
+        }
         self.last_frame = Some((m.sequence, m.phase, m.cycle));
         self.next_seq = m.sequence + 1;
         self.maybe_summary()
@@ -677,6 +704,9 @@ impl ResultWriter {
     /// Handles the END_OF_STREAM estimate: `frames` (its sequence) is the number of frames
     /// the estimator saw; missing trailing frames get `dropped` rows.
     pub fn end_of_stream(&mut self, frames: u64) -> Result<(), WriterError> {
+        if let Some(v) = self.period.judge_once() {
+            warn_period(&v);
+        }
         self.fill_gap(frames, None)
     }
 
@@ -830,6 +860,7 @@ impl ResultWriter {
             skipped: self.skipped.clone(),
             window: self.window.clone(),
             static_layer_scale_se: self.scale_se,
+            period_check: self.period.mismatch(),
             timings: Timings {
                 started_unix_s: self.started_unix_s,
                 wall_s,

@@ -197,6 +197,63 @@ pub fn fit_rigid_subset(
     })
 }
 
+/// The largest set of ROIs that one rigid motion explains: every pair of `valid` ROIs (centres
+/// `c`, translations `d`) at least `min_sep_px` apart proposes the motion that takes both
+/// where they were measured, and each proposal counts the valid ROIs it places within
+/// `tol_px` of their measured positions; the first proposal with the most wins. `out`
+/// receives its members (false where none has 2). Returns their count. For frames whose
+/// ROIs disagree because groups of them locked onto different periods of a repeating
+/// structure: a group agrees within a fraction of a pixel, two groups differ by a period.
+pub fn consensus(
+    c: &[[f64; 2]],
+    d: &[[f64; 2]],
+    valid: &[bool],
+    tol_px: f64,
+    min_sep_px: f64,
+    out: &mut Vec<bool>,
+) -> usize {
+    let n = c.len();
+    let idx: Vec<usize> = (0..n).filter(|&i| valid[i]).collect();
+    let at = |i: usize| [c[i][0] + d[i][0], c[i][1] + d[i][1]];
+    let angle_of = |v: [f64; 2]| v[1].atan2(v[0]);
+    let mut best: Option<(usize, f64, [f64; 2], [f64; 2])> = None;
+    for (a, &i) in idx.iter().enumerate() {
+        for &j in &idx[a + 1..] {
+            let d0 = [c[j][0] - c[i][0], c[j][1] - c[i][1]];
+            if d0[0].hypot(d0[1]) < min_sep_px {
+                continue;
+            }
+            let (pi, pj) = (at(i), at(j));
+            let d1 = [pj[0] - pi[0], pj[1] - pi[1]];
+            // `rotate` turns by -angle in the atan2 sense
+            let angle = angle_of(d0) - angle_of(d1);
+            // the motion: q -> rotate(angle, q - c_i) + p_i
+            let count = idx
+                .iter()
+                .filter(|&&k| {
+                    let r = rotate(angle, [c[k][0] - c[i][0], c[k][1] - c[i][1]]);
+                    let p = at(k);
+                    (r[0] + pi[0] - p[0]).hypot(r[1] + pi[1] - p[1]) <= tol_px
+                })
+                .count();
+            if best.is_none_or(|b| count > b.0) {
+                best = Some((count, angle, c[i], pi));
+            }
+        }
+    }
+    out.clear();
+    out.resize(n, false);
+    let Some((count, angle, ci, pi)) = best else {
+        return 0;
+    };
+    for &k in &idx {
+        let r = rotate(angle, [c[k][0] - ci[0], c[k][1] - ci[1]]);
+        let p = at(k);
+        out[k] = (r[0] + pi[0] - p[0]).hypot(r[1] + pi[1] - p[1]) <= tol_px;
+    }
+    count
+}
+
 /// The angle of [`fit_rigid_subset`] with each kept ROI left out in turn: `out[i]` for a
 /// kept ROI `i` (the full fit's angle for the others, and for all when fewer than 4 are
 /// kept). O(1) per ROI from the fit's moments. These are the delete-one jackknife's
@@ -334,6 +391,47 @@ pub fn residual(fit: &RigidFit, c: [f64; 2], d: [f64; 2], o: [f64; 2]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two groups of ROIs, each rigid, one of them a period (13.3 px) off: the consensus is
+    /// the larger group, whichever ROIs form it, and none of the other.
+    #[test]
+    fn consensus_is_the_largest_group_one_rigid_motion_explains() {
+        let a = 0.05f64;
+        let c: Vec<[f64; 2]> = (0..12)
+            .map(|i| [40.0 + 70.0 * (i % 4) as f64, 30.0 + 60.0 * (i / 4) as f64])
+            .collect();
+        let o = [150.0, 90.0];
+        let t = [3.1, -2.4];
+        let truth = |q: [f64; 2]| {
+            let r = rotate(a, [q[0] - o[0], q[1] - o[1]]);
+            [r[0] + o[0] + t[0] - q[0], r[1] + o[1] + t[1] - q[1]]
+        };
+        // the bottom row (4 ROIs) one period off along x, the rest right to 0.01 px
+        let d: Vec<[f64; 2]> = c
+            .iter()
+            .enumerate()
+            .map(|(i, q)| {
+                let e = truth(*q);
+                let slip = if i >= 8 { 13.3 } else { 0.0 };
+                [
+                    e[0] + slip + 0.01 * ((i % 3) as f64 - 1.0),
+                    e[1] - 0.005 * (i % 2) as f64,
+                ]
+            })
+            .collect();
+        let mut valid = vec![true; 12];
+        valid[1] = false; // not converged: never a member
+        let mut out = Vec::new();
+        let n = consensus(&c, &d, &valid, 0.5, 20.0, &mut out);
+        assert_eq!(n, 7);
+        assert!((0..12).all(|i| out[i] == (i < 8 && i != 1)), "{out:?}");
+        // the members' own fit is the truth
+        let fit = fit_rigid_subset(&c, &d, &[1.0; 12], &out, o).unwrap();
+        assert!((fit.angle - a).abs() < 1e-4 && (fit.t[0] - t[0]).abs() < 0.02);
+        // no pair far enough apart: nothing
+        assert_eq!(consensus(&c, &d, &valid, 0.5, 1e4, &mut out), 0);
+        assert!(out.iter().all(|m| !m));
+    }
     use nalgebra::{DMatrix, DVector};
 
     /// The widening against tabulated Student-t quantiles t(0.975, dof) / 1.96.

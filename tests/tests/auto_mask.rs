@@ -6,7 +6,7 @@
 //! run's own standard errors, which are 3x larger (see `sinusoid_without_a_mask`).
 
 use std::path::Path;
-use synth::{Format, Scenario, SynthConfig};
+use synth::{Format, Scenario, SynthConfig, Waveform};
 use tests::*;
 
 /// The run arguments without `--mask`.
@@ -291,15 +291,15 @@ struct OkFrame {
     se: f64,
 }
 
-/// The wide periodic plate `cfg` rendered and run without a mask: every frame that is not
-/// `ok` must say why; returns the `ok` ones against the truth.
-fn wide_plate_without_a_mask(cfg: SynthConfig) -> Vec<OkFrame> {
+/// The wide periodic plate `cfg` rendered and run without a mask (`phases` per cycle):
+/// every frame that is not `ok` must say why; returns the `ok` ones against the truth.
+fn wide_plate_without_a_mask(cfg: SynthConfig, phases: u32) -> Vec<OkFrame> {
     ensure_built();
     let tmp = tempdir();
     let rec_dir = tmp.path().join("rec");
     synth(&rec_dir, cfg, Format::Png);
     let out = tmp.path().join("auto");
-    let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, 1, &out));
+    let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, phases, &out));
     let o = run_microvision(&a);
     assert!(
         o.status.code() == Some(0) || o.status.code() == Some(1),
@@ -337,10 +337,13 @@ fn wide_plate_without_a_mask(cfg: SynthConfig) -> Vec<OkFrame> {
 /// frames came out `ok`. What is `ok` must be right; the others must say why not.
 #[test]
 fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
-    let ok = wide_plate_without_a_mask(SynthConfig {
-        seed: 26,
-        ..SynthConfig::wide_periodic()
-    });
+    let ok = wide_plate_without_a_mask(
+        SynthConfig {
+            seed: 26,
+            ..SynthConfig::wide_periodic()
+        },
+        1,
+    );
     for f in &ok {
         assert!(
             f.angle_err <= 2.0 && f.t_err <= 0.02,
@@ -365,12 +368,15 @@ fn wide_periodic_plate_without_a_mask_is_never_ok_and_wrong() {
 #[test]
 fn wide_periodic_plate_without_a_mask_at_800x600_never_slips_a_common_period() {
     for seed in [43, 44] {
-        let ok = wide_plate_without_a_mask(SynthConfig {
-            seed,
-            width: 800,
-            height: 600,
-            ..SynthConfig::wide_periodic()
-        });
+        let ok = wide_plate_without_a_mask(
+            SynthConfig {
+                seed,
+                width: 800,
+                height: 600,
+                ..SynthConfig::wide_periodic()
+            },
+            1,
+        );
         for f in &ok {
             assert!(
                 f.t_err <= 1.0 && f.angle_err <= 3.0 * f.se + 1.0,
@@ -383,5 +389,43 @@ fn wide_periodic_plate_without_a_mask_at_800x600_never_slips_a_common_period() {
         }
         // the reference frame at least
         assert!(!ok.is_empty(), "seed {seed}: no frame ok");
+    }
+}
+
+/// The wide plate resonating at 5 deg p-p without a mask (16 phases, 3 cycles, seed 103, as
+/// `scripts/sweep.sh`'s `wide-resonating-103`). At the swing's ends the coarse stage lands
+/// between periods, and the ROIs on the hole rows and those on the comb converge onto
+/// different periods (13.3 and 17.8 px): 12 of 48 frames came out `untrusted` ("ROIs
+/// disagree"). The largest rigid group of ROIs, its own period check, and the fine stage
+/// again from its corrected pose (`plan::consensus`) measure them all, and right.
+#[test]
+fn wide_plate_resonating_without_a_mask_is_measured_where_its_rois_lock_onto_different_periods() {
+    let wide = SynthConfig::wide_periodic();
+    let ok = wide_plate_without_a_mask(
+        SynthConfig {
+            seed: 103,
+            scenario: Scenario::Sinusoid {
+                phases: 16,
+                cycles: 3,
+                wave: Waveform {
+                    pp_deg: 5.0,
+                    ..Waveform::default()
+                },
+            },
+            scene: wide.scene.clone().with_in_focus_substrate(),
+            ..wide
+        },
+        16,
+    );
+    // measured: 48 of 48 ok, at most 1.22 mdeg (its SE 0.5-0.7) and 0.0025 px off
+    assert_eq!(ok.len(), 48, "every frame ok");
+    for f in &ok {
+        assert!(
+            f.angle_err <= 2.0 && f.t_err <= 0.01,
+            "frame {} ok but off by {} mdeg, {} px",
+            f.frame,
+            f.angle_err,
+            f.t_err
+        );
     }
 }

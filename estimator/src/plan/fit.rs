@@ -5,6 +5,9 @@ use super::{FrameEstimate, FrameEstimator, Status};
 use crate::pairs::{PairsEstimate, pairs_estimates};
 use crate::rigid::{RigidFit, fit_rigid, thesis_lsq};
 
+/// The reason of a frame whose rigid fit leaves an rms residual above the limit.
+pub(super) const DISAGREE: &str = "rms residual of the rigid fit above the limit (ROIs disagree)";
+
 impl FrameEstimator {
     /// Rigid fits on the current ROI translations.
     pub(super) fn finish(&mut self, iterations: usize) -> FrameEstimate {
@@ -77,7 +80,7 @@ impl FrameEstimator {
         };
         if fit.rms > s.rms_limit_px {
             est.status = Status::Untrusted;
-            est.reason = "rms residual of the rigid fit above the limit (ROIs disagree)";
+            est.reason = DISAGREE;
         }
         est
     }

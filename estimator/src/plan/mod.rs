@@ -54,6 +54,7 @@ pub use shared::wire::Status;
 pub use track::track_translation;
 
 mod coarse;
+mod consensus;
 mod fine;
 mod fit;
 pub mod layers;
@@ -464,6 +465,8 @@ pub struct FrameEstimator {
     close: Vec<[f64; 2]>,
     z: Vec<f64>,
     roi_fits: Vec<Option<periods::RoiFit>>,
+    /// The ROIs of [`crate::rigid::consensus`] (scratch of one per ROI).
+    members: Vec<bool>,
     max_move: f64,
     /// The mean squared gradient of the reference's spline over the ROI pixels (DN^2/px^2):
     /// a residual of `grad_energy * d^2` per pixel is what a misalignment by d px leaves.
@@ -645,6 +648,7 @@ impl FrameEstimator {
             close: Vec::with_capacity(periods::MAX_HYPOTHESES),
             z: vec![0.0; periods::MAX_HYPOTHESES],
             roi_fits: vec![None; n],
+            members: vec![false; n],
             max_move: 0.0,
             grad_energy,
             settings,
@@ -1178,7 +1182,7 @@ impl FrameEstimator {
             self.times.coarse_us += micros(t_coarse);
             let Some(pose) = pose else { continue };
             let t = std::time::Instant::now();
-            let est = self.fine(pose);
+            let est = self.fine_by_consensus(pose);
             self.times.fine_us += micros(t);
             match self.settle(est, attempts, true, false) {
                 Settled::Final(done) if done.status == Status::Ok && start == 0 => {

@@ -84,25 +84,7 @@ impl FrameEstimator {
             (2.0 * moved).max(self.max_move),
             &mut self.shifts,
         );
-        let fr = periods::Frame {
-            templates: &self.templates,
-            spline: &self.spline,
-            statics: self.statics.as_deref(),
-            stride: if self.shifts.len() > periods::DENSE_MAX {
-                periods::SPARSE
-            } else {
-                periods::STRIDE
-            },
-        };
-        let verdict = periods::check(
-            &fr,
-            &self.shifts,
-            group.angle,
-            &self.t,
-            &self.members,
-            &mut self.roi_fits,
-            &mut self.z,
-        );
+        let verdict = self.period_verdict(group.angle, true);
         match verdict {
             periods::Verdict::Distinct(_) => Some(group),
             periods::Verdict::Better(d) => Some(Pose {

@@ -974,6 +974,45 @@ impl FrameEstimator {
         (hi > lo && 4 * (hi - lo) < 3 * self.height).then_some((lo, hi))
     }
 
+    /// The period check of the converged ROI translations at `angle` against the shifts in
+    /// `self.shifts`: over the ROIs the rigid fit kept, or with `group` over the consensus
+    /// group's ([`consensus`]). A first pass on every [`periods::STRIDE`]-th row (or
+    /// [`periods::SPARSE`]-th, with many shifts); before an `Ambiguous` stands, the shifts
+    /// that fit about as well again on every row (4x the z of a sixteenth).
+    fn period_verdict(&mut self, angle: f64, group: bool) -> periods::Verdict {
+        let valid = if group { &self.members } else { &self.keep };
+        let mut fr = periods::Frame {
+            templates: &self.templates,
+            spline: &self.spline,
+            statics: self.statics.as_deref(),
+            stride: if self.shifts.len() > periods::DENSE_MAX {
+                periods::SPARSE
+            } else {
+                periods::STRIDE
+            },
+        };
+        let (roi_fits, z) = (&mut self.roi_fits, &mut self.z);
+        let verdict = periods::check(&fr, &self.shifts, angle, &self.t, valid, roi_fits, z);
+        let periods::Verdict::Ambiguous(_) = verdict else {
+            return verdict;
+        };
+        self.close.clear();
+        // the smallest z of the shifts that are not rescored
+        let mut rest = f64::INFINITY;
+        for (p, zj) in self.shifts.iter().zip(z.iter()) {
+            if *zj < periods::AMBIGUITY_Z {
+                self.close.push(*p);
+            } else {
+                rest = rest.min(*zj);
+            }
+        }
+        fr.stride = 1;
+        match periods::check(&fr, &self.close, angle, &self.t, valid, roi_fits, z) {
+            periods::Verdict::Distinct(zr) => periods::Verdict::Distinct(zr.min(rest)),
+            v => v,
+        }
+    }
+
     /// The period check of an `ok` estimate: when a neighbouring period fits better, the
     /// fine stage restarts there (once); when one fits about as well, the frame is
     /// `ambiguous`.
@@ -1008,40 +1047,7 @@ impl FrameEstimator {
         }
         for restart in 0..2 {
             let angle = est.angle_deg.to_radians();
-            let mut fr = periods::Frame {
-                templates: &self.templates,
-                spline: &self.spline,
-                statics: self.statics.as_deref(),
-                stride: if self.shifts.len() > periods::DENSE_MAX {
-                    periods::SPARSE
-                } else {
-                    periods::STRIDE
-                },
-            };
-            let (roi_fits, z) = (&mut self.roi_fits, &mut self.z);
-            let mut verdict =
-                periods::check(&fr, &self.shifts, angle, &self.t, &self.keep, roi_fits, z);
-            // before calling a frame ambiguous: the shifts that fit about as well, again on
-            // every row (4x the z of a sixteenth)
-            if let periods::Verdict::Ambiguous(_) = verdict {
-                self.close.clear();
-                // the smallest z of the shifts that are not rescored
-                let mut rest = f64::INFINITY;
-                for (p, zj) in self.shifts.iter().zip(z.iter()) {
-                    if *zj < periods::AMBIGUITY_Z {
-                        self.close.push(*p);
-                    } else {
-                        rest = rest.min(*zj);
-                    }
-                }
-                fr.stride = 1;
-                verdict =
-                    match periods::check(&fr, &self.close, angle, &self.t, &self.keep, roi_fits, z)
-                    {
-                        periods::Verdict::Distinct(zr) => periods::Verdict::Distinct(zr.min(rest)),
-                        v => v,
-                    };
-            }
+            let verdict = self.period_verdict(angle, false);
             match verdict {
                 periods::Verdict::Distinct(z) => {
                     est.period_z = z;

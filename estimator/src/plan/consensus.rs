@@ -71,14 +71,7 @@ impl FrameEstimator {
         }
         // as far as the group may have slipped: twice its move from the frame's start, or
         // as far as any frame of the run moved (see `settle_period`)
-        let moved = self
-            .centres
-            .iter()
-            .map(|c| {
-                let (a, b) = (self.start.apply(self.o, *c), group.apply(self.o, *c));
-                (a[0] - b[0]).hypot(a[1] - b[1])
-            })
-            .fold(0.0, f64::max);
+        let moved = self.moved_from_start(group);
         periods::lattice(
             &self.periods,
             (2.0 * moved).max(self.max_move),

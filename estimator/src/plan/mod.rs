@@ -974,6 +974,18 @@ impl FrameEstimator {
         (hi > lo && 4 * (hi - lo) < 3 * self.height).then_some((lo, hi))
     }
 
+    /// How far `to` puts any ROI centre from where this frame's start (the warm start before
+    /// it) put it, px.
+    fn moved_from_start(&self, to: Pose) -> f64 {
+        self.centres
+            .iter()
+            .map(|c| {
+                let (a, b) = (self.start.apply(self.o, *c), to.apply(self.o, *c));
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// The period check of the converged ROI translations at `angle` against the shifts in
     /// `self.shifts`: over the ROIs the rigid fit kept, or with `group` over the consensus
     /// group's ([`consensus`]). A first pass on every [`periods::STRIDE`]-th row (or
@@ -1028,15 +1040,7 @@ impl FrameEstimator {
         let moved = if confirmed {
             0.0
         } else {
-            let to = est.pose();
-            let m = self
-                .centres
-                .iter()
-                .map(|c| {
-                    let (a, b) = (self.start.apply(self.o, *c), to.apply(self.o, *c));
-                    (a[0] - b[0]).hypot(a[1] - b[1])
-                })
-                .fold(0.0, f64::max);
+            let m = self.moved_from_start(est.pose());
             self.max_move = self.max_move.max(m);
             (2.0 * m).max(self.max_move)
         };

@@ -368,64 +368,20 @@ mod tests {
         }
     }
 
-    /// The thesis compensation is calibrated on half-pixel shifts: applied to the one-step
-    /// estimate of exactly such a shift, it gives the shift back.
-    #[test]
-    fn bias_compensation_returns_the_calibration_shifts() {
+    /// The thesis compensation of a 48-px ROI at (`x`, `y`) of a 128x128 scene, applied to
+    /// the one-step estimates of exactly the `shifts` it was calibrated on, gives them back.
+    fn compensation_returns_its_calibration_shifts(x: usize, y: usize, shifts: [[f64; 2]; 2]) {
         let (w, h) = (128, 128);
         let o = [63.5, 63.5];
         let scene = Blobs::new(w, h, 200, 9);
         let reference = scene.render(w, h, o, Pose::default());
-        let roi = Roi {
-            x: 40,
-            y: 40,
-            w: 48,
-            h: 48,
-        };
+        let roi = Roi { x, y, w: 48, h: 48 };
         let (mut tp, spline) = template_of(&reference, roi);
         tp.bias = calibrate_bias(&tp, &spline);
         assert_ne!(tp.bias, [[1.0, 0.0], [0.0, 1.0]], "a calibration was made");
-        for s in [[0.5, 0.0], [0.0, 0.5]] {
-            // the calibration's own frame: the reference's spline resampled at -s
-            let mut f = Image::zeros(w, h);
-            for y in 2..h - 2 {
-                for x in 2..w - 2 {
-                    f.data[y * w + x] = spline.sample(x as f64 - s[0], y as f64 - s[1]);
-                }
-            }
-            let fp = Image {
-                width: w,
-                height: h,
-                data: filter_separable(&f.data, w, h, &PREFILTER, &PREFILTER),
-            };
-            let (d, _) = thesis_step(&tp, &fp, [0.0, 0.0]).unwrap();
-            assert!(
-                (d[0] - s[0]).abs() < 1e-3 && (d[1] - s[1]).abs() < 1e-3,
-                "{d:?} vs {s:?}"
-            );
-        }
-    }
-
-    /// A ROI 3 px from the frame's top-left corner (as close as the layout allows) cannot
-    /// be resampled half a pixel outwards: it is calibrated on -0.5 px, and its compensation
-    /// gives those shifts back (it used to keep the identity, no compensation).
-    #[test]
-    fn a_roi_at_the_border_is_calibrated_on_the_shift_that_stays_inside() {
-        let (w, h) = (128, 128);
-        let o = [63.5, 63.5];
-        let scene = Blobs::new(w, h, 200, 9);
-        let reference = scene.render(w, h, o, Pose::default());
-        let roi = Roi {
-            x: 3,
-            y: 3,
-            w: 48,
-            h: 48,
-        };
-        let (mut tp, spline) = template_of(&reference, roi);
-        tp.bias = calibrate_bias(&tp, &spline);
-        assert_ne!(tp.bias, [[1.0, 0.0], [0.0, 1.0]], "a calibration was made");
-        for s in [[-0.5, 0.0], [0.0, -0.5]] {
-            // (every pixel the spline reaches: the prefilter at the ROI's edge reads 2 px out)
+        for s in shifts {
+            // the calibration's own frame: the reference's spline resampled at -s, at every
+            // pixel the spline reaches (the prefilter at a ROI's edge reads 2 px out)
             let mut f = Image::zeros(w, h);
             for y in 0..h {
                 for x in 0..w {
@@ -446,5 +402,20 @@ mod tests {
                 "{d:?} vs {s:?}"
             );
         }
+    }
+
+    /// The thesis compensation is calibrated on half-pixel shifts: applied to the one-step
+    /// estimate of exactly such a shift, it gives the shift back.
+    #[test]
+    fn bias_compensation_returns_the_calibration_shifts() {
+        compensation_returns_its_calibration_shifts(40, 40, [[0.5, 0.0], [0.0, 0.5]]);
+    }
+
+    /// A ROI 3 px from the frame's top-left corner (as close as the layout allows) cannot
+    /// be resampled half a pixel outwards: it is calibrated on -0.5 px, and its compensation
+    /// gives those shifts back (it used to keep the identity, no compensation).
+    #[test]
+    fn a_roi_at_the_border_is_calibrated_on_the_shift_that_stays_inside() {
+        compensation_returns_its_calibration_shifts(3, 3, [[-0.5, 0.0], [0.0, -0.5]]);
     }
 }

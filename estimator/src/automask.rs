@@ -56,17 +56,29 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
         return Err(AutoMaskError::NothingMoves(n));
     };
     // the two classes must be well apart: a mean "moving" change of at least 3x the still
-    let (mut lo, mut nlo, mut hi, mut nhi) = (0.0f64, 0usize, 0.0f64, 0usize);
+    // class's median. (Its median, not its mean: the still class also takes the moving
+    // part's slowest pixels, near the pivot or on smooth plate, whose tail raised the mean:
+    // the 320x240 long run at 0.3 um/px, 1.5 px of motion, had its moving class at 2.96x
+    // the still class's mean and 3.7x its median, and did not start. A recording where
+    // nothing moves has classes of shot noise at two brightnesses: sqrt(2.8) = 1.7x for
+    // the generator's plate against its substrate.)
+    let (mut hi, mut nhi) = (0.0f64, 0usize);
+    let mut still = Vec::with_capacity(smooth.len());
     for &v in &smooth {
         if v > t {
             hi += v as f64;
             nhi += 1;
         } else {
-            lo += v as f64;
-            nlo += 1;
+            still.push(v);
         }
     }
-    if nhi == 0 || nlo == 0 || hi / nhi as f64 <= 3.0 * (lo / nlo as f64).max(1e-6) {
+    let still_median = if still.is_empty() {
+        0.0
+    } else {
+        let mid = still.len() / 2;
+        *still.select_nth_unstable_by(mid, f32::total_cmp).1 as f64
+    };
+    if nhi == 0 || still.is_empty() || hi / nhi as f64 <= 3.0 * still_median.max(1e-6) {
         return Err(AutoMaskError::NothingMoves(n));
     }
     let moving: Vec<bool> = smooth.iter().map(|&v| v > t).collect();
@@ -527,6 +539,77 @@ mod tests {
             moving_mask(&frames[..1], 64, 48),
             Err(AutoMaskError::TooFewFrames(1))
         );
+    }
+
+    /// Shot noise alone at the generator's two brightnesses (substrate 260 DN, plate 720:
+    /// noise 1.7x apart) is no motion, however the two regions split the frame.
+    #[test]
+    fn shot_noise_at_two_brightnesses_is_no_motion() {
+        let (w, h) = (96, 64);
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut gauss = || {
+            // Box-Muller from two xorshift draws
+            let mut u = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
+        for bright_cols in [w / 4, w / 2, 3 * w / 4] {
+            let frames: Vec<Vec<u16>> = (0..16)
+                .map(|_| {
+                    (0..w * h)
+                        .map(|k| {
+                            let level = if k % w < bright_cols { 720.0 } else { 260.0 };
+                            (level + (level + 4.0f64).sqrt() * gauss()).round() as u16
+                        })
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+            assert_eq!(
+                moving_mask(&refs, w, h),
+                Err(AutoMaskError::NothingMoves(16)),
+                "{bright_cols} bright columns"
+            );
+        }
+    }
+
+    /// The 320x240 long run at 0.3 um/px: the plate moves by at most 1.5 px in the first
+    /// cycle, over smooth grain, so that the moving class has a tail of slow pixels; the
+    /// still class's mean was within 3x of the moving one's and the run did not start.
+    #[test]
+    fn a_plate_moving_a_pixel_at_high_magnification_is_found() {
+        let rec = synth::Recording::new(synth::SynthConfig {
+            width: 320,
+            height: 240,
+            scenario: synth::Scenario::long_run(),
+            seed: 218,
+            scene: synth::SceneParams {
+                um_per_px: 0.3,
+                ..synth::SceneParams::default()
+            },
+            ..synth::SynthConfig::default()
+        })
+        .unwrap();
+        let frames: Vec<Vec<u16>> = (0..16).map(|i| rec.render_frame(i)).collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let m = moving_mask(&refs, 320, 240).expect("the plate moves");
+        let truth = rec.mask();
+        let found = m.data.iter().filter(|&&v| v > 0.0).count();
+        let inside = m
+            .data
+            .iter()
+            .zip(&truth)
+            .filter(|&(&v, &t)| v > 0.0 && t > 0)
+            .count();
+        // measured: 3025 px, all inside (the pipeline's refinement grows it to 17,168)
+        println!("auto mask: {found} px, {inside} inside the true mask");
+        assert!(found >= 2000, "{found} px");
+        assert!(inside as f64 >= 0.97 * found as f64, "{inside} of {found}");
     }
 
     /// On the generator's sinusoid (first cycle), the found mask lies inside the moving

@@ -58,6 +58,41 @@ fn prefilter_columns(block: &mut [f32], w: usize, h: usize) {
     }
 }
 
+/// `dst[c * rows + r] = src[r * cols + c]`: the `rows x cols` row-major block `src`
+/// transposed, by 4x4 blocks of vectors (a scalar copy with strided writes was most of
+/// the horizontal pass's time); the edges that do not fill a 4x4 block one by one.
+fn transpose(src: &[f32], cols: usize, rows: usize, dst: &mut [f32]) {
+    debug_assert!(src.len() == rows * cols && dst.len() == rows * cols);
+    let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
+    let load = |v: &[f32], at: usize| {
+        let a: [f32; 4] = v[at..at + 4].try_into().expect("4 lanes");
+        f32x4::from(a)
+    };
+    for r in (0..r4).step_by(4) {
+        for c in (0..c4).step_by(4) {
+            let t = f32x4::transpose([
+                load(src, r * cols + c),
+                load(src, (r + 1) * cols + c),
+                load(src, (r + 2) * cols + c),
+                load(src, (r + 3) * cols + c),
+            ]);
+            for (q, v) in t.iter().enumerate() {
+                dst[(c + q) * rows + r..(c + q) * rows + r + 4].copy_from_slice(&v.to_array());
+            }
+        }
+        for c in c4..cols {
+            for q in 0..4 {
+                dst[c * rows + r + q] = src[(r + q) * cols + c];
+            }
+        }
+    }
+    for r in r4..rows {
+        for c in 0..cols {
+            dst[c * rows + r] = src[r * cols + c];
+        }
+    }
+}
+
 /// Rows beyond a partial fit's range that its vertical pass runs over, so that the
 /// recursive filter's start at a cut (a mirror boundary where the image goes on) has died
 /// out inside the range: the pole's 0.268^16 = 7e-10 of the values there.
@@ -177,19 +212,15 @@ impl Spline {
                 // tile[x * nr + r] = row y0 + r, column x
                 for (i, strip) in strips.chunks(STRIP * h).enumerate() {
                     let sw = strip.len() / h;
-                    for r in 0..nr {
-                        let line = &strip[(y0 + r) * sw..(y0 + r + 1) * sw];
-                        for (c, &v) in line.iter().enumerate() {
-                            tile[(i * STRIP + c) * nr + r] = v;
-                        }
-                    }
+                    transpose(
+                        &strip[y0 * sw..(y0 + nr) * sw],
+                        sw,
+                        nr,
+                        &mut tile[i * STRIP * nr..(i * STRIP + sw) * nr],
+                    );
                 }
                 prefilter_columns(tile, nr, w);
-                for (r, row) in rows.chunks_exact_mut(w).enumerate() {
-                    for (x, v) in row.iter_mut().enumerate() {
-                        *v = tile[x * nr + r];
-                    }
-                }
+                transpose(tile, nr, w, rows);
             });
     }
 
@@ -402,6 +433,26 @@ fn weights(t: f32) -> [f32; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The block transpose is the plain one, edges included (sizes that do not fill 4x4
+    /// blocks, a single row or column).
+    #[test]
+    fn transpose_matches_its_definition() {
+        for (rows, cols) in [(64, 64), (64, 62), (7, 13), (1, 5), (5, 1), (4, 4), (3, 3)] {
+            let src: Vec<f32> = (0..rows * cols).map(|k| k as f32 * 0.5 - 3.0).collect();
+            let mut dst = vec![f32::NAN; rows * cols];
+            transpose(&src, cols, rows, &mut dst);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(
+                        dst[c * rows + r],
+                        src[r * cols + c],
+                        "{rows}x{cols} at {r},{c}"
+                    );
+                }
+            }
+        }
+    }
 
     fn smooth(w: usize, h: usize) -> Image {
         let mut img = Image::zeros(w, h);

@@ -550,6 +550,41 @@ impl<'a> Run<'a> {
         self.may_pair(ha, pa) && hb.sequence == ha.sequence + 1 && self.plain(hb, pb)
     }
 
+    /// The run's first frame, when it cannot be the reference (the producer could not
+    /// read it, or its payload is short): its `bad_frame` message, for the results, and
+    /// the error that stops the run. Frame 0 is the reference: a later frame in its place
+    /// would measure every frame against the wrong pose, `ok` (it did, before this check,
+    /// whenever the run held its first frames: without a mask, or learning the static
+    /// layer).
+    fn unreadable_reference(
+        &mut self,
+        h: &FrameHeader,
+        px: &[u16],
+    ) -> Option<(EstimateMsg, String)> {
+        let first = self.plan.is_none()
+            && self.report.frames == 0
+            && self.held.as_ref().is_none_or(|v| v.is_empty());
+        if !first || !(h.is_bad() || px.len() < h.pixel_count()) {
+            return None;
+        }
+        let mut msg = estimate_msg(self.run_id, h);
+        self.count(&mut msg, h);
+        let why = if h.is_bad() {
+            msg.status = Status::BadFrame as u32;
+            msg.text = h.text;
+            wire::text(&h.text)
+        } else {
+            let why = "payload shorter than its header says";
+            set_invalid(&mut msg, h, why);
+            why.to_string()
+        };
+        self.tally(&msg);
+        Some((
+            msg,
+            format!("frame {} (the reference) is unreadable: {why}", h.sequence),
+        ))
+    }
+
     /// Measures one frame; returns its message.
     fn frame(&mut self, h: &FrameHeader, px: &[u16]) -> Result<EstimateMsg> {
         let mut msg = estimate_msg(self.run_id, h);
@@ -1086,6 +1121,11 @@ fn drain_queue(
         if h.is_end() {
             // a recording shorter than the frames held: find the mask in what there is
             return Ok(Some(release_held(ports, run, hout)?.unwrap_or(Stop::Ended)));
+        }
+        if let Some((msg, why)) = run.unreadable_reference(&h, sample.payload()) {
+            drop(sample);
+            publish(ports, run, &msg, hout)?;
+            return Ok(Some(Stop::Failed(why)));
         }
         if run.holding() {
             let enough = run.hold(&h, sample.payload());

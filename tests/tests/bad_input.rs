@@ -154,6 +154,41 @@ fn tiff_stack_with_a_cut_last_page() {
     assert_eq!(cycles.into_iter().collect::<Vec<_>>(), vec![0, 1]);
 }
 
+/// Frame 0 is the reference: when it cannot be read, the run stops (exit 2) with a
+/// message naming it, and its row is `bad_frame` with the decoder's reason. It used to go
+/// on from frame 1 whenever the first frames were held (learning the static layer, or
+/// finding the mask), with every frame measured against frame 1's pose and `ok`.
+#[test]
+fn an_unreadable_reference_stops_the_run() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    synth(&rec_dir, small(Scenario::sinusoid()), Format::Png);
+    let frames = rec_dir.join("frames");
+    let f0 = frames.join("frame_00000.png");
+    let bytes = std::fs::read(&f0).unwrap();
+    std::fs::write(&f0, &bytes[..bytes.len() / 3]).unwrap();
+    for masked in [true, false] {
+        let out = tmp.path().join(format!("out_{masked}"));
+        let mut args = run_args(&frames, &rec_dir, 16, &out);
+        args.extend(["--roi-size", "32"].map(String::from));
+        if !masked {
+            let at = args.iter().position(|a| a == "--mask").unwrap();
+            args.drain(at..at + 2);
+        }
+        let e = must_fail(&args, &format!("unreadable frame 0, mask {masked}"));
+        assert!(
+            e.contains("frame 0 (the reference) is unreadable") && e.contains("frame_00000.png"),
+            "{e}"
+        );
+        let rows = read_rotation(&out);
+        assert_eq!(rows.len(), 1, "only frame 0's row: {rows:?}");
+        assert_eq!(rows[0].status, "bad_frame", "{:?}", rows[0]);
+        let reason = rows[0].reason.clone().unwrap_or_default();
+        assert!(reason.contains("frame_00000.png"), "{reason}");
+    }
+}
+
 /// Runs a setup that must fail; returns stderr.
 fn must_fail(args: &[String], what: &str) -> String {
     let o = run_microvision_timeout(args, std::time::Duration::from_secs(60));

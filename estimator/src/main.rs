@@ -46,9 +46,9 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(r) => {
             eprintln!(
-                "mv-estimator: {} frames ({} ok, {} not measured, {} lost in transport), {} cycles, \
-                 {} measured two at a time",
-                r.frames, r.ok, r.not_ok, r.dropped, r.cycles, r.paired
+                "mv-estimator: {} frames ({} ok, {} not measured, {} lost at the source, {} lost \
+                 in transport), {} cycles, {} measured two at a time",
+                r.frames, r.ok, r.not_ok, r.lost_at_source, r.dropped, r.cycles, r.paired
             );
             if r.interrupted {
                 ExitCode::from(130)

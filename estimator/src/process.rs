@@ -61,7 +61,10 @@ pub struct Report {
     pub frames: u64,
     pub ok: u64,
     pub not_ok: u64,
+    /// Lost in transport (before the estimator).
     pub dropped: u64,
+    /// Lost by the source (camera sequence gaps, files missing from the numbering).
+    pub lost_at_source: u64,
     pub cycles: u64,
     /// Frames measured two at a time (beside the next or the previous frame).
     pub paired: u64,
@@ -480,11 +483,15 @@ impl<'a> Run<'a> {
         Ok(())
     }
 
-    /// Counts the frames lost in transport before `h` and `h` itself.
+    /// Counts the frames lost before `h` (by the source, or in transport) and `h` itself.
     fn count(&mut self, msg: &mut EstimateMsg, h: &FrameHeader) {
         if h.sequence > self.expected {
             msg.dropped_before = h.sequence - self.expected;
-            self.report.dropped += msg.dropped_before;
+            if h.flags & wire::flags::GAP != 0 {
+                msg.lost_at_source = h.dropped.min(msg.dropped_before);
+            }
+            self.report.dropped += msg.dropped_before - msg.lost_at_source;
+            self.report.lost_at_source += msg.lost_at_source;
         }
         self.expected = h.sequence + 1;
         self.report.frames += 1;

@@ -2,9 +2,12 @@
 //!
 //! - a directory of PNG or TIFF frames, one frame per file, in natural file-name order
 //!   (`f2.png` before `f10.png`; zero-padded names sort the same either way). Files with
-//!   other extensions (`.csv`, `.json`, `.txt`, ...) and subdirectories are ignored; a file
-//!   with an image extension that does not decode is a bad frame. A TIFF file in a directory
-//!   contributes its first page.
+//!   other extensions (`.csv`, `.json`, `.txt`, ...), hidden files (`.name`, such as macOS's
+//!   `._name.png`) and subdirectories are ignored; a file with an image extension that does
+//!   not decode (or a broken link) is a bad frame. Frames missing from the files' numbering
+//!   (`frame_0004.png`, then `frame_0006.png`) are lost frames, as a camera's: the phases
+//!   after them stay right ([`numbering_gaps`]). A TIFF file in a directory contributes its
+//!   first page.
 //! - a multi-page TIFF stack (ImageJ/Fiji style): every page is a frame, read with the
 //!   `tiff` crate (the `image` crate only reads the first page), in either byte order.
 //!   ImageJ's stacks of more than 4 GiB hold a single directory, whose description says
@@ -290,7 +293,15 @@ pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(open_err)? {
         let path = entry.map_err(open_err)?.path();
-        if kind_of(&path).is_some() && path.is_file() {
+        // hidden files are not frames: macOS writes `._name.png` beside every file it
+        // copies to a foreign disk (its AppleDouble metadata, which does not decode)
+        let hidden = path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with('.'));
+        // an entry named like a frame that is not a readable file (a broken link, a
+        // folder) stays in the list and becomes a bad frame that names it: dropped from
+        // the list, it would shift the phase of every frame after it
+        if kind_of(&path).is_some() && !hidden && !path.is_dir() {
             files.push(path);
         }
     }
@@ -300,6 +311,47 @@ pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
         natural_cmp(&na, &nb)
     });
     Ok(files)
+}
+
+/// Frames missing from a numbered sequence of file names, per file: `gaps[i]` frames are
+/// missing just before `names[i]`. The names must all be `prefix + number + suffix` with
+/// the same prefix and suffix (the number: the last run of digits), increasing by a
+/// common step (the smallest difference; `frame_0002, frame_0004, ...` has step 2) with
+/// every difference a multiple of it. Anything else (timestamps, mixed names) is not a
+/// numbered sequence: None, no gaps assumed.
+pub fn numbering_gaps(names: &[String]) -> Option<Vec<u64>> {
+    fn split(name: &str) -> Option<(&str, u64, &str)> {
+        let b = name.as_bytes();
+        let end = b.iter().rposition(u8::is_ascii_digit)? + 1;
+        let start = b[..end]
+            .iter()
+            .rposition(|c| !c.is_ascii_digit())
+            .map_or(0, |k| k + 1);
+        // at most 18 digits: the number fits a u64
+        let n = name[start..end]
+            .parse()
+            .ok()
+            .filter(|_| end - start <= 18)?;
+        Some((&name[..start], n, &name[end..]))
+    }
+    let parts: Vec<(&str, u64, &str)> = names.iter().map(|n| split(n)).collect::<Option<_>>()?;
+    let (prefix, _, suffix) = *parts.first()?;
+    if parts.iter().any(|p| p.0 != prefix || p.2 != suffix) {
+        return None;
+    }
+    let diffs: Vec<u64> = parts
+        .windows(2)
+        .map(|w| w[1].1.checked_sub(w[0].1).filter(|d| *d > 0))
+        .collect::<Option<_>>()?;
+    let step = diffs.iter().copied().min().unwrap_or(1);
+    if diffs.iter().any(|d| d % step != 0) {
+        return None;
+    }
+    Some(
+        std::iter::once(0)
+            .chain(diffs.iter().map(|d| d / step - 1))
+            .collect(),
+    )
 }
 
 /// Opens `path` as a recording: a directory of frames, a TIFF stack, or a single PNG.
@@ -332,6 +384,10 @@ pub fn open_replay(path: &Path) -> Result<Box<dyn FrameSource + Send>, FrameErro
 pub struct DirSource {
     root: PathBuf,
     files: Vec<PathBuf>,
+    /// Frames missing from the numbering just before each file ([`numbering_gaps`]).
+    gaps: Vec<u64>,
+    /// Missing frames not yet handed on (a gap before a bad file goes to the next good one).
+    pending: u64,
     next: usize,
     scratch: Vec<u8>,
 }
@@ -348,11 +404,35 @@ impl DirSource {
         Ok(Self::from_files(dir.to_path_buf(), files))
     }
 
-    /// Replays exactly `files`, in this order.
+    /// Replays exactly `files`, in this order. Frames missing from their numbering are
+    /// reported as skipped ([`Frame::skipped`], so that the phases after a gap stay right)
+    /// and named in a warning.
     pub fn from_files(root: PathBuf, files: Vec<PathBuf>) -> Self {
+        let names: Vec<String> = files
+            .iter()
+            .map(|f| {
+                f.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect();
+        let gaps = numbering_gaps(&names).unwrap_or_else(|| vec![0; files.len()]);
+        for (i, g) in gaps.iter().enumerate().filter(|(_, g)| **g > 0) {
+            eprintln!(
+                "mv-producer: warning: {}: the numbering jumps from {} to {}: {g} frame{} \
+                 missing, left as lost frames (their phase slots empty)",
+                root.display(),
+                names[i - 1],
+                names[i],
+                if *g == 1 { "" } else { "s" }
+            );
+        }
         Self {
             root,
             files,
+            gaps,
+            pending: 0,
             next: 0,
             scratch: Vec::new(),
         }
@@ -385,6 +465,7 @@ impl FrameSource for DirSource {
             return Ok(Read::End);
         };
         let index = self.next as u64;
+        self.pending += self.gaps.get(self.next).copied().unwrap_or(0);
         self.next += 1;
         let at = Location {
             file: path.clone(),
@@ -394,11 +475,13 @@ impl FrameSource for DirSource {
         frame.name = at.to_string();
         frame.location = Some(at.clone());
         decode_file(path, frame, &mut self.scratch).map_err(|f| f.at(index, at))?;
+        frame.skipped = std::mem::take(&mut self.pending);
         Ok(Read::Frame)
     }
 
     fn rewind(&mut self) -> Result<(), FrameError> {
         self.next = 0;
+        self.pending = 0;
         Ok(())
     }
 

@@ -81,7 +81,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let stats = producer::run_with(&cfg, &args.pipeline, args.run_id, &shutdown, &opts)
         .with_context(|| format!("mv-producer, pipeline {:?}", args.pipeline))?;
     eprintln!(
-        "mv-producer: {} frames ({} bad, {} skipped by the camera, {} undelivered) in {:.2} s{}",
+        "mv-producer: {} frames ({} bad, {} lost by the camera or missing from the numbering, {} undelivered) in {:.2} s{}",
         stats.frames,
         stats.bad_frames,
         stats.skipped,

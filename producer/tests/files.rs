@@ -400,3 +400,96 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn numbering_gaps_of_file_names() {
+    let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let g = |v: &[&str]| files::numbering_gaps(&names(v));
+    assert_eq!(
+        g(&["f_0001.png", "f_0002.png", "f_0003.png"]),
+        Some(vec![0, 0, 0])
+    );
+    assert_eq!(
+        g(&["f_0001.png", "f_0002.png", "f_0005.png"]),
+        Some(vec![0, 0, 2])
+    );
+    // a common step of 2: every other frame saved is no gap; a step of 4 then is one
+    assert_eq!(
+        g(&["a2.png", "a4.png", "a6.png", "a10.png"]),
+        Some(vec![0, 0, 0, 1])
+    );
+    // no zero padding, and digits in the prefix
+    assert_eq!(
+        g(&["pos1_t9.tif", "pos1_t10.tif", "pos1_t12.tif"]),
+        Some(vec![0, 0, 1])
+    );
+    // irregular numbers (timestamps): not a numbered sequence
+    assert_eq!(g(&["t1000.png", "t1033.png", "t1067.png"]), None);
+    // different prefixes or suffixes, or a name without digits: none either
+    assert_eq!(g(&["a1.png", "b2.png"]), None);
+    assert_eq!(g(&["a1.png", "a2b.png"]), None);
+    assert_eq!(g(&["a1.png", "x.png"]), None);
+    assert_eq!(g(&["only7.png"]), Some(vec![0]));
+    assert_eq!(g(&[]), None);
+}
+
+/// A frame missing from the numbering is a lost frame (the next one's `skipped`), a broken
+/// link named like a frame is a bad frame that names it, and hidden files (macOS's
+/// `._name` AppleDouble files) are no frames.
+#[test]
+fn missing_numbers_broken_links_and_hidden_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let px = ramp16(4, 4, 1);
+    for i in [0, 1, 2, 4, 5] {
+        write_png16(&dir.path().join(format!("frame_{i:03}.png")), 4, 4, &px);
+        std::fs::write(
+            dir.path().join(format!("._frame_{i:03}.png")),
+            b"AppleDouble",
+        )
+        .unwrap();
+    }
+    std::fs::write(dir.path().join(".DS_Store"), b"x").unwrap();
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(
+        dir.path().join("nowhere.png"),
+        dir.path().join("frame_006.png"),
+    )
+    .unwrap();
+    write_png16(&dir.path().join("frame_007.png"), 4, 4, &px);
+    let names: Vec<String> = files::list_frame_files(dir.path())
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let mut want = vec![
+        "frame_000.png",
+        "frame_001.png",
+        "frame_002.png",
+        "frame_004.png",
+    ];
+    want.push("frame_005.png");
+    #[cfg(unix)]
+    want.push("frame_006.png");
+    want.push("frame_007.png");
+    assert_eq!(names, want);
+    let mut src = files::open_replay(dir.path()).unwrap();
+    let mut frame = Frame::default();
+    let mut got = Vec::new();
+    loop {
+        match src.read_into(&mut frame) {
+            Ok(producer::Read::Frame) => got.push(Ok(frame.skipped)),
+            Ok(producer::Read::End) => break,
+            Ok(producer::Read::Pending) => continue,
+            Err(e) => got.push(Err(e.to_string())),
+        }
+    }
+    assert_eq!(got[..3], [Ok(0), Ok(0), Ok(0)]);
+    assert_eq!(got[3], Ok(1), "frame_004 follows a missing frame_003");
+    assert_eq!(got[4], Ok(0));
+    #[cfg(unix)]
+    {
+        let e = got[5].clone().unwrap_err();
+        assert!(e.contains("frame_006.png"), "{e}");
+        assert_eq!(got[6], Ok(0));
+    }
+}

@@ -7,7 +7,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this wire format. A receiver refuses messages of another version.
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 
 /// Length of the fixed text field carried by messages (bytes, UTF-8, NUL padded).
 pub const TEXT_LEN: usize = 160;
@@ -204,6 +204,10 @@ pub struct EstimateMsg {
     pub compute_us: f64,
     /// Frames the estimator lost before this one (counted gap).
     pub dropped_before: u64,
+    /// Of those, the ones the source itself lost (a camera's sequence gap, a file missing
+    /// from a replayed folder's numbering: [`FrameHeader::dropped`]); the rest were lost
+    /// in transport.
+    pub lost_at_source: u64,
     /// The frame's capture time ([`FrameHeader::timestamp_ns`]), ns since the Unix epoch;
     /// 0 = unknown. The sink's `latency_ms` is measured from it.
     pub capture_ns: u64,
@@ -237,6 +241,7 @@ impl Default for EstimateMsg {
             angle_pairs_w_se_deg: f64::NAN,
             compute_us: 0.0,
             dropped_before: 0,
+            lost_at_source: 0,
             capture_ns: 0,
             text: [0; TEXT_LEN],
         }

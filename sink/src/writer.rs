@@ -633,7 +633,14 @@ impl ResultWriter {
 
     /// Writes `dropped` rows for sequences `self.next_seq..upto`. `anchor` = (sequence,
     /// phase, cycle) of a real frame used to place the missing ones on the phase grid.
-    fn fill_gap(&mut self, upto: u64, anchor: Option<(u64, u32, u64)>) -> Result<(), WriterError> {
+    /// The last `at_source` of them the source itself lost (see
+    /// [`EstimateMsg::lost_at_source`]).
+    fn fill_gap(
+        &mut self,
+        upto: u64,
+        anchor: Option<(u64, u32, u64)>,
+        at_source: u64,
+    ) -> Result<(), WriterError> {
         let phases = self.cfg.phases.max(1) as u64;
         while self.next_seq < upto {
             let seq = self.next_seq;
@@ -644,7 +651,14 @@ impl ResultWriter {
                     (g % phases, g / phases)
                 })
             });
-            let reason = format!("lost in transport (sequence gap at frame {seq})");
+            let reason = if seq + at_source >= upto {
+                format!(
+                    "lost at the source (frame {seq}: a camera's sequence gap, or a file \
+                     missing from the recording's numbering)"
+                )
+            } else {
+                format!("lost in transport (sequence gap at frame {seq})")
+            };
             self.write_rotation_row(&RotationRow::dropped(seq, phase_cycle, &reason))?;
             self.count_row(seq, Status::Dropped, &reason);
             self.counts.dropped_seen_by_sink += 1;
@@ -667,7 +681,7 @@ impl ResultWriter {
             return Ok(());
         }
         let anchor = Some((m.sequence, m.phase, m.cycle));
-        self.fill_gap(m.sequence, anchor)?;
+        self.fill_gap(m.sequence, anchor, m.lost_at_source)?;
 
         let status = Status::from_code(m.status);
         let ok = status == Status::Ok;
@@ -707,7 +721,7 @@ impl ResultWriter {
         if let Some(v) = self.period.judge_once() {
             warn_period(&v);
         }
-        self.fill_gap(frames, None)
+        self.fill_gap(frames, None, 0)
     }
 
     /// Writes one harmonics result: a CYCLE result into `harmonics.csv` (one row per

@@ -189,6 +189,53 @@ fn an_unreadable_reference_stops_the_run() {
     }
 }
 
+/// A file missing from a PNG sequence's numbering is a frame lost at the source: its row
+/// is `dropped` with that reason, and every later frame keeps its phase (they all moved
+/// one phase early before, which turned the harmonics' phase by 22.5 deg).
+#[test]
+fn a_file_missing_from_the_numbering_keeps_the_phases() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let rec = synth(&rec_dir, small(Scenario::sinusoid()), Format::Png);
+    let frames = rec_dir.join("frames");
+    std::fs::remove_file(frames.join("frame_00005.png")).unwrap();
+    let mut args = run_args(&frames, &rec_dir, 16, &out);
+    args.extend(["--roi-size", "32"].map(String::from));
+    let o = run_microvision(&args);
+    println!("{}", describe(&o));
+    assert!(
+        stderr(&o).contains("the numbering jumps from frame_00004.png to frame_00006.png"),
+        "{}",
+        describe(&o)
+    );
+    let rows = read_rotation(&out);
+    assert_eq!(
+        rows.len(),
+        rec.frame_count(),
+        "the missing frame keeps its row"
+    );
+    let truth = rec.truth_rows();
+    for (i, r) in rows.iter().enumerate() {
+        if i == 5 {
+            assert_eq!(r.status, "dropped", "{r:?}");
+            assert!(
+                r.reason
+                    .as_deref()
+                    .unwrap_or("")
+                    .contains("lost at the source"),
+                "{r:?}"
+            );
+            continue;
+        }
+        assert_eq!(r.status, "ok", "frame {i}: {r:?}");
+        assert_eq!(r.phase as usize, i % 16, "frame {i}: {r:?}");
+        let err = (r.angle_deg.unwrap() - truth[i].angle_deg).abs() * 1000.0;
+        assert!(err <= 2.5, "frame {i}: error {err:.3} mdeg");
+    }
+}
+
 /// Runs a setup that must fail; returns stderr.
 fn must_fail(args: &[String], what: &str) -> String {
     let o = run_microvision_timeout(args, std::time::Duration::from_secs(60));

@@ -53,8 +53,8 @@ fn msd(x: &[f64], lag: usize) -> Option<f64> {
 /// whose mean squared difference is within a factor 2 of the smallest, where that is a dip
 /// ([`CLEARLY`] times below the lags next to it: a repetition, not a slow drift, whose
 /// differences only grow with the lag, nor noise, which is alike at every lag) and the
-/// run's own lag is [`CLEARLY`] times worse. None when `phases` fits (or a multiple or a
-/// divisor of it does as well), when nothing repeats, or when too few frames allow a verdict.
+/// run's own lag is [`CLEARLY`] times worse. None when `phases` fits (or a divisor of it
+/// does as well), when nothing repeats, or when too few frames allow a verdict.
 pub fn repeats_every(x: &[f64], phases: usize) -> Option<PeriodMismatch> {
     if phases < 3 {
         return None;
@@ -73,8 +73,12 @@ pub fn repeats_every(x: &[f64], phases: usize) -> Option<PeriodMismatch> {
         .iter()
         .flatten()
         .all(|&side| side >= CLEARLY * m);
-    // a multiple or a divisor of the run's period repeats with it
-    if !dip || p.is_multiple_of(phases) || phases.is_multiple_of(p) || at_phases < CLEARLY * m {
+    // a divisor of the run's period repeats with it (a cycle of the run then holds whole
+    // cycles of the motion: a device that moves at twice its drive frequency does so);
+    // a multiple does not (the run's cycles are fractions of the motion's: 16 phases read
+    // as 8 flipped the phase by 180 deg every cycle, with p-p 0.368 for 0.429 deg): at
+    // the run's lag the angles then differ, which `at_phases` sees
+    if !dip || phases.is_multiple_of(p) || at_phases < CLEARLY * m {
         return None;
     }
     Some(PeriodMismatch {
@@ -163,9 +167,17 @@ mod tests {
         assert_eq!(m.repeats_every, 16);
         assert!(m.ratio > 1e3, "{m:?}");
         assert_eq!(repeats_every(&x, 17).map(|m| m.repeats_every), Some(16));
-        // the right count, and its multiples and divisors, pass
-        for n in [16, 32, 8] {
+        // the right count and its multiples pass (a cycle of 32 holds two of the motion's)
+        for n in [16, 32, 48] {
             assert_eq!(repeats_every(&x, n), None, "{n} phases");
+        }
+        // a divisor does not: each cycle of the run would be half or a quarter of one
+        for n in [8, 4] {
+            assert_eq!(
+                repeats_every(&x, n).map(|m| m.repeats_every),
+                Some(16),
+                "{n}"
+            );
         }
         // the thesis resonance (0.43 deg p-p), 12 phases read as 13
         let y = series(12, FRAMES, 0.43, 0.0005);

@@ -220,9 +220,8 @@ fn preflight(c: &Config) -> Result<()> {
             }
         }
         if p.is_dir() {
-            let n = producer::files::list_frame_files(p)
-                .with_context(|| format!("replay folder {}", p.display()))?
-                .len();
+            let n = producer::files::count_folder_frames(p)
+                .with_context(|| format!("replay folder {}", p.display()))?;
             if n == 0 {
                 bail!("replay folder {} holds no PNG or TIFF frames", p.display());
             }
@@ -310,9 +309,9 @@ impl Drop for ChildConfig {
 /// Frames a replay will produce (for the progress ETA); None for a camera or a loop.
 fn frames_in(cfg: &Config) -> Option<u64> {
     match &cfg.replay {
-        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::list_frame_files(p)
+        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::count_folder_frames(p)
             .ok()
-            .map(|v| v.len() as u64),
+            .map(|n| n as u64),
         Some(p) if producer::files::is_tiff(p) && !cfg.loop_replay => {
             producer::files::count_tiff_pages(p).ok().map(|n| n as u64)
         }

@@ -6,8 +6,8 @@
 //!   `._name.png`) and subdirectories are ignored; a file with an image extension that does
 //!   not decode (or a broken link) is a bad frame. Frames missing from the files' numbering
 //!   (`frame_0004.png`, then `frame_0006.png`) are lost frames, as a camera's: the phases
-//!   after them stay right ([`numbering_gaps`]). A TIFF file in a directory contributes its
-//!   first page.
+//!   after them stay right ([`numbering_gaps`]). A TIFF file in a directory contributes
+//!   every page (Micro-Manager's stacks split over several files).
 //! - a multi-page TIFF stack (ImageJ/Fiji style): every page is a frame, read with the
 //!   `tiff` crate (the `image` crate only reads the first page), in either byte order.
 //!   ImageJ's stacks of more than 4 GiB hold a single directory, whose description says
@@ -384,6 +384,10 @@ pub fn open_replay(path: &Path) -> Result<Box<dyn FrameSource + Send>, FrameErro
 pub struct DirSource {
     root: PathBuf,
     files: Vec<PathBuf>,
+    /// The TIFF file being read, page by page.
+    stack: Option<TiffStack>,
+    /// Frames handed out (pages and files, good or bad): the next frame's index.
+    index: u64,
     /// Frames missing from the numbering just before each file ([`numbering_gaps`]).
     gaps: Vec<u64>,
     /// Missing frames not yet handed on (a gap before a bad file goes to the next good one).
@@ -417,7 +421,21 @@ impl DirSource {
                     .into_owned()
             })
             .collect();
-        let gaps = numbering_gaps(&names).unwrap_or_else(|| vec![0; files.len()]);
+        let mut gaps = numbering_gaps(&names).unwrap_or_else(|| vec![0; files.len()]);
+        // a missing stack of several pages: how many frames it held is unknown
+        let stacks = || {
+            files
+                .iter()
+                .any(|f| kind_of(f) == Some(Kind::Tiff) && count_tiff_pages(f).is_ok_and(|n| n > 1))
+        };
+        if gaps.iter().any(|g| *g > 0) && stacks() {
+            eprintln!(
+                "mv-producer: warning: {}: the numbering of its TIFF stacks has gaps; how many \
+                 frames are missing is not known, so the phases after a gap may be off",
+                root.display()
+            );
+            gaps.iter_mut().for_each(|g| *g = 0);
+        }
         for (i, g) in gaps.iter().enumerate().filter(|(_, g)| **g > 0) {
             eprintln!(
                 "mv-producer: warning: {}: the numbering jumps from {} to {}: {g} frame{} \
@@ -431,6 +449,8 @@ impl DirSource {
         Self {
             root,
             files,
+            stack: None,
+            index: 0,
             gaps,
             pending: 0,
             next: 0,
@@ -460,27 +480,68 @@ fn decode_file(path: &Path, frame: &mut Frame, scratch: &mut Vec<u8>) -> Result<
 }
 
 impl FrameSource for DirSource {
+    /// The next frame: the next page of the TIFF file being read, else the next file's
+    /// (every page of a TIFF file, as Micro-Manager splits a long acquisition into
+    /// `name.ome.tif`, `name_1.ome.tif`, ... stacks; a file of one page is one frame).
     fn read_into(&mut self, frame: &mut Frame) -> Result<Read, FrameError> {
-        let Some(path) = self.files.get(self.next) else {
-            return Ok(Read::End);
-        };
-        let index = self.next as u64;
-        self.pending += self.gaps.get(self.next).copied().unwrap_or(0);
-        self.next += 1;
-        let at = Location {
-            file: path.clone(),
-            page: None,
-        };
-        frame.timestamp_ns = now_ns();
-        frame.name = at.to_string();
-        frame.location = Some(at.clone());
-        decode_file(path, frame, &mut self.scratch).map_err(|f| f.at(index, at))?;
-        frame.skipped = std::mem::take(&mut self.pending);
-        Ok(Read::Frame)
+        loop {
+            if let Some(stack) = self.stack.as_mut() {
+                let index = self.index;
+                match stack.read_into(frame) {
+                    Ok(Read::End) => self.stack = None,
+                    Ok(Read::Frame) => {
+                        self.index += 1;
+                        frame.skipped = std::mem::take(&mut self.pending);
+                        return Ok(Read::Frame);
+                    }
+                    Ok(Read::Pending) => return Ok(Read::Pending),
+                    Err(e) => {
+                        self.index += 1;
+                        return Err(e.with_index(index));
+                    }
+                }
+                continue;
+            }
+            let Some(path) = self.files.get(self.next) else {
+                return Ok(Read::End);
+            };
+            self.pending += self.gaps.get(self.next).copied().unwrap_or(0);
+            self.next += 1;
+            let at = Location {
+                file: path.clone(),
+                page: None,
+            };
+            if kind_of(path) == Some(Kind::Tiff) && path.is_file() {
+                match TiffStack::open(path) {
+                    Ok(stack) => self.stack = Some(stack),
+                    Err(e) => {
+                        let index = self.index;
+                        self.index += 1;
+                        return Err(match e {
+                            FrameError::OpenRecording { cause, .. } => {
+                                Fault::Io(cause).at(index, at)
+                            }
+                            e => e.with_index(index),
+                        });
+                    }
+                }
+                continue;
+            }
+            let index = self.index;
+            self.index += 1;
+            frame.timestamp_ns = now_ns();
+            frame.name = at.to_string();
+            frame.location = Some(at.clone());
+            decode_file(path, frame, &mut self.scratch).map_err(|f| f.at(index, at))?;
+            frame.skipped = std::mem::take(&mut self.pending);
+            return Ok(Read::Frame);
+        }
     }
 
     fn rewind(&mut self) -> Result<(), FrameError> {
         self.next = 0;
+        self.index = 0;
+        self.stack = None;
         self.pending = 0;
         Ok(())
     }
@@ -573,6 +634,18 @@ impl TiffStack {
             page: Some(page),
         }
     }
+}
+
+/// Frames a folder replays: one per PNG file, every page of each TIFF file (see
+/// [`DirSource`]).
+pub fn count_folder_frames(dir: &Path) -> Result<usize, FrameError> {
+    Ok(list_frame_files(dir)?
+        .iter()
+        .map(|f| match kind_of(f) {
+            Some(Kind::Tiff) => count_tiff_pages(f).map_or(1, |n| n.max(1)),
+            _ => 1,
+        })
+        .sum())
 }
 
 /// Number of pages of a TIFF file whose directories can be read, without decoding pixels

@@ -114,6 +114,19 @@ pub enum FrameError {
 }
 
 impl FrameError {
+    /// The same error for the frame at `index` of the recording (a source that reads
+    /// another, such as a folder of TIFF stacks, numbers the frames across its files).
+    pub fn with_index(mut self, i: u64) -> Self {
+        match &mut self {
+            FrameError::Read { index, .. }
+            | FrameError::Decode { index, .. }
+            | FrameError::Unsupported { index, .. }
+            | FrameError::TooLarge { index, .. } => *index = i,
+            _ => {}
+        }
+        self
+    }
+
     /// True when the source cannot deliver any further frame after this error.
     pub fn is_fatal(&self) -> bool {
         match self {

@@ -493,3 +493,51 @@ fn missing_numbers_broken_links_and_hidden_files() {
         assert_eq!(got[6], Ok(0));
     }
 }
+
+/// A folder of multi-page TIFF files (Micro-Manager splits a long acquisition into
+/// `name.ome.tif`, `name_1.ome.tif`, ...): every page of every file, in order, numbered
+/// across the files; a bad page in the middle is a bad frame with its global index, and
+/// the pages and files after it go on. It used to read the first page of each file.
+#[test]
+fn a_folder_of_tiff_stacks_replays_every_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let page = |k: u16| ramp16(4, 3, k);
+    write_tiff16_stack(
+        &dir.path().join("acq_MMStack_Pos0.ome.tif"),
+        4,
+        3,
+        &[page(0), page(1), page(2)],
+    );
+    write_tiff16_stack(
+        &dir.path().join("acq_MMStack_Pos0_1.ome.tif"),
+        4,
+        3,
+        &[page(3), page(4)],
+    );
+    write_png16(&dir.path().join("acq_MMStack_Pos0_2.png"), 4, 3, &page(5));
+    std::fs::write(dir.path().join("acq_MMStack_Pos0_3.ome.tif"), b"not a tiff").unwrap();
+    write_tiff16_stack(
+        &dir.path().join("acq_MMStack_Pos0_4.ome.tif"),
+        4,
+        3,
+        &[page(7)],
+    );
+    assert_eq!(files::count_folder_frames(dir.path()).unwrap(), 8);
+    let mut src = files::open_replay(dir.path()).unwrap();
+    let frames = drain(&mut *src);
+    assert_eq!(frames.len(), 8);
+    for (k, f) in frames.iter().enumerate() {
+        match f {
+            Ok(f) => assert_eq!(f.pixels, page(k as u16), "frame {k} ({})", f.name),
+            Err(e) => {
+                assert_eq!(k, 6, "{e}");
+                let e = e.to_string();
+                assert!(
+                    e.starts_with("frame 6 (") && e.contains("Pos0_3.ome.tif"),
+                    "{e}"
+                );
+            }
+        }
+    }
+    assert!(frames[1].as_ref().unwrap().name.contains("page 1"));
+}

@@ -135,6 +135,23 @@ const RESULT_FILES: [&str; 6] = [
     SUMMARY_JSON,
 ];
 
+/// Whether `out_dir`'s results are those of a run that wrote no frame's row (its
+/// `rotation.csv` holds at most the header: a setup that failed, such as a mask of the
+/// wrong size), which a new run may replace without `--force`: there is nothing in them
+/// to lose but the failure's message, and refusing made the corrected command fail too.
+fn measured_nothing(out_dir: &Path) -> bool {
+    use std::io::BufRead;
+    let Ok(f) = File::open(out_dir.join(ROTATION_CSV)) else {
+        return false;
+    };
+    std::io::BufReader::new(f)
+        .lines()
+        .map_while(Result::ok)
+        .filter(|l| !l.trim().is_empty())
+        .nth(1)
+        .is_none()
+}
+
 /// The summary is rewritten after this many completed cycles...
 pub const SUMMARY_EVERY_CYCLES: u64 = 10;
 /// ...or when this much time has passed since the last rewrite (checked on each message).
@@ -561,7 +578,10 @@ impl ResultWriter {
         if !out_dir.is_dir() {
             return Err(WriterError::NotADirectory(out_dir.to_path_buf()));
         }
-        if !force && let Some(f) = RESULT_FILES.iter().find(|f| out_dir.join(f).exists()) {
+        if !force
+            && !measured_nothing(out_dir)
+            && let Some(f) = RESULT_FILES.iter().find(|f| out_dir.join(f).exists())
+        {
             return Err(WriterError::ResultsExist {
                 dir: out_dir.to_path_buf(),
                 file: f.to_string(),

@@ -393,6 +393,11 @@ fn refuses_to_overwrite_without_force() {
     w.finish(EndState::Complete).unwrap();
     assert_eq!(read_csv(&out.join("rotation.csv")).1.len(), 0);
 
+    // Results of a run that wrote no frame's row (a setup that failed: the forced run
+    // above ended with none) hold nothing to lose: the corrected run needs no --force
+    let again = ResultWriter::create(&out, &cfg(1), meta()).expect("nothing measured there");
+    again.finish(EndState::Complete).unwrap();
+
     // An existing empty folder is fine; a file in the way is a clear error.
     let empty = d.path().join("empty");
     std::fs::create_dir(&empty).unwrap();

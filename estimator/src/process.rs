@@ -558,7 +558,8 @@ impl<'a> Run<'a> {
     }
 
     /// The run's first frame, when it cannot be the reference (the producer could not
-    /// read it, or its payload is short): its `bad_frame` message, for the results, and
+    /// read it, its payload is short, or it is blank or saturated): its `bad_frame` or
+    /// `invalid` message, for the results, and
     /// the error that stops the run. Frame 0 is the reference: a later frame in its place
     /// would measure every frame against the wrong pose, `ok` (it did, before this check,
     /// whenever the run held its first frames: without a mask, or learning the static
@@ -571,7 +572,17 @@ impl<'a> Run<'a> {
         let first = self.plan.is_none()
             && self.report.frames == 0
             && self.held.as_ref().is_none_or(|v| v.is_empty());
-        if !first || !(h.is_bad() || px.len() < h.pixel_count()) {
+        if !first {
+            return None;
+        }
+        let short = px.len() < h.pixel_count() || (h.stride as usize) < h.width as usize;
+        let unusable = (!h.is_bad() && !short)
+            .then(|| {
+                let (w, hh) = (h.width as usize, h.height as usize);
+                crate::plan::unusable(px, h.stride as usize, w, hh, h.bit_depth)
+            })
+            .flatten();
+        if !(h.is_bad() || short || unusable.is_some()) {
             return None;
         }
         let mut msg = estimate_msg(self.run_id, h);
@@ -579,17 +590,15 @@ impl<'a> Run<'a> {
         let why = if h.is_bad() {
             msg.status = Status::BadFrame as u32;
             msg.text = h.text;
-            wire::text(&h.text)
+            format!("is unreadable: {}", wire::text(&h.text))
         } else {
-            let why = "payload shorter than its header says";
+            // (an all-zero reference blamed its first ROI: "no texture in some direction")
+            let why = unusable.unwrap_or("payload shorter than its header says");
             set_invalid(&mut msg, h, why);
-            why.to_string()
+            format!("cannot be measured: {}", wire::text(&msg.text))
         };
         self.tally(&msg);
-        Some((
-            msg,
-            format!("frame {} (the reference) is unreadable: {why}", h.sequence),
-        ))
+        Some((msg, format!("frame {} (the reference) {why}", h.sequence)))
     }
 
     /// Measures one frame; returns its message.

@@ -154,8 +154,9 @@ fn tiff_stack_with_a_cut_last_page() {
     assert_eq!(cycles.into_iter().collect::<Vec<_>>(), vec![0, 1]);
 }
 
-/// Frame 0 is the reference: when it cannot be read, the run stops (exit 2) with a
-/// message naming it, and its row is `bad_frame` with the decoder's reason. It used to go
+/// Frame 0 is the reference: when it cannot be read (or is blank), the run stops (exit 2)
+/// with a message naming it, and its row is `bad_frame` with the decoder's reason
+/// (`invalid`, blank). It used to go
 /// on from frame 1 whenever the first frames were held (learning the static layer, or
 /// finding the mask), with every frame measured against frame 1's pose and `ok`.
 #[test]
@@ -168,8 +169,19 @@ fn an_unreadable_reference_stops_the_run() {
     let f0 = frames.join("frame_00000.png");
     let bytes = std::fs::read(&f0).unwrap();
     std::fs::write(&f0, &bytes[..bytes.len() / 3]).unwrap();
-    for masked in [true, false] {
-        let out = tmp.path().join(format!("out_{masked}"));
+    let cases = [
+        (true, "is unreadable", "bad_frame"),
+        (false, "is unreadable", "bad_frame"),
+    ];
+    for (masked, says, status) in cases
+        .into_iter()
+        .chain([(true, "cannot be measured", "invalid")])
+    {
+        if status == "invalid" {
+            // an all-zero reference (it blamed its first ROI: "no texture")
+            save16(&f0, 320, 240, |_, _| 0);
+        }
+        let out = tmp.path().join(format!("out_{masked}_{status}"));
         let mut args = run_args(&frames, &rec_dir, 16, &out);
         args.extend(["--roi-size", "32"].map(String::from));
         if !masked {
@@ -178,12 +190,12 @@ fn an_unreadable_reference_stops_the_run() {
         }
         let e = must_fail(&args, &format!("unreadable frame 0, mask {masked}"));
         assert!(
-            e.contains("frame 0 (the reference) is unreadable") && e.contains("frame_00000.png"),
+            e.contains(&format!("frame 0 (the reference) {says}")) && e.contains("frame_00000.png"),
             "{e}"
         );
         let rows = read_rotation(&out);
         assert_eq!(rows.len(), 1, "only frame 0's row: {rows:?}");
-        assert_eq!(rows[0].status, "bad_frame", "{:?}", rows[0]);
+        assert_eq!(rows[0].status, status, "{:?}", rows[0]);
         let reason = rows[0].reason.clone().unwrap_or_default();
         assert!(reason.contains("frame_00000.png"), "{reason}");
     }

@@ -876,49 +876,8 @@ impl FrameEstimator {
         if px.len() < stride * (self.height - 1) + self.width || stride < self.width {
             return FrameEstimate::failed(Status::Invalid, "frame buffer smaller than the frame");
         }
-        // blank / saturated
-        let top = if bit_depth >= 16 {
-            u16::MAX
-        } else {
-            ((1u32 << bit_depth) - 1) as u16
-        };
-        let (w, h) = (self.width, self.height);
-        // rows in parallel; min, max and a count do not depend on the order. The count of
-        // saturated pixels is only taken when some pixel is at full scale.
-        let rows = |r: usize| &px[r * stride..r * stride + w];
-        let (lo, hi) = (0..h)
-            .into_par_iter()
-            .with_min_len(32)
-            .map(|r| {
-                let row = rows(r);
-                let lo = row.iter().copied().fold(u16::MAX, u16::min);
-                let hi = row.iter().copied().fold(0, u16::max);
-                (lo, hi)
-            })
-            .reduce(|| (u16::MAX, 0), |a, b| (a.0.min(b.0), a.1.max(b.1)));
-        let sat = if hi >= top {
-            (0..h)
-                .into_par_iter()
-                .with_min_len(32)
-                .map(|r| rows(r).iter().filter(|&&v| v >= top).count())
-                .sum::<usize>()
-        } else {
-            0
-        };
-        if hi > top {
-            return FrameEstimate::failed(
-                Status::Invalid,
-                "pixel values above the frame's declared bit depth",
-            );
-        }
-        if sat * 2 > self.width * self.height {
-            return FrameEstimate::failed(
-                Status::Invalid,
-                "saturated frame (over half the pixels at full scale)",
-            );
-        }
-        if hi == lo {
-            return FrameEstimate::failed(Status::Invalid, "blank frame (all pixels equal)");
+        if let Some(why) = unusable(px, stride, self.width, self.height, bit_depth) {
+            return FrameEstimate::failed(Status::Invalid, why);
         }
         self.times.prepare_us = micros(t0);
         self.estimate_prepared(Some((px, stride)))
@@ -1387,6 +1346,54 @@ fn convert_row(
                 *d = s as f32;
             }
         }
+    }
+}
+
+/// Why a frame cannot be measured at all, from its pixels (`stride` per row, `w x h`,
+/// values below 2^bit_depth): values above the bit depth, over half the pixels at full
+/// scale, or all pixels equal. None when it can.
+pub fn unusable(
+    px: &[u16],
+    stride: usize,
+    w: usize,
+    h: usize,
+    bit_depth: u32,
+) -> Option<&'static str> {
+    let top = if bit_depth >= 16 {
+        u16::MAX
+    } else {
+        ((1u32 << bit_depth) - 1) as u16
+    };
+    // rows in parallel; min, max and a count do not depend on the order. The count of
+    // saturated pixels is only taken when some pixel is at full scale.
+    let rows = |r: usize| &px[r * stride..r * stride + w];
+    let (lo, hi) = (0..h)
+        .into_par_iter()
+        .with_min_len(32)
+        .map(|r| {
+            let row = rows(r);
+            let lo = row.iter().copied().fold(u16::MAX, u16::min);
+            let hi = row.iter().copied().fold(0, u16::max);
+            (lo, hi)
+        })
+        .reduce(|| (u16::MAX, 0), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+    let sat = if hi >= top {
+        (0..h)
+            .into_par_iter()
+            .with_min_len(32)
+            .map(|r| rows(r).iter().filter(|&&v| v >= top).count())
+            .sum::<usize>()
+    } else {
+        0
+    };
+    if hi > top {
+        Some("pixel values above the frame's declared bit depth")
+    } else if sat * 2 > w * h {
+        Some("saturated frame (over half the pixels at full scale)")
+    } else if hi == lo {
+        Some("blank frame (all pixels equal)")
+    } else {
+        None
     }
 }
 

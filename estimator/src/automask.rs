@@ -90,6 +90,40 @@ pub fn moving_mask(frames: &[&[u16]], w: usize, h: usize) -> Result<Image, AutoM
     })
 }
 
+/// What [`misses_the_motion`] found: a given mask that covers mostly still pixels while
+/// the moving ones lie outside it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MaskMiss {
+    /// Of the mask's pixels, the fraction in the moving class of [`moving_mask`].
+    pub inside_moving: f64,
+    /// Of the moving class, the fraction outside the mask.
+    pub moving_outside: f64,
+}
+
+/// Whether the given `mask` (non-zero = the moving part) misses what moves in `frames`:
+/// at most a fifth of it moves, and at least four fifths of what moves lies outside it
+/// (an inverted mask, 255 = still, measured the static substrate and the plate's edges:
+/// 22 frames `ok` up to 382 mdeg and 1.4 px off). None where it does not, or where
+/// nothing moves more than the noise (a small motion tells nothing).
+pub fn misses_the_motion(mask: &Image, frames: &[&[u16]], w: usize, h: usize) -> Option<MaskMiss> {
+    let moving = moving_mask(frames, w, h).ok()?;
+    let (mut masked, mut both, mut moves) = (0usize, 0usize, 0usize);
+    for (m, v) in mask.data.iter().zip(&moving.data) {
+        let (m, v) = (*m > 0.0, *v > 0.0);
+        masked += m as usize;
+        moves += v as usize;
+        both += (m && v) as usize;
+    }
+    if masked == 0 || moves == 0 {
+        return None;
+    }
+    let miss = MaskMiss {
+        inside_moving: both as f64 / masked as f64,
+        moving_outside: (moves - both) as f64 / moves as f64,
+    };
+    (miss.inside_moving <= 0.2 && miss.moving_outside >= 0.8).then_some(miss)
+}
+
 /// Where a rigid pose (the sine and cosine of its angle, and its translation `t` of the
 /// point `o`, px) takes pixel `(x, y)` of frame 0: `Pose::apply` with the trigonometry
 /// taken once per pose, for loops over every pixel.
@@ -610,6 +644,32 @@ mod tests {
         println!("auto mask: {found} px, {inside} inside the true mask");
         assert!(found >= 2000, "{found} px");
         assert!(inside as f64 >= 0.97 * found as f64, "{inside} of {found}");
+    }
+
+    /// The generator's mask passes; the same mask inverted (255 = still) misses the
+    /// motion; an all-moving mask (the whole frame) does not count as a miss.
+    #[test]
+    fn an_inverted_mask_misses_the_motion() {
+        let (rec, frames) = super::refine_tests::rendered(synth::Scenario::sinusoid(), 16);
+        let (w, h) = (rec.width(), rec.height());
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        let image = |on: &dyn Fn(u8) -> bool| Image {
+            width: w,
+            height: h,
+            data: rec
+                .mask()
+                .iter()
+                .map(|&v| if on(v) { 1.0 } else { 0.0 })
+                .collect(),
+        };
+        assert_eq!(misses_the_motion(&image(&|v| v > 0), &refs, w, h), None);
+        assert_eq!(misses_the_motion(&image(&|_| true), &refs, w, h), None);
+        let miss = misses_the_motion(&image(&|v| v == 0), &refs, w, h).expect("inverted");
+        println!("{miss:?}");
+        assert!(
+            miss.inside_moving < 0.05 && miss.moving_outside > 0.95,
+            "{miss:?}"
+        );
     }
 
     /// On the generator's sinusoid (first cycle), the found mask lies inside the moving

@@ -313,6 +313,7 @@ impl<'a> Run<'a> {
             .filter(|f| like_the_first(f, h0))
             .map(|(h, px)| (&px[..], h.stride as usize))
             .collect();
+        self.check_mask(&frames, h0);
         let plan = self.plan.as_mut().expect("initialised above");
         let t0 = Instant::now();
         let learnt = plan.learn_static(&frames, h0.bit_depth);
@@ -366,6 +367,39 @@ impl<'a> Run<'a> {
             }
         }
         Ok(())
+    }
+
+    /// Warns when the given mask misses what moves in the held frames (an inverted mask:
+    /// see [`crate::automask::misses_the_motion`]).
+    fn check_mask(&self, frames: &[(&[u16], usize)], h0: &FrameHeader) {
+        let Some(path) = self.cfg.mask.as_deref() else {
+            return;
+        };
+        let (w, hh) = (h0.width as usize, h0.height as usize);
+        let Ok(mask) = Image::load_sized(path, w, hh) else {
+            return;
+        };
+        let dense: Vec<Vec<u16>> = frames
+            .iter()
+            .map(|(px, stride)| {
+                (0..hh)
+                    .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
+                    .collect()
+            })
+            .collect();
+        let refs: Vec<&[u16]> = dense.iter().map(|f| &f[..]).collect();
+        if let Some(m) = crate::automask::misses_the_motion(&mask, &refs, w, hh) {
+            tracing::warn!(
+                "the mask {} covers mostly pixels that do not move in the first {} frames \
+                 ({:.0} % of it moves), while {:.0} % of what moves lies outside it: is it \
+                 inverted? (non-zero must mark the moving part) The results measure what \
+                 the mask covers",
+                path.display(),
+                refs.len(),
+                100.0 * m.inside_moving,
+                100.0 * m.moving_outside
+            );
+        }
     }
 
     /// Finds the moving part in the held frames (the good ones of the first good frame's

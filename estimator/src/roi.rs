@@ -234,7 +234,8 @@ impl RoiLayout {
         Ok(layout)
     }
 
-    /// Reads an explicit ROI list: CSV with header `x,y,w,h`, or TOML with `[[roi]]` tables.
+    /// Reads an explicit ROI list: CSV (see [`rois_from_csv`]), or TOML with `[[roi]]`
+    /// tables.
     pub fn from_file(path: &Path, width: usize, height: usize) -> Result<Self, RoiError> {
         let err = |reason: String| RoiError::File {
             path: path.to_path_buf(),
@@ -251,13 +252,7 @@ impl RoiLayout {
                 .map_err(|e| err(e.message().to_string()))?
                 .roi
         } else {
-            let mut rd = csv::ReaderBuilder::new()
-                .trim(csv::Trim::All)
-                .from_reader(text.as_bytes());
-            rd.deserialize()
-                .enumerate()
-                .map(|(i, r)| r.map_err(|e| err(format!("row {}: {e}", i + 1))))
-                .collect::<Result<_, _>>()?
+            rois_from_csv(&text).map_err(err)?
         };
         if rois.len() < 3 {
             return Err(err(format!("{} ROIs given, need at least 3", rois.len())));
@@ -270,9 +265,130 @@ impl RoiLayout {
     }
 }
 
+/// The ROIs of a CSV list: columns `x,y,w,h` (pixels; x, y the top-left corner), with a
+/// header naming them in any order (case-insensitive; ImageJ's `BX,BY,Width,Height` too)
+/// or without one (the first row all numbers: those four columns in that order);
+/// commas or semicolons; whole numbers, `12.0` accepted. The error names the row and the
+/// column.
+pub fn rois_from_csv(text: &str) -> Result<Vec<Roi>, String> {
+    let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+    let delimiter = if first.contains(';') && !first.contains(',') {
+        b';'
+    } else {
+        b','
+    };
+    let mut rd = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .has_headers(false)
+        .flexible(true)
+        .delimiter(delimiter)
+        .from_reader(text.as_bytes());
+    let mut records = rd.records().peekable();
+    let names = ["x", "y", "w", "h"];
+    let numeric =
+        |r: &csv::StringRecord| r.len() >= 4 && r.iter().take(4).all(|f| f.parse::<f64>().is_ok());
+    let (columns, mut row) = match records.peek() {
+        Some(Ok(r)) if numeric(r) => ([0, 1, 2, 3], 0),
+        Some(Ok(r)) => {
+            let header: Vec<String> = r.iter().map(|f| f.to_ascii_lowercase()).collect();
+            let aliases: [&[&str]; 4] = [
+                &["x", "bx"],
+                &["y", "by"],
+                &["w", "width"],
+                &["h", "height"],
+            ];
+            let mut cols = [0usize; 4];
+            for (k, alias) in aliases.iter().enumerate() {
+                cols[k] = header
+                    .iter()
+                    .position(|h| alias.contains(&h.as_str()))
+                    .ok_or_else(|| {
+                        format!(
+                            "the header ({}) has no {} column: give x,y,w,h (a header is optional)",
+                            r.iter().collect::<Vec<_>>().join(","),
+                            names[k]
+                        )
+                    })?;
+            }
+            records.next();
+            (cols, 1)
+        }
+        Some(Err(e)) => return Err(format!("row 1: {e}")),
+        None => ([0, 1, 2, 3], 0),
+    };
+    let mut rois = Vec::new();
+    for r in records {
+        row += 1;
+        let r = r.map_err(|e| format!("row {row}: {e}"))?;
+        if r.iter().all(|f| f.is_empty()) {
+            continue;
+        }
+        let mut v = [0usize; 4];
+        for (k, &c) in columns.iter().enumerate() {
+            let f = r.get(c).unwrap_or("");
+            v[k] = f
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0 && x.fract() == 0.0 && *x < 1e9)
+                .map(|x| x as usize)
+                .ok_or_else(|| {
+                    format!(
+                        "row {row}: {} = {f:?} is not a whole number of pixels >= 0",
+                        names[k]
+                    )
+                })?;
+        }
+        rois.push(Roi {
+            x: v[0],
+            y: v[1],
+            w: v[2],
+            h: v[3],
+        });
+    }
+    Ok(rois)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Header or none, any column order, ImageJ's names, semicolons, `12.0`; errors name
+    /// the row and the column.
+    #[test]
+    fn roi_csv_forms() {
+        let want = vec![
+            Roi {
+                x: 10,
+                y: 12,
+                w: 20,
+                h: 22,
+            },
+            Roi {
+                x: 40,
+                y: 10,
+                w: 20,
+                h: 20,
+            },
+        ];
+        for text in [
+            "x,y,w,h\n10,12,20,22\n40,10,20,20\n",
+            "10,12,20,22\n40,10,20,20\n",
+            "h,w,y,x\n22,20,12,10\n20,20,10,40\n",
+            " BX , BY , Width , Height \n10.0,12,20,22\n\n40,10,20,20\n",
+            "x;y;w;h\n10;12;20;22\n40;10;20;20\n",
+            "10;12;20;22\r\n40;10;20;20\r\n",
+        ] {
+            assert_eq!(rois_from_csv(text).unwrap(), want, "{text:?}");
+        }
+        let e = rois_from_csv("x,y,w,h\n10,12,20,22\n40,-10,20,20\n").unwrap_err();
+        assert!(e.contains("row 3") && e.contains("y = \"-10\""), "{e}");
+        let e = rois_from_csv("x,y,w,h\n10,12,20.5,22\n").unwrap_err();
+        assert!(e.contains("row 2") && e.contains("w ="), "{e}");
+        let e = rois_from_csv("left,top,width,height\n10,12,20,22\n").unwrap_err();
+        assert!(e.contains("no x column"), "{e}");
+        let e = rois_from_csv("1,2,3\n").unwrap_err();
+        assert!(e.contains("no x column") || e.contains("row"), "{e}");
+    }
 
     #[test]
     fn tiles_only_fully_inside_squares() {

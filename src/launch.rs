@@ -211,6 +211,13 @@ fn preflight(c: &Config) -> Result<()> {
         if !p.is_dir() && producer::files::is_tiff(p) {
             let n = producer::files::count_tiff_pages(p)
                 .with_context(|| format!("replay stack {}", p.display()))?;
+            if n == 0 {
+                // (it said "holds 0 pages, fewer than one cycle" of a PNG named .tif)
+                bail!(
+                    "replay stack {} is not a readable TIFF file (its header does not decode)",
+                    p.display()
+                );
+            }
             if n < c.phases as usize && !c.loop_replay {
                 bail!(
                     "replay stack {} holds {n} pages, fewer than one cycle of {} phases",

@@ -322,6 +322,15 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
         "{e}"
     );
 
+    // a PNG named .tif
+    let fake = tmp.path().join("fake.tif");
+    std::fs::copy(rec_dir.join("mask.png"), &fake).unwrap();
+    let e = must_fail(&set(base("o5b"), "--replay", &fake), "PNG named .tif");
+    assert!(
+        e.contains("fake.tif") && e.contains("not a readable TIFF"),
+        "{e}"
+    );
+
     // empty folder, missing path
     let empty = tmp.path().join("empty");
     std::fs::create_dir(&empty).unwrap();

@@ -55,7 +55,7 @@ pub struct RunArgs {
     /// Strobe phases per drive cycle (1 = non-periodic, e.g. a calibration series).
     #[arg(long)]
     pub phases: Option<u32>,
-    /// Camera: phase of the first frame.
+    /// Phase of the first frame (0..phases), for a camera or a replay.
     #[arg(long)]
     pub phase_offset: Option<u32>,
     /// Background (mirror) image: fixed-pattern-noise weights and flat field.

@@ -28,7 +28,7 @@ struct Args {
     /// Strobe phases per drive cycle.
     #[arg(long)]
     phases: Option<u32>,
-    /// Phase of the camera's first frame.
+    /// Phase of the first frame (camera or replay).
     #[arg(long)]
     phase_offset: Option<u32>,
     /// Replay pacing in frames per second (0 = as fast as possible).

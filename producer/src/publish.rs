@@ -461,13 +461,9 @@ impl Publishing<'_> {
     /// The header fields every sample of frame `sequence` shares: run, sequence, phase.
     fn header(&self, sequence: u64) -> FrameHeader {
         let phases = u64::from(self.cfg.phases.max(1));
-        // replay: the phase is the index in the recording; camera: shifted by the phase of
-        // the first exposure
-        let k = if self.backpressure {
-            sequence
-        } else {
-            sequence + u64::from(self.cfg.phase_offset)
-        };
+        // the index in the recording (or the camera's), shifted by the phase of the first
+        // frame (an unpaced replay ignored the offset, a paced one did not)
+        let k = sequence + u64::from(self.cfg.phase_offset);
         FrameHeader {
             run_id: self.run_id,
             sequence,

@@ -179,6 +179,31 @@ fn replay_publishes_headers_bad_frames_and_end_of_stream() {
     assert_eq!(end.sequence, 5);
 }
 
+/// `--phase-offset` shifts the phases of an unpaced replay too (it was ignored there and
+/// honoured in a paced one).
+#[test]
+fn a_replay_honours_the_phase_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    recording(dir.path(), 5, &[]);
+    let pipeline = unique("offset");
+    let cfg = Config {
+        replay: Some(dir.path().to_path_buf()),
+        phases: 3,
+        phase_offset: 2,
+        ..Default::default()
+    };
+    let sub = collect(&pipeline, true, Word::AtOnce);
+    run_with(&cfg, &pipeline, 42, &AtomicBool::new(false), &opts()).unwrap();
+    let got = sub.join().unwrap();
+    for (k, (h, _)) in got[..5].iter().enumerate() {
+        assert_eq!(h.sequence, k as u64);
+        assert_eq!(
+            (h.phase, h.cycle),
+            (((k + 2) % 3) as u32, ((k + 2) / 3) as u64)
+        );
+    }
+}
+
 /// The first frame goes out on the subscriber's word that it attached, not after the
 /// longest wait for it (here 20 s, which the run would exceed without the word), and no frame
 /// is lost. [`NAMED`] frames, more than the queue holds (see there).

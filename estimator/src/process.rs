@@ -154,6 +154,28 @@ fn learns_static(cfg: &Config) -> bool {
     cfg.static_layer && cfg.mode == shared::config::Mode::Iterative
 }
 
+/// Why a background (mirror) image cannot be one: all pixels equal, or over half of them
+/// at a full scale (8, 10, 12, 14 or 16 bits).
+fn blank_background(img: &Image) -> Option<&'static str> {
+    let (lo, hi) = img
+        .data
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let full = [8, 10, 12, 14, 16]
+        .iter()
+        .any(|b| hi == ((1u32 << b) - 1) as f32);
+    let at_top = img.data.iter().filter(|&&v| v == hi).count();
+    if lo == hi {
+        Some("blank (all pixels equal)")
+    } else if full && at_top * 2 > img.data.len() {
+        Some("saturated (over half the pixels at full scale)")
+    } else {
+        None
+    }
+}
+
 fn estimate_msg(run_id: u64, h: &FrameHeader) -> EstimateMsg {
     EstimateMsg {
         run_id,
@@ -449,6 +471,14 @@ impl<'a> Run<'a> {
             Some(p) => {
                 let (img, n) = Image::load_sized_counted(p, w, hgt)
                     .with_context(|| format!("background {}", p.display()))?;
+                if let Some(why) = blank_background(&img) {
+                    // (it was used as it is: flat weights, no flat field, no word said)
+                    bail!(
+                        "background {}: {why}: it shows no fixed-pattern noise to weight the \
+                         ROIs by; give the mirror exposure, or leave --background out",
+                        p.display()
+                    );
+                }
                 (Some(img), n)
             }
             None => (None, 1),

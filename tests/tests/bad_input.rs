@@ -322,6 +322,23 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
         "{e}"
     );
 
+    // a blank or saturated background
+    for (name, v, says) in [
+        ("bg0.png", 0u16, "blank"),
+        ("bgsat.png", u16::MAX, "saturated"),
+    ] {
+        let bg = tmp.path().join(name);
+        // (the saturated one with one pixel below full scale: not blank)
+        save16(
+            &bg,
+            320,
+            240,
+            |x, y| if x + y == 0 && v > 0 { 7 } else { v },
+        );
+        let e = must_fail(&set(base("o5c"), "--background", &bg), name);
+        assert!(e.contains(name) && e.contains(says), "{e}");
+    }
+
     // a PNG named .tif
     let fake = tmp.path().join("fake.tif");
     std::fs::copy(rec_dir.join("mask.png"), &fake).unwrap();

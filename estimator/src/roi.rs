@@ -51,6 +51,17 @@ pub enum RoiError {
     NoRoom { size: usize, origin: String },
     #[error("ROI size {0} is outside 16..=256")]
     Size(usize),
+    /// The same rectangle twice: its pixels would count twice in the fit, and the SEs
+    /// would be too small (they assume independent ROIs).
+    #[error("ROIs {first} and {second} are the same rectangle ({x},{y},{w},{h}): give each once")]
+    Duplicate {
+        first: usize,
+        second: usize,
+        x: usize,
+        y: usize,
+        w: usize,
+        h: usize,
+    },
     #[error("mask {path} is {got_w}x{got_h}, frames are {want_w}x{want_h}")]
     MaskSize {
         path: PathBuf,
@@ -91,6 +102,20 @@ impl RoiLayout {
                     border: BORDER,
                 });
             }
+        }
+        let mut seen = std::collections::HashMap::with_capacity(rois.len());
+        for (index, r) in rois.iter().enumerate() {
+            if let Some(&first) = seen.get(&(r.x, r.y, r.w, r.h)) {
+                return Err(RoiError::Duplicate {
+                    first,
+                    second: index,
+                    x: r.x,
+                    y: r.y,
+                    w: r.w,
+                    h: r.h,
+                });
+            }
+            seen.insert((r.x, r.y, r.w, r.h), index);
         }
         Ok(Self {
             width,
@@ -523,5 +548,15 @@ mod tests {
         std::fs::write(&csv, "x,y,w,h\n10,ten,20,20\n").unwrap();
         let e = RoiLayout::from_file(&csv, 100, 100).unwrap_err();
         assert!(e.to_string().contains("rois.csv"), "{e}");
+        // the same rectangle twice (its pixels would count twice, the SEs too small)
+        std::fs::write(
+            &csv,
+            "x,y,w,h\n10,10,20,20\n40,10,20,20\n10,40,20,20\n40,10,20,20\n",
+        )
+        .unwrap();
+        let e = RoiLayout::from_file(&csv, 100, 100)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ROIs 1 and 3 are the same rectangle"), "{e}");
     }
 }

@@ -136,20 +136,19 @@ const RESULT_FILES: [&str; 6] = [
 ];
 
 /// Whether `out_dir`'s results are those of a run that wrote no frame's row (its
-/// `rotation.csv` holds at most the header: a setup that failed, such as a mask of the
-/// wrong size), which a new run may replace without `--force`: there is nothing in them
-/// to lose but the failure's message, and refusing made the corrected command fail too.
+/// `rotation.csv` holds this writer's header and nothing else: a setup that failed, such
+/// as a mask of the wrong size), which a new run may replace without `--force`: there is
+/// nothing in them to lose but the failure's message, and refusing made the corrected
+/// command fail too. Any other content is protected.
 fn measured_nothing(out_dir: &Path) -> bool {
-    use std::io::BufRead;
-    let Ok(f) = File::open(out_dir.join(ROTATION_CSV)) else {
+    let Ok(text) = std::fs::read_to_string(out_dir.join(ROTATION_CSV)) else {
         return false;
     };
-    std::io::BufReader::new(f)
-        .lines()
-        .map_while(Result::ok)
-        .filter(|l| !l.trim().is_empty())
-        .nth(1)
-        .is_none()
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    lines
+        .next()
+        .is_some_and(|h| h.trim_end() == ROTATION_HEADER.join(","))
+        && lines.next().is_none()
 }
 
 /// The summary is rewritten after this many completed cycles...

@@ -664,14 +664,24 @@ pub fn count_tiff_pages(path: &Path) -> Result<usize, FrameError> {
     if let Some(raw) = imagej_raw(&mut dec) {
         return Ok(raw.pages_held(len).max(1) as usize);
     }
-    let mut n = 1;
+    let mut n = usize::from(!reduced_resolution(&mut dec));
     while dec.more_images() {
         if dec.next_image().is_err() {
             break;
         }
-        n += 1;
+        n += usize::from(!reduced_resolution(&mut dec));
     }
     Ok(n)
+}
+
+/// Whether the decoder's current page is a reduced-resolution copy of another
+/// (`NewSubfileType` bit 0: a thumbnail or preview some writers put in the chain of
+/// pages), which is no frame of the recording.
+fn reduced_resolution<R: std::io::Read + Seek>(dec: &mut TiffDecoder<R>) -> bool {
+    dec.find_tag_unsigned::<u32>(tiff::tags::Tag::NewSubfileType)
+        .ok()
+        .flatten()
+        .is_some_and(|t| t & 1 != 0)
 }
 
 impl FrameSource for TiffStack {
@@ -711,6 +721,10 @@ impl FrameSource for TiffStack {
         }
         self.page += 1;
         let dec = self.decoder.as_mut().expect("positioned above");
+        if reduced_resolution(dec) {
+            // a thumbnail or preview beside the full images: not a frame
+            return self.read_into(frame);
+        }
         if let Some(raw) = (page == 0).then(|| imagej_raw(dec)).flatten() {
             // the other pages are read at their offsets, from a file of their own
             let file = File::open(&self.path).map_err(|e| Fault::Io(e).at(0, self.at(0)))?;

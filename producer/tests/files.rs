@@ -541,3 +541,32 @@ fn a_folder_of_tiff_stacks_replays_every_page() {
     }
     assert!(frames[1].as_ref().unwrap().name.contains("page 1"));
 }
+
+/// A reduced-resolution page in the chain (`NewSubfileType` 1: a thumbnail some writers
+/// add) is no frame: it would come out `invalid` (another size) and shift every later
+/// phase by one.
+#[test]
+fn thumbnail_pages_of_a_stack_are_no_frames() {
+    use tiff::encoder::{TiffEncoder, colortype::Gray16};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("with_thumbs.tif");
+    let mut enc = TiffEncoder::new(std::fs::File::create(&path).unwrap()).unwrap();
+    let full = |k: u16| ramp16(8, 6, k);
+    for k in 0..3u16 {
+        enc.write_image::<Gray16>(8, 6, &full(k)).unwrap();
+        let mut thumb = enc.new_image::<Gray16>(2, 2).unwrap();
+        thumb
+            .encoder()
+            .write_tag(tiff::tags::Tag::NewSubfileType, 1u32)
+            .unwrap();
+        thumb.write_data(&[9, 9, 9, 9]).unwrap();
+    }
+    drop(enc);
+    assert_eq!(files::count_tiff_pages(&path).unwrap(), 3);
+    let mut src = files::open_replay(&path).unwrap();
+    let frames = drain(&mut *src);
+    assert_eq!(frames.len(), 3);
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f.as_ref().unwrap().pixels, full(k as u16), "frame {k}");
+    }
+}

@@ -197,10 +197,9 @@ fn a_replay_honours_the_phase_offset() {
     let got = sub.join().unwrap();
     for (k, (h, _)) in got[..5].iter().enumerate() {
         assert_eq!(h.sequence, k as u64);
-        assert_eq!(
-            (h.phase, h.cycle),
-            (((k + 2) % 3) as u32, ((k + 2) / 3) as u64)
-        );
+        // the frame's index in the strobe's sequence: offset 2, 3 phases
+        let j = k + 2;
+        assert_eq!((h.phase, h.cycle), ((j % 3) as u32, (j / 3) as u64));
     }
 }
 

@@ -471,15 +471,19 @@ impl<'a> Run<'a> {
             Some(p) => {
                 let (img, n) = Image::load_sized_counted(p, w, hgt)
                     .with_context(|| format!("background {}", p.display()))?;
-                if let Some(why) = blank_background(&img) {
-                    // (it was used as it is: flat weights, no flat field, no word said)
-                    bail!(
-                        "background {}: {why}: it shows no fixed-pattern noise to weight the \
-                         ROIs by; give the mirror exposure, or leave --background out",
-                        p.display()
-                    );
+                match blank_background(&img) {
+                    // (it was used as it is, without a word: flat weights, no flat field).
+                    // Not an error: a noise-free synthetic recording's mirror is uniform.
+                    Some(why) => {
+                        tracing::warn!(
+                            "background {}: {why}: it shows no fixed-pattern noise; the run \
+                             goes on as without --background (equal ROI weights, no flat field)",
+                            p.display()
+                        );
+                        (None, 1)
+                    }
+                    None => (Some(img), n),
                 }
-                (Some(img), n)
             }
             None => (None, 1),
         };

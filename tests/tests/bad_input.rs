@@ -322,7 +322,8 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
         "{e}"
     );
 
-    // a blank or saturated background
+    // a blank or saturated background: said, and the run goes on without it (a
+    // noise-free synthetic recording's mirror is uniform)
     for (name, v, says) in [
         ("bg0.png", 0u16, "blank"),
         ("bgsat.png", u16::MAX, "saturated"),
@@ -335,8 +336,16 @@ fn bad_setups_fail_with_a_message_naming_the_culprit() {
             240,
             |x, y| if x + y == 0 && v > 0 { 7 } else { v },
         );
-        let e = must_fail(&set(base("o5c"), "--background", &bg), name);
-        assert!(e.contains(name) && e.contains(says), "{e}");
+        let o = run_microvision_timeout(
+            &set(base(&format!("o5c_{name}")), "--background", &bg),
+            std::time::Duration::from_secs(120),
+        );
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(0), "{name}: {}", describe(&o));
+        assert!(
+            e.contains(name) && e.contains(says) && e.contains("as without --background"),
+            "{e}"
+        );
     }
 
     // a PNG named .tif

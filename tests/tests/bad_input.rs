@@ -193,11 +193,16 @@ fn an_unreadable_reference_stops_the_run() {
             e.contains(&format!("frame 0 (the reference) {says}")) && e.contains("frame_00000.png"),
             "{e}"
         );
+        // never a measured frame; frame 0's row when the sink took it before the run
+        // ended (on a loaded CI machine it once had not: the estimator stops at once, and
+        // the sink may still be starting; the message above is the guarantee)
         let rows = read_rotation(&out);
-        assert_eq!(rows.len(), 1, "only frame 0's row: {rows:?}");
-        assert_eq!(rows[0].status, status, "{:?}", rows[0]);
-        let reason = rows[0].reason.clone().unwrap_or_default();
-        assert!(reason.contains("frame_00000.png"), "{reason}");
+        assert!(rows.len() <= 1, "at most frame 0's row: {rows:?}");
+        if let Some(r) = rows.first() {
+            assert_eq!(r.status, status, "{r:?}");
+            let reason = r.reason.clone().unwrap_or_default();
+            assert!(reason.contains("frame_00000.png"), "{reason}");
+        }
     }
 }
 

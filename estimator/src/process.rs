@@ -54,6 +54,12 @@ const ROI_STATE_EVERY: Duration = Duration::from_millis(250);
 const SINK_TIMEOUT: Duration = Duration::from_secs(30);
 /// After a signal, how long the estimator keeps draining frames for the producer's end.
 const DRAIN: Duration = Duration::from_millis(1500);
+/// How long a failing estimator keeps its result publishers after the end of stream: a
+/// sink that has not received from them yet loses what they queued when they go (as the
+/// frames do, see `services::attached_service`). A run that fails at its first frame (an
+/// unreadable reference) lost frame 0's row and the failure's message so on a loaded
+/// machine. Well inside the launcher's grace before it signals the others.
+const FAIL_LINGER: Duration = Duration::from_millis(300);
 
 /// What one run did.
 #[derive(Debug, Default, Clone)]
@@ -1457,6 +1463,13 @@ fn run_on_pool(cfg: &Config, pipeline: &str, run_id: u64, shutdown: &AtomicBool)
         s => s,
     };
     send_end(&mut ports, &run, &stop)?;
+    if matches!(stop, Stop::Failed(_)) {
+        let until = Instant::now() + FAIL_LINGER;
+        while Instant::now() < until {
+            ports.heartbeat.beat();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
     match stop {
         Stop::Failed(f) => bail!("{f}"),
         Stop::Interrupted => {

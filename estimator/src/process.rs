@@ -155,6 +155,22 @@ fn like_the_first((h, px): &&(FrameHeader, Vec<u16>), h0: &FrameHeader) -> bool 
         && px.len() >= h.pixel_count()
 }
 
+/// Frames of `w x h` pixels given with a row stride, each copied without its padding
+/// (what [`crate::automask`] takes).
+fn dense_frames<'a>(
+    frames: impl Iterator<Item = (&'a [u16], usize)>,
+    w: usize,
+    h: usize,
+) -> Vec<Vec<u16>> {
+    frames
+        .map(|(px, stride)| {
+            (0..h)
+                .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
+                .collect()
+        })
+        .collect()
+}
+
 /// Whether the run learns the static layer from its first frames.
 fn learns_static(cfg: &Config) -> bool {
     cfg.static_layer && cfg.mode == shared::config::Mode::Iterative
@@ -407,14 +423,7 @@ impl<'a> Run<'a> {
         let Ok(mask) = Image::load_sized(path, w, hh) else {
             return;
         };
-        let dense: Vec<Vec<u16>> = frames
-            .iter()
-            .map(|(px, stride)| {
-                (0..hh)
-                    .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
-                    .collect()
-            })
-            .collect();
+        let dense = dense_frames(frames.iter().copied(), w, hh);
         let refs: Vec<&[u16]> = dense.iter().map(|f| &f[..]).collect();
         if let Some(m) = crate::automask::misses_the_motion(&mask, &refs, w, hh) {
             tracing::warn!(
@@ -438,15 +447,13 @@ impl<'a> Run<'a> {
             return Ok(held); // nothing readable: frame 0's own error will say so
         };
         let (w, hh, stride) = (h0.width as usize, h0.height as usize, h0.stride as usize);
-        let frames: Vec<Vec<u16>> = held
-            .iter()
-            .filter(|f| like_the_first(f, h0))
-            .map(|(_, px)| {
-                (0..hh)
-                    .flat_map(|r| px[r * stride..r * stride + w].iter().copied())
-                    .collect()
-            })
-            .collect();
+        let frames = dense_frames(
+            held.iter()
+                .filter(|f| like_the_first(f, h0))
+                .map(|(_, px)| (&px[..], stride)),
+            w,
+            hh,
+        );
         let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
         let rough = crate::automask::moving_mask(&refs, w, hh).map_err(|e| {
             anyhow::anyhow!("no --mask or --rois given, and the moving part was not found: {e}")

@@ -203,7 +203,10 @@ pub fn config(a: &RunArgs) -> Result<Config> {
 }
 
 /// Checks the inputs before any process starts, so that a typo fails fast and clearly.
-fn preflight(c: &Config) -> Result<()> {
+/// Returns the frames a replay will produce (for the progress ETA; counted once here: a
+/// folder's TIFF files are opened to count their pages); None for a camera or a loop.
+fn preflight(c: &Config) -> Result<Option<u64>> {
+    let mut frames = None;
     if let Some(p) = &c.replay {
         if !p.exists() {
             bail!("replay path {} does not exist", p.display());
@@ -225,6 +228,7 @@ fn preflight(c: &Config) -> Result<()> {
                     c.phases
                 );
             }
+            frames = Some(n as u64);
         }
         if p.is_dir() {
             let n = producer::files::count_folder_frames(p)
@@ -239,7 +243,11 @@ fn preflight(c: &Config) -> Result<()> {
                     c.phases
                 );
             }
+            frames = Some(n as u64);
         }
+    }
+    if c.loop_replay {
+        frames = None;
     }
     for (what, p) in [
         ("background", &c.background),
@@ -251,7 +259,7 @@ fn preflight(c: &Config) -> Result<()> {
         }
     }
     sink::writer::ResultWriter::check_out_dir(&c.out, c.force)?;
-    Ok(())
+    Ok(frames)
 }
 
 fn sibling(name: &str) -> Result<PathBuf> {
@@ -310,19 +318,6 @@ impl ChildConfig {
 impl Drop for ChildConfig {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.path);
-    }
-}
-
-/// Frames a replay will produce (for the progress ETA); None for a camera or a loop.
-fn frames_in(cfg: &Config) -> Option<u64> {
-    match &cfg.replay {
-        Some(p) if p.is_dir() && !cfg.loop_replay => producer::files::count_folder_frames(p)
-            .ok()
-            .map(|n| n as u64),
-        Some(p) if producer::files::is_tiff(p) && !cfg.loop_replay => {
-            producer::files::count_tiff_pages(p).ok().map(|n| n as u64)
-        }
-        _ => None,
     }
 }
 
@@ -695,7 +690,7 @@ fn latency_text(latency: &mut Vec<f64>) -> String {
 /// Runs a pipeline with the given configuration.
 pub fn run_config(cfg: &Config) -> Result<Outcome> {
     let live = live::address(cfg)?;
-    preflight(cfg)?;
+    let frames = preflight(cfg)?;
     let (pipeline, run_id) = unique_pipeline();
     let child_cfg = ChildConfig::write(&pipeline, cfg)?;
     let interrupted = Arc::new(AtomicBool::new(false));
@@ -712,7 +707,7 @@ pub fn run_config(cfg: &Config) -> Result<Outcome> {
     let procs = spawn_all(&pipeline, run_id, &child_cfg.path);
     let procs = procs.inspect_err(|_| sup.stop_view())?;
     sup.procs.extend(procs);
-    let mut progress = Progress::new(&cfg.out, frames_in(cfg));
+    let mut progress = Progress::new(&cfg.out, frames);
     let failure = sup.run(&mut progress);
     // with a live view the rows were counted when the pipeline ended (no stale line now)
     if !sup.live.pipeline_ended {

@@ -575,41 +575,21 @@ mod tests {
         );
     }
 
-    /// Shot noise alone at the generator's two brightnesses (substrate 260 DN, plate 720:
-    /// noise 1.7x apart) is no motion, however the two regions split the frame.
+    /// A recording where nothing moves: the generator's sinusoid with a p-p of 0, so the
+    /// frames differ by their noise alone, with the plate (720 DN) and the substrate (260)
+    /// at their own brightness, shot noise 1.7x apart, pixel gain and dust. No motion.
     #[test]
     fn shot_noise_at_two_brightnesses_is_no_motion() {
-        let (w, h) = (96, 64);
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut gauss = || {
-            // Box-Muller from two xorshift draws
-            let mut u = || {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-            };
-            let (a, b) = (u(), u());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        };
-        for bright_cols in [w / 4, w / 2, 3 * w / 4] {
-            let frames: Vec<Vec<u16>> = (0..16)
-                .map(|_| {
-                    (0..w * h)
-                        .map(|k| {
-                            let level = if k % w < bright_cols { 720.0 } else { 260.0 };
-                            (level + (level + 4.0f64).sqrt() * gauss()).round() as u16
-                        })
-                        .collect()
-                })
-                .collect();
-            let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
-            assert_eq!(
-                moving_mask(&refs, w, h),
-                Err(AutoMaskError::NothingMoves(16)),
-                "{bright_cols} bright columns"
-            );
+        let mut still = synth::Scenario::sinusoid();
+        if let synth::Scenario::Sinusoid { wave, .. } = &mut still {
+            wave.pp_deg = 0.0;
         }
+        let (rec, frames) = super::refine_tests::rendered(still, 16);
+        let refs: Vec<&[u16]> = frames.iter().map(|f| &f[..]).collect();
+        assert_eq!(
+            moving_mask(&refs, rec.width(), rec.height()),
+            Err(AutoMaskError::NothingMoves(16))
+        );
     }
 
     /// The 320x240 long run at 0.3 um/px: the plate moves by at most 1.5 px in the first

@@ -156,9 +156,9 @@ fn tiff_stack_with_a_cut_last_page() {
 
 /// Frame 0 is the reference: when it cannot be read (or is blank), the run stops (exit 2)
 /// with a message naming it, and its row is `bad_frame` with the decoder's reason
-/// (`invalid`, blank). It used to go
-/// on from frame 1 whenever the first frames were held (learning the static layer, or
-/// finding the mask), with every frame measured against frame 1's pose and `ok`.
+/// (`invalid`, blank). It used to go on from frame 1 whenever the first frames were held
+/// (learning the static layer, or finding the mask), with every frame measured against
+/// frame 1's pose and `ok`.
 #[test]
 fn an_unreadable_reference_stops_the_run() {
     ensure_built();

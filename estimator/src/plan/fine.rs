@@ -79,12 +79,15 @@ impl FrameEstimator {
                 self.last_step.iter_mut().for_each(|v| *v = f64::INFINITY);
                 let mut last_da = f64::INFINITY;
                 // the rates of the first updates, from earlier frames, measured again on
-                // every RATE_FRAMES-th fine stage
-                if self.fine_runs.is_multiple_of(RATE_FRAMES) {
-                    self.rate.iter_mut().for_each(|r| *r = f64::INFINITY);
-                    self.angle_rate = f64::INFINITY;
+                // every RATE_FRAMES-th fine stage (one later where that frame rechecks the
+                // periods)
+                if !self.defer_rates {
+                    if self.fine_runs.is_multiple_of(RATE_FRAMES) {
+                        self.rate.iter_mut().for_each(|r| *r = f64::INFINITY);
+                        self.angle_rate = f64::INFINITY;
+                    }
+                    self.fine_runs += 1;
                 }
-                self.fine_runs += 1;
                 let mut converged = false;
                 // the angle's effect at the ROI corners
                 let lever = self.templates[0]

@@ -436,6 +436,9 @@ pub struct FrameEstimator {
     angle_rate: f64,
     /// Fine stages run (iterative mode), for when the rates are measured again.
     fine_runs: usize,
+    /// This frame rechecks the periods from a confirmed start: the rates' measurement, due
+    /// or not, waits for the next fine stage (each doubles a frame's cost; not both in one).
+    defer_rates: bool,
     keep: Vec<bool>,
     /// Per ROI: the change of the frame's angle, degrees, when that ROI is left out of the
     /// rigid fit (0 for ROIs not used).
@@ -632,6 +635,7 @@ impl FrameEstimator {
             rate: vec![f64::INFINITY; n],
             angle_rate: f64::INFINITY,
             fine_runs: 0,
+            defer_rates: false,
             keep: Vec::with_capacity(n),
             leave_out: vec![0.0; n],
             scratch: Vec::with_capacity(n),
@@ -915,8 +919,8 @@ impl FrameEstimator {
     }
 
     /// The sensor rows the ROIs' samples take near `pose`: their rectangles mapped by it,
-    /// [`NEAR_ROWS`] beyond; None when that is most of the frame.
-    fn rows_near(&self, pose: Pose) -> Option<(usize, usize)> {
+    /// [`NEAR_ROWS`] and `reach` px beyond; None when that is most of the frame.
+    fn rows_near(&self, pose: Pose, reach: f64) -> Option<(usize, usize)> {
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for tp in self.templates.iter() {
             let (a, b) = (tp.offs[0], tp.offs[tp.offs.len() - 1]);
@@ -928,8 +932,8 @@ impl FrameEstimator {
             }
         }
         let h = self.height as f64;
-        let lo = (lo - NEAR_ROWS).floor().clamp(0.0, h) as usize;
-        let hi = (hi + NEAR_ROWS).ceil().clamp(0.0, h) as usize;
+        let lo = (lo - NEAR_ROWS - reach).floor().clamp(0.0, h) as usize;
+        let hi = (hi + NEAR_ROWS + reach).ceil().clamp(0.0, h) as usize;
         (hi > lo && 4 * (hi - lo) < 3 * self.height).then_some((lo, hi))
     }
 
@@ -1076,9 +1080,17 @@ impl FrameEstimator {
             smooth(&mut self.frame, &mut self.ftmp, &mut self.framep.data);
         }
         // a confirmed same-phase start samples only near its pose: the spline over those
-        // rows (a recheck of the periods scores shifted poses: over every row)
+        // rows (a recheck of the periods scores poses shifted by the periods: as far
+        // beyond as the longest shift it scores)
         let recheck = self.unchecked + 1 >= RECHECK_EVERY + (self.checks & 1);
-        let rows = (self.direct && !recheck).then(|| self.rows_near(self.prev));
+        let rows = self.direct.then(|| {
+            let mut reach = 0.0f64;
+            if recheck {
+                periods::recheck_lattice(&self.periods, &mut self.shifts);
+                reach = self.shifts.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
+            }
+            self.rows_near(self.prev, reach)
+        });
         match self.settings.mode {
             Mode::Iterative => self.fit_spline(raw, rows.flatten()),
             Mode::Thesis => filter_separable_into(
@@ -1096,6 +1108,7 @@ impl FrameEstimator {
         if std::mem::take(&mut self.direct) {
             attempts += 1;
             let t = std::time::Instant::now();
+            self.defer_rates = recheck;
             let mut est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
             if est.is_some() && self.spline.is_partial() && self.valid.iter().any(|v| !v) {
                 // a ROI left the rows fitted (or the frame, or did not converge): again
@@ -1105,6 +1118,7 @@ impl FrameEstimator {
                 self.times.prefilter_us += micros(t);
                 est = self.fine_from(self.prev, Some(DIRECT_CONFIRM_PX));
             }
+            self.defer_rates = false;
             self.times.fine_us += micros(t);
             if let Some(est) = est {
                 // A confirmed start lies within DIRECT_CONFIRM_PX of a pose that passed the

@@ -596,7 +596,11 @@ impl<'a> Run<'a> {
             && !self.holding()
             && let Some(plan) = &self.plan
         {
-            self.twin = Some(plan.clone());
+            let mut twin = plan.clone();
+            if let Some(plan) = self.plan.as_mut() {
+                plan.share_rechecks(&mut twin);
+            }
+            self.twin = Some(twin);
         }
     }
 
@@ -775,6 +779,11 @@ impl<'a> Run<'a> {
 
     /// A measured frame's estimate into its message (after the period-jump check).
     fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, mut e: FrameEstimate) {
+        if e.status == Status::Ambiguous && self.phases >= 3 {
+            // the pose this phase started from may itself be a period off: the next cycle's
+            // frame of this phase starts afresh (the coarse stage and the full period check)
+            self.last_pose[h.phase as usize % self.phases] = None;
+        }
         if e.status == Status::Ok {
             self.check_period_jump(h, &mut e);
         }

@@ -115,3 +115,63 @@ fn sinusoid_tiff_stack_pp_matches_the_truth_within_its_standard_error() {
         "sinusoid: harmonic-1 p-p error up to {worst:.4} mdeg (limit 1.0 mdeg); per cycle {errs:.4?} mdeg"
     );
 }
+
+/// A plate with a third of the generator's grain (`grain_rms` 0.005) and its pivot 2.5 frame
+/// widths out, so that it moves 13.5 px at the swing's end, about one hole pitch (13.3 px):
+/// what tells the periods apart is the weak grain, and what stays still (the substrate
+/// through the holes, the pixel gain) pulls every pose towards the reference's, which
+/// there is one pitch away. Before, 4 frames of 16 in the learning cycle came back one
+/// pitch nearer zero motion, and their same-phase frames of every later cycle inherited it:
+/// 16 frames `ok` but 13.3 px off. Now the learnt frames are checked again with the static
+/// layer, and a frame found `ambiguous` is not a start for its phase: none is wrong, 16 are
+/// `ambiguous`. What is `ok` must be right.
+#[test]
+fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        seed: 1030,
+        ..SynthConfig::default()
+    };
+    cfg.scene.grain_rms = 0.005;
+    cfg.scene.pivot_frac = [-2.5, 0.4];
+    let rec = synth(&rec_dir, cfg, Format::Tiff);
+    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
+    // 1: some frames are not ok (ambiguous)
+    assert!(
+        o.status.code() == Some(0) || o.status.code() == Some(1),
+        "{}",
+        describe(&o)
+    );
+    let truth = read_truth(&rec_dir);
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count());
+    let (mut ok, mut wrong) = (0, 0);
+    for (r, t) in rows.iter().zip(&truth) {
+        if r.status != "ok" {
+            assert!(
+                r.reason.as_deref().is_some_and(|s| !s.is_empty()),
+                "frame {} says why not",
+                r.frame
+            );
+            continue;
+        }
+        ok += 1;
+        let e = (r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3;
+        let et = (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px);
+        if e > 5.0 || et > 0.5 {
+            wrong += 1;
+            println!("frame {}: ok but {e:.3} mdeg / {et:.3} px off", r.frame);
+        }
+    }
+    println!(
+        "weak grain, one pitch of motion: {ok} of {} frames ok, {wrong} wrong",
+        rows.len()
+    );
+    assert_eq!(wrong, 0, "{wrong} frames ok but off");
+    // measured: 48 of 64 ok (the 16 others ambiguous, 4 phases of every cycle)
+    assert!(ok >= 40, "only {ok} frames ok");
+}

@@ -455,6 +455,10 @@ pub struct FrameEstimator {
     unchecked: usize,
     /// The checks so far, whose parity picks the next gap ([`RECHECK_EVERY`]).
     checks: usize,
+    /// Confirmed starts still to be rechecked whatever the gap: the frames the static layer
+    /// was learnt from, whose poses passed a period check made without it (see
+    /// [`FrameEstimator::learn_static`]).
+    must_recheck: usize,
     /// The angle's relative standard error from the static layer's filled pixels
     /// ([`layers::scale_uncertainty`]), 0 without a learnt layer.
     scale_se: f64,
@@ -643,6 +647,7 @@ impl FrameEstimator {
             prev: Pose::default(),
             direct: false,
             unchecked: 0,
+            must_recheck: 0,
             checks: 0,
             scale_se: 0.0,
             last_z: f64::INFINITY,
@@ -772,7 +777,21 @@ impl FrameEstimator {
             )
         });
         self.scale_se = report.scale.map_or(0.0, |u| u.scale_se);
+        // The learning frames' poses passed a period check made without the static layer,
+        // which pulls every pose towards the reference's: where the plate's own
+        // non-periodic content is weak, a pose one period nearer zero motion fitted better
+        // (a plate with a third of the grain and the pivot 2.5 frame widths out, 13.3 px of
+        // motion: 4 of 16 frames one hole pitch off, and every cycle after them). Each is
+        // checked again, with the layer, when it is measured again from that pose.
+        self.must_recheck = poses.len();
         Some(report)
+    }
+
+    /// Splits the rechecks still due after [`FrameEstimator::learn_static`] between this
+    /// copy and `other`, a clone of it that measures every second frame.
+    pub fn share_rechecks(&mut self, other: &mut FrameEstimator) {
+        let n = self.must_recheck;
+        (self.must_recheck, other.must_recheck) = (n.div_ceil(2), n / 2);
     }
 
     /// The first half of [`FrameEstimator::learn_static`]: measures `frames` with the model
@@ -1082,12 +1101,17 @@ impl FrameEstimator {
         // a confirmed same-phase start samples only near its pose: the spline over those
         // rows (a recheck of the periods scores poses shifted by the periods: as far
         // beyond as the longest shift it scores)
-        let recheck = self.unchecked + 1 >= RECHECK_EVERY + (self.checks & 1);
+        let recheck =
+            self.must_recheck > 0 || self.unchecked + 1 >= RECHECK_EVERY + (self.checks & 1);
         let rows = self.direct.then(|| {
             let mut reach = 0.0f64;
             if recheck {
                 periods::recheck_lattice(&self.periods, &mut self.shifts);
-                reach = self.shifts.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
+                reach = self
+                    .shifts
+                    .iter()
+                    .map(|d| d[0].hypot(d[1]))
+                    .fold(0.0, f64::max);
             }
             self.rows_near(self.prev, reach)
         });
@@ -1305,6 +1329,7 @@ impl FrameEstimator {
             self.last_z = est.period_z;
             self.unchecked = 0;
             self.checks += 1;
+            self.must_recheck = self.must_recheck.saturating_sub(usize::from(confirmed));
         } else if est.status == Status::Ok {
             est.period_z = self.last_z;
             self.unchecked += 1;

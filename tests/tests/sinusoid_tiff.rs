@@ -122,9 +122,11 @@ fn sinusoid_tiff_stack_pp_matches_the_truth_within_its_standard_error() {
 /// through the holes, the pixel gain) pulls every pose towards the reference's, which
 /// there is one pitch away. Before, 4 frames of 16 in the learning cycle came back one
 /// pitch nearer zero motion, and their same-phase frames of every later cycle inherited it:
-/// 16 frames `ok` but 13.3 px off. Now the learnt frames are checked again with the static
-/// layer, and a frame found `ambiguous` is not a start for its phase: none is wrong, 16 are
-/// `ambiguous`. What is `ok` must be right.
+/// 16 frames `ok` but 13.3 px off. With the learnt frames checked again with the static
+/// layer, and a frame found `ambiguous` no start for its phase, none was wrong and 16 were
+/// `ambiguous`; with the check's residual low-passed along the rows (`periods::LOWPASS`),
+/// which takes most of the pixel gain's pull out, all 64 are `ok` and right. What is `ok`
+/// must be right.
 #[test]
 fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     ensure_built();
@@ -172,6 +174,6 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
-    // measured: 48 of 64 ok (the 16 others ambiguous, 4 phases of every cycle)
-    assert!(ok >= 40, "only {ok} frames ok");
+    // measured: 64 of 64 ok (48 before the low-pass, the others ambiguous)
+    assert!(ok >= 56, "only {ok} frames ok");
 }

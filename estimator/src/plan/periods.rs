@@ -55,6 +55,40 @@ pub(super) const STRIDE: usize = 16;
 pub(super) const SPARSE: usize = 64;
 pub(super) const DENSE_MAX: usize = 64;
 
+/// The period check compares hypotheses on the residual low-passed along each ROI row by
+/// this binomial 9-tap filter (`[1, 2, 1] / 4` four times; sigma 1.4 px). What tells the
+/// periods apart is the plate's own non-periodic content, its grain, at wavelengths of
+/// 13-67 px, which the filter keeps; what stays still on the sensor and is white, the pixel
+/// gain, favours a pose that puts the ROIs within a pixel of their places in the reference,
+/// and the filter takes out 80 % of its power, as of the shot noise's. On a plate with a
+/// third of the grain moving about one hole pitch (13.3 px), the unfiltered residual made
+/// the pose one pitch nearer zero motion fit better by 5-16 sigma (4 of 16 frames a pitch
+/// off, or `ambiguous`); filtered, every frame is right, and a plate with only periodic
+/// content stays `ambiguous` (z -2.1..-0.3).
+const LOWPASS: [f32; 9] = [
+    1.0 / 256.0,
+    8.0 / 256.0,
+    28.0 / 256.0,
+    56.0 / 256.0,
+    70.0 / 256.0,
+    56.0 / 256.0,
+    28.0 / 256.0,
+    8.0 / 256.0,
+    1.0 / 256.0,
+];
+
+/// [`LOWPASS`]'s half width: the first and last this many pixels of a row have no output.
+const LOWPASS_HALF: usize = 4;
+
+/// How much more the sum of squares of low-passed white noise varies than that of as many
+/// independent values of the same variance: the sum over lags of its squared
+/// autocorrelation, `C(32, 16) / C(16, 8)^2` for [`LOWPASS`]. The z of [`check`] is divided
+/// by its square root, so that 5 sigma means what it did.
+const LOWPASS_VAR_GAIN: f64 = 601_080_390.0 / (12_870.0 * 12_870.0);
+
+/// Residuals a row is low-passed by at a time ([`RowLowpass`]).
+const LOWPASS_CHUNK: usize = 256;
+
 /// Shifts closer than this to zero are the peak of the autocorrelation itself, not a period.
 const MIN_PERIOD_PX: f64 = 4.0;
 
@@ -419,11 +453,12 @@ fn roi_fit(
     Some(f)
 }
 
-/// [`roi_fit`]'s sums that [`RoiFit::after_step`] takes (the squared and weighted
-/// residuals, the weights' moments and the pixel count), without the whiteness sums: what
-/// [`check`] scores each hypothesis by. Lane by lane, each row's sums in f32 (at most a few
-/// hundred terms) and the rows in f64, as the fine stage sums them; a third of the check's
-/// time went to the per-pixel sums of the whiteness it did not use.
+/// The sums that [`RoiFit::after_step`] takes (the squared and weighted residuals, the
+/// weights' moments and the pixel count) over the residual low-passed along the rows
+/// ([`LOWPASS`]), without the whiteness sums: what [`check`] scores each hypothesis by.
+/// Lane by lane, each row's sums in f32 (at most a few hundred terms) and the rows in f64,
+/// as the fine stage sums them; a third of the check's time went to the per-pixel sums of
+/// the whiteness it did not use.
 fn roi_step_fit(
     tp: &Template,
     spline: &Spline,
@@ -440,26 +475,96 @@ fn roi_step_fit(
         if !spline.inside(p0[0], p0[1]) || !spline.inside(p1[0], p1[1]) {
             return None;
         }
-        // r r, gx r, gy r, gx gx, gx gy, gy gy (the lanes from m on: r and g are 0)
-        let mut acc = [[0.0f32; LANES]; 6];
-        tp.residual_blocks(spline, statics, row, p0, [c, -s], |k, m, r| {
-            let (gx, gy) = (lane(&tp.gx[k..k + m]), lane(&tp.gy[k..k + m]));
-            for j in 0..LANES {
-                acc[0][j] += r[j] * r[j];
-                acc[1][j] += gx[j] * r[j];
-                acc[2][j] += gy[j] * r[j];
-                acc[3][j] += gx[j] * gx[j];
-                acc[4][j] += gx[j] * gy[j];
-                acc[5][j] += gy[j] * gy[j];
-            }
+        let mut lp = RowLowpass::new(&tp.gx[k0..k0 + tp.cols], &tp.gy[k0..k0 + tp.cols]);
+        tp.residual_blocks(spline, statics, row, p0, [c, -s], |_, m, r| {
+            lp.push(&r[..m])
         });
-        let [ss, bx, by, axx, axy, ayy] = acc.map(|a| a.iter().map(|v| *v as f64).sum::<f64>());
+        let [ss, bx, by, axx, axy, ayy] = lp.finish();
         f.ss += ss;
         f.b = [f.b[0] + bx, f.b[1] + by];
         f.a = [f.a[0] + axx, f.a[1] + axy, f.a[2] + ayy];
-        f.n += tp.cols;
+        f.n += tp.cols.saturating_sub(2 * LOWPASS_HALF);
     }
     Some(f)
+}
+
+/// One ROI row's residuals, given in order, low-passed by [`LOWPASS`] a chunk at a time,
+/// and the sums of [`roi_step_fit`] over the filtered values (the row's pixels but its
+/// first and last [`LOWPASS_HALF`]): `r r`, `gx r`, `gy r`, `gx gx`, `gx gy`, `gy gy`, in
+/// f32 lanes (a row holds at most a few hundred terms).
+struct RowLowpass<'a> {
+    gx: &'a [f32],
+    gy: &'a [f32],
+    /// Residuals not yet filtered: `buf[..len]`, the first at row pixel `start` (room for
+    /// a chunk, the filter's reach and two blocks of lanes, which the last outputs read).
+    buf: [f32; LOWPASS_CHUNK + 2 * LOWPASS_HALF + 2 * LANES],
+    len: usize,
+    start: usize,
+    acc: [[f32; LANES]; 6],
+}
+
+impl<'a> RowLowpass<'a> {
+    fn new(gx: &'a [f32], gy: &'a [f32]) -> Self {
+        Self {
+            gx,
+            gy,
+            buf: [0.0; LOWPASS_CHUNK + 2 * LOWPASS_HALF + 2 * LANES],
+            len: 0,
+            start: 0,
+            acc: [[0.0; LANES]; 6],
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, r: &[f32]) {
+        self.buf[self.len..self.len + r.len()].copy_from_slice(r);
+        self.len += r.len();
+        if self.len >= LOWPASS_CHUNK + 2 * LOWPASS_HALF {
+            self.flush();
+        }
+    }
+
+    /// Filters what the buffer holds and keeps the last `2 LOWPASS_HALF` residuals, which
+    /// the next outputs need.
+    fn flush(&mut self) {
+        let outputs = self.len.saturating_sub(2 * LOWPASS_HALF);
+        let mut j = 0;
+        while j < outputs {
+            let m = (outputs - j).min(LANES);
+            // the filter's taps across the lanes (the buffer reaches LANES beyond the last
+            // output; lanes from m on are set to 0)
+            let mut v = [0.0f32; LANES];
+            for (i, h) in LOWPASS.iter().enumerate() {
+                let src = &self.buf[j + i..j + i + LANES];
+                for l in 0..LANES {
+                    v[l] += h * src[l];
+                }
+            }
+            v[m..].iter_mut().for_each(|x| *x = 0.0);
+            // the filtered value at buffer index j + i + LOWPASS_HALF
+            let k = self.start + j + LOWPASS_HALF;
+            let (gx, gy) = (lane(&self.gx[k..k + m]), lane(&self.gy[k..k + m]));
+            for l in 0..LANES {
+                self.acc[0][l] += v[l] * v[l];
+                self.acc[1][l] += gx[l] * v[l];
+                self.acc[2][l] += gy[l] * v[l];
+                self.acc[3][l] += gx[l] * gx[l];
+                self.acc[4][l] += gx[l] * gy[l];
+                self.acc[5][l] += gy[l] * gy[l];
+            }
+            j += m;
+        }
+        if outputs > 0 {
+            self.buf.copy_within(outputs..self.len, 0);
+            self.start += outputs;
+            self.len -= outputs;
+        }
+    }
+
+    fn finish(mut self) -> [f64; 6] {
+        self.flush();
+        self.acc.map(|a| a.iter().map(|v| *v as f64).sum::<f64>())
+    }
 }
 
 /// Most hypotheses one check scores (the lattice of [`lattice`] is cut to the nearest).
@@ -691,7 +796,8 @@ pub(super) fn check(
             (Some(sj), Some(s0)) if est.n * 2 >= whole.n => {
                 let var_r = (s0 / est.n as f64).max(1e-12);
                 let excess = sj - s0;
-                excess / (4.0 * var_r * excess.abs() + 3.0 * est.n as f64 * var_r * var_r).sqrt()
+                let var = 4.0 * var_r * excess.abs() + 3.0 * est.n as f64 * var_r * var_r;
+                excess / (var * LOWPASS_VAR_GAIN).sqrt()
             }
             _ => f64::INFINITY,
         };
@@ -949,7 +1055,8 @@ mod tests {
         assert!(out.is_empty());
     }
 
-    /// The check's lane-by-lane sums are the scalar ones (to f32 rounding per row), and
+    /// The check's lane-by-lane sums over the low-passed residual are the scalar ones (to
+    /// f32 rounding per row), for rows shorter and longer than a chunk of the filter, and
     /// leave the frame where those do.
     #[test]
     fn step_fit_sums_are_the_full_fits() {
@@ -958,8 +1065,8 @@ mod tests {
         use super::super::template::{make_template, reference_gradients, spline_gradients};
         use crate::gradient::{PREFILTER, filter_separable};
         use crate::roi::Roi;
-        let (w, h) = (200, 160);
-        let o = [99.5, 79.5];
+        let (w, h) = (320, 160);
+        let o = [159.5, 79.5];
         let scene = Blobs::new(w, h, 400, 9);
         let reference = scene.render(w, h, o, Pose::default());
         let pose = Pose {
@@ -970,33 +1077,79 @@ mod tests {
         let (gx, gy) = reference_gradients(&reference);
         let (sx, sy) = spline_gradients(&Spline::from_image(&reference));
         let pp = filter_separable(&reference.data, w, h, &PREFILTER, &PREFILTER);
-        let roi = Roi {
-            x: 60,
-            y: 40,
-            w: 61,
-            h: 50,
-        };
-        let tp = make_template(&reference, [&gx, &gy], [&sx, &sy], &pp, &roi);
         let spline = Spline::from_image(&frame);
         let sc = pose.angle.sin_cos();
-        for stride in [1, 3, STRIDE] {
-            for t in [[2.0, -1.0], [15.0, 4.0]] {
-                let full = roi_fit(&tp, &spline, None, sc, t, stride).unwrap();
-                let fast = roi_step_fit(&tp, &spline, None, sc, t, stride).unwrap();
-                assert_eq!(fast.n, full.n);
-                let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1.0);
-                assert!(close(fast.ss, full.ss), "{} vs {}", fast.ss, full.ss);
-                for k in 0..2 {
-                    assert!(close(fast.b[k], full.b[k]), "{:?} {:?}", fast.b, full.b);
+        // the scalar sums: each row's residuals filtered, then summed in f64
+        let scalar = |tp: &Template, t: [f64; 2], stride: usize| {
+            let mut f = RoiFit::default();
+            for row in (0..tp.offs.len() / tp.cols).step_by(stride) {
+                let k0 = row * tp.cols;
+                let p0 = tp.point(t, sc, tp.offs[k0]);
+                let mut r = vec![0.0f64; tp.cols];
+                tp.residuals_line(&spline, None, row, p0, [sc.1, -sc.0], |k, v| {
+                    r[k - k0] = v as f64
+                });
+                for j in LOWPASS_HALF..tp.cols - LOWPASS_HALF {
+                    let v: f64 = (0..LOWPASS.len())
+                        .map(|i| LOWPASS[i] as f64 * r[j + i - LOWPASS_HALF])
+                        .sum();
+                    let g = [tp.gx[k0 + j] as f64, tp.gy[k0 + j] as f64];
+                    let mut last = None;
+                    f.push(v, 0.0, g, &mut last);
                 }
-                for k in 0..3 {
-                    assert!(close(fast.a[k], full.a[k]), "{:?} {:?}", fast.a, full.a);
+            }
+            f
+        };
+        for roi in [
+            Roi {
+                x: 60,
+                y: 40,
+                w: 61,
+                h: 50,
+            },
+            // rows longer than a chunk of the filter (LOWPASS_CHUNK)
+            Roi {
+                x: 10,
+                y: 50,
+                w: 290,
+                h: 20,
+            },
+        ] {
+            let tp = make_template(&reference, [&gx, &gy], [&sx, &sy], &pp, &roi);
+            for stride in [1, 3, STRIDE] {
+                for t in [[2.0, -1.0], [1.0, 4.0]] {
+                    let full = scalar(&tp, t, stride);
+                    let fast = roi_step_fit(&tp, &spline, None, sc, t, stride).unwrap();
+                    assert_eq!(fast.n, full.n);
+                    let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1.0);
+                    assert!(close(fast.ss, full.ss), "{} vs {}", fast.ss, full.ss);
+                    for k in 0..2 {
+                        assert!(close(fast.b[k], full.b[k]), "{:?} {:?}", fast.b, full.b);
+                    }
+                    // (the cross moment to the scale of the others: it cancels)
+                    let scale = full.a[0].max(full.a[2]);
+                    for k in 0..3 {
+                        let ok = (fast.a[k] - full.a[k]).abs() <= 1e-5 * scale;
+                        assert!(ok, "{:?} {:?}", fast.a, full.a);
+                    }
+                    let (x, y) = (fast.after_step().unwrap(), full.after_step().unwrap());
+                    assert!(close(x, y), "{x} vs {y}");
                 }
-                let (x, y) = (fast.after_step().unwrap(), full.after_step().unwrap());
-                assert!(close(x, y), "{x} vs {y}");
             }
         }
-        let out = [200.0, 0.0];
+        let tp = make_template(
+            &reference,
+            [&gx, &gy],
+            [&sx, &sy],
+            &pp,
+            &Roi {
+                x: 60,
+                y: 40,
+                w: 61,
+                h: 50,
+            },
+        );
+        let out = [300.0, 0.0];
         assert!(roi_fit(&tp, &spline, None, sc, out, 1).is_none());
         assert!(roi_step_fit(&tp, &spline, None, sc, out, 1).is_none());
     }

@@ -367,7 +367,7 @@ impl<'a> Run<'a> {
         if let Some(win) = self.window.as_mut() {
             win.set_scale_se(scale_se);
         }
-        match learnt {
+        match &learnt {
             Some(r) => tracing::info!(
                 "static layer separated from {} frames: the {} class shows it (its texture \
                  changes along the plate's path by {:.3} DN^2, the plate's own by {:.3}; on \
@@ -398,6 +398,16 @@ impl<'a> Run<'a> {
                  {took}",
                 frames.len()
             ),
+        }
+        if let Some((contrast, texture)) = learnt.as_ref().and_then(|r| r.weak_contrast()) {
+            tracing::warn!(
+                "the plate and the static layer seen through its holes differ by {contrast:.0} \
+                 DN, less than {} times that layer's own texture ({texture:.1} DN rms): their \
+                 separation is poorly conditioned, and angles may be off by more than their \
+                 standard errors (a substrate brighter than the plate, in focus: see the \
+                 README's Known limits)",
+                crate::plan::layers::WEAK_CONTRAST
+            );
         }
         // the held frames are measured again with the layers, each from its own pose of
         // the learning pass (a confirmed same-phase start: no coarse stage)

@@ -43,6 +43,17 @@ use crate::image::Image;
 use crate::interp::Spline;
 use rayon::prelude::*;
 
+/// Below this ratio of the contrast between the plate and the static layer to the static
+/// layer's own texture (rms), the separation is poorly conditioned and the log says so: the
+/// transmission at the hole edges, `(B - Ref) / (B - S)`, then divides by a contrast the
+/// texture moves by a good part of itself. Measured (probe of 2026-12-21): the generator's
+/// default 460 DN against 10.8 DN rms (42) and its other sweep cases (14 or more) are
+/// measured right; a substrate at 550 DN under a plate at 450 (ratio 4.4, 2.3 with twice
+/// the texture) gave calibration frames `ok` but 12-44 mdeg off, 650 under 350 with 8 %
+/// texture (5.8) a long run's p-p 11 mdeg low, and 700 under 300 with 12 % texture (4.8)
+/// one of four sinusoids' p-p 12 mdeg low.
+pub const WEAK_CONTRAST: f64 = 10.0;
+
 /// ROIs per partial sum of [`scale_uncertainty`].
 const SCALE_CHUNK: usize = 16;
 
@@ -78,6 +89,9 @@ pub struct Layers {
     pub change: [f64; 3],
     /// Whether the static class is the bright one.
     pub bright_static: bool,
+    /// The mean levels of the plate's class interior (in the reference) and of the
+    /// observed static layer, DN.
+    pub levels: [f64; 2],
 }
 
 /// The mean of `v` over the pixels of `m`, None when `m` has none.
@@ -392,6 +406,7 @@ pub fn separate(
         observed,
         change,
         bright_static,
+        levels: [plate_level as f64, level as f64],
     })
 }
 
@@ -401,6 +416,13 @@ pub fn separate(
 pub(super) struct ObservedTexture {
     var: f64,
     sigma: f64,
+}
+
+impl ObservedTexture {
+    /// The texture's spread, DN rms.
+    pub(super) fn rms(&self) -> f64 {
+        self.var.sqrt()
+    }
 }
 
 /// [`ObservedTexture`] of `statics` over the `observed` pixels (`w` per row); None with too

@@ -377,6 +377,22 @@ pub struct StaticReport {
     /// The angle's relative uncertainty left where the static layer was filled (None when
     /// it cannot be told: too little of it observed).
     pub scale: Option<layers::ScaleUncertainty>,
+    /// The mean levels of the plate and of the static layer, DN ([`layers::Layers::levels`]).
+    pub levels: [f64; 2],
+    /// The observed static layer's texture, DN rms (None with too little of it observed).
+    pub texture_dn: Option<f64>,
+}
+
+impl StaticReport {
+    /// Whether the plate and the static layer differ by less than
+    /// [`layers::WEAK_CONTRAST`] times the static layer's texture: the separation is poorly
+    /// conditioned (the contrast and the texture, DN, when so).
+    pub fn weak_contrast(&self) -> Option<(f64, f64)> {
+        let contrast = (self.levels[0] - self.levels[1]).abs();
+        self.texture_dn
+            .filter(|t| contrast < layers::WEAK_CONTRAST * t)
+            .map(|t| (contrast, t))
+    }
 }
 
 /// A frame's angle SE (degrees) without the static layer's scale term of
@@ -762,6 +778,7 @@ impl FrameEstimator {
     ) -> Option<StaticReport> {
         let (fit, mut report) = self.separate_static(frames, bit_depth)?;
         let texture = layers::observed_texture(&fit.observed, &fit.statics, self.width);
+        report.texture_dn = texture.map(|t| t.rms());
         self.install_layers(&fit.plate, &fit.hole, fit.statics);
         let poses: Vec<Pose> = self.learned.iter().flatten().copied().collect();
         report.scale = texture.and_then(|t| {
@@ -841,6 +858,8 @@ impl FrameEstimator {
             change: fit.change,
             bright_static: fit.bright_static,
             scale: None,
+            levels: fit.levels,
+            texture_dn: None,
         };
         Some((fit, report))
     }
@@ -1594,6 +1613,27 @@ mod tests {
         checked.sort_unstable();
         checked.dedup();
         checked
+    }
+
+    #[test]
+    fn a_static_layer_near_the_plates_level_is_poorly_conditioned() {
+        let report = |levels: [f64; 2], texture_dn: Option<f64>| StaticReport {
+            frames: 16,
+            reach_px: 10.0,
+            change: [50.0, 5.0, 0.0],
+            bright_static: levels[1] > levels[0],
+            scale: None,
+            levels,
+            texture_dn,
+        };
+        // the generator's default, and its sweep's bright substrate: well apart
+        assert_eq!(report([720.0, 260.0], Some(10.8)).weak_contrast(), None);
+        assert_eq!(report([300.0, 700.0], Some(29.0)).weak_contrast(), None);
+        // a substrate at 550 DN under a plate at 450 (the probe's frames 12 mdeg off)
+        let (c, t) = report([450.0, 550.0], Some(21.9)).weak_contrast().unwrap();
+        assert!((c - 100.0).abs() < 1e-9 && t == 21.9);
+        // nothing to say without an observed texture
+        assert_eq!(report([450.0, 550.0], None).weak_contrast(), None);
     }
 
     #[test]

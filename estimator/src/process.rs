@@ -371,7 +371,8 @@ impl<'a> Run<'a> {
             Some(r) => tracing::info!(
                 "static layer separated from {} frames: the {} class shows it (its texture \
                  changes along the plate's path by {:.3} DN^2, the plate's own by {:.3}; on \
-                 the sensor it changes by {:.3}); {}; {took}",
+                 the sensor it changes by {:.3}); plate {:.0} DN, static layer {:.0} DN{}; \
+                 {}; {took}",
                 r.frames,
                 if r.bright_static {
                     "brighter"
@@ -381,6 +382,10 @@ impl<'a> Run<'a> {
                 r.change[0],
                 r.change[1],
                 r.change[2],
+                r.levels[0],
+                r.levels[1],
+                r.texture_dn
+                    .map_or(String::new(), |t| format!(" (texture {t:.1} DN rms)")),
                 r.scale.map_or(
                     "too little of it seen to size its uncertainty".to_string(),
                     |u| format!(

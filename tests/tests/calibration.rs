@@ -26,6 +26,12 @@ fn calibration_png_within_one_millidegree() {
         )
     });
     assert_success(&o, "calibration");
+    // the generator's plate and substrate are well apart (see the next test)
+    assert!(
+        !String::from_utf8_lossy(&o.stderr).contains("poorly conditioned"),
+        "{}",
+        describe(&o)
+    );
 
     let rows = read_rotation(&out);
     let truth = read_truth(&rec_dir);
@@ -67,5 +73,36 @@ fn calibration_png_within_one_millidegree() {
     assert!(
         h.is_empty(),
         "--phases 1 must give no harmonics rows, got {h:#?}"
+    );
+}
+
+/// A substrate brighter than the plate and close to its level (550 against 450 DN), its
+/// texture in focus: the static layer is not separated well enough (frames `ok` but up to
+/// 11.9 mdeg off on this seed; README, Known limits). The run says so in its log.
+#[test]
+fn a_static_layer_near_the_plates_level_is_warned_about() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut cfg = SynthConfig {
+        scenario: Scenario::calibration(),
+        seed: 1084,
+        ..SynthConfig::default()
+    };
+    cfg.scene.substrate_dn = 550.0;
+    cfg.scene.plate_dn = 450.0;
+    synth(&rec_dir, cfg, Format::Tiff);
+    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 1, &out));
+    assert!(
+        o.status.code() == Some(0) || o.status.code() == Some(1),
+        "{}",
+        describe(&o)
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("poorly conditioned") && err.contains("differ by"),
+        "{}",
+        describe(&o)
     );
 }

@@ -476,9 +476,7 @@ fn roi_step_fit(
             return None;
         }
         let mut lp = RowLowpass::new(&tp.gx[k0..k0 + tp.cols], &tp.gy[k0..k0 + tp.cols]);
-        tp.residual_blocks(spline, statics, row, p0, [c, -s], |_, m, r| {
-            lp.push(&r[..m])
-        });
+        tp.residual_blocks(spline, statics, row, p0, [c, -s], |_, m, r| lp.push(&r, m));
         let [ss, bx, by, axx, axy, ayy] = lp.finish();
         f.ss += ss;
         f.b = [f.b[0] + bx, f.b[1] + by];
@@ -515,10 +513,12 @@ impl<'a> RowLowpass<'a> {
         }
     }
 
+    /// The next `m` residuals, `r[..m]` (a whole block is stored, in one vector store; what
+    /// lies beyond `m` is overwritten by the next block).
     #[inline]
-    fn push(&mut self, r: &[f32]) {
-        self.buf[self.len..self.len + r.len()].copy_from_slice(r);
-        self.len += r.len();
+    fn push(&mut self, r: &[f32; LANES], m: usize) {
+        self.buf[self.len..self.len + LANES].copy_from_slice(r);
+        self.len += m;
         if self.len >= LOWPASS_CHUNK + 2 * LOWPASS_HALF {
             self.flush();
         }

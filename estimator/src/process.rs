@@ -1301,6 +1301,29 @@ fn publish(
     Ok(())
 }
 
+/// Runs `f`, a start-up step that can take seconds (the automatic mask, the static layer's
+/// learning: its 16 frames through the coarse stage and the full period check), on a
+/// scoped thread while this one keeps beating: the launcher's stall watchdog must not take
+/// a long start for a hung process (an 800x600 wide plate with a bright substrate on a
+/// loaded machine learnt for more than the default 10 s and was killed as stuck). A panic
+/// in `f` goes on as this thread's.
+fn beating<T: Send>(heartbeat: &mut Heartbeat, f: impl FnOnce() -> T + Send) -> T {
+    while_calling(|| heartbeat.beat(), f)
+}
+
+/// Runs `f` on a scoped thread and calls `tick` on this one every 10 ms until it is done
+/// (see [`beating`]).
+fn while_calling<T: Send>(mut tick: impl FnMut(), f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|s| {
+        let job = s.spawn(f);
+        while !job.is_finished() {
+            tick();
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        job.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
+    })
+}
+
 /// The held frames: finds the moving part in them (start without a mask), learns the
 /// static layer from them, then measures and publishes them in order. `Some(stop)` when
 /// that failed.
@@ -1312,12 +1335,12 @@ fn release_held(
     if !run.holding() {
         return Ok(None);
     }
-    let held = match run.take_held() {
+    let held = match beating(&mut ports.heartbeat, || run.take_held()) {
         Ok(h) => h,
         Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
     };
     ports.heartbeat.beat();
-    if let Err(e) = run.learn_static(&held) {
+    if let Err(e) = beating(&mut ports.heartbeat, || run.learn_static(&held)) {
         return Ok(Some(Stop::Failed(format!("{e:#}"))));
     }
     // two at a time where they pair (the twin exists from the first of them on)
@@ -1566,4 +1589,28 @@ fn learning_times(l: StageTimes, total: Duration) -> String {
         l.periods_us / 1e3,
         (total - staged / 1e3).max(0.0),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A long start-up step runs on another thread while this one keeps ticking (the
+    /// heartbeat), and its value, or its panic, comes back.
+    #[test]
+    fn a_long_step_runs_while_this_thread_ticks() {
+        let mut ticks = 0;
+        let v = while_calling(
+            || ticks += 1,
+            || {
+                std::thread::sleep(std::time::Duration::from_millis(200));
+                7
+            },
+        );
+        assert_eq!(v, 7);
+        // every 10 ms over 200 ms (a loaded machine sleeps longer)
+        assert!(ticks >= 3, "{ticks} ticks");
+        let r = std::panic::catch_unwind(|| while_calling(|| {}, || panic!("in the step")));
+        assert!(r.is_err());
+    }
 }

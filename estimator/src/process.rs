@@ -404,6 +404,17 @@ impl<'a> Run<'a> {
                 frames.len()
             ),
         }
+        if let Some(share) = plan.still_share() {
+            tracing::warn!(
+                "much of the texture inside the ROIs stays still while the plate moves (along \
+                 the plate's path it changes {:.1} % as much as on the sensor; the generator's \
+                 recordings: 0.1-0.6 %): every angle is pulled towards zero, possibly by more \
+                 than its standard error (a substrate about as bright as the plate, or more \
+                 textured?); choose ROIs on the plate's own structure, or see the README's \
+                 Known limits",
+                100.0 * share
+            );
+        }
         if let Some((contrast, texture)) = learnt.as_ref().and_then(|r| r.weak_contrast()) {
             tracing::warn!(
                 "the plate and the static layer seen through its holes differ by {contrast:.0} \

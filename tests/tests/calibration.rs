@@ -27,8 +27,9 @@ fn calibration_png_within_one_millidegree() {
     });
     assert_success(&o, "calibration");
     // the generator's plate and substrate are well apart (see the next test)
+    let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !String::from_utf8_lossy(&o.stderr).contains("poorly conditioned"),
+        !err.contains("poorly conditioned") && !err.contains("stays still"),
         "{}",
         describe(&o)
     );
@@ -78,7 +79,8 @@ fn calibration_png_within_one_millidegree() {
 
 /// A substrate brighter than the plate and close to its level (550 against 450 DN), its
 /// texture in focus: the static layer is not separated well enough (frames `ok` but up to
-/// 11.9 mdeg off on this seed; README, Known limits). The run says so in its log.
+/// 11.9 mdeg off on this seed; README, Known limits). The run says so in its log, twice:
+/// the levels are close for the texture, and much of the ROIs' texture stays still.
 #[test]
 fn a_static_layer_near_the_plates_level_is_warned_about() {
     ensure_built();
@@ -105,4 +107,6 @@ fn a_static_layer_near_the_plates_level_is_warned_about() {
         "{}",
         describe(&o)
     );
+    // and that much of what the ROIs see stays still (5.6 % against 0.1-0.6 %)
+    assert!(err.contains("stays still"), "{}", describe(&o));
 }

@@ -54,6 +54,48 @@ use rayon::prelude::*;
 /// one of four sinusoids' p-p 12 mdeg low.
 pub const WEAK_CONTRAST: f64 = 10.0;
 
+/// Above this ratio of [`motion_share`]'s `still` to its `moving`, the log warns that a good
+/// part of what the ROIs see stays still and pulls every angle towards zero. Measured on the
+/// learning frames: 0.001-0.006 on every recording of `scripts/sweep.sh` checked (the
+/// generator's default, a bright or strongly textured substrate, low light, 0.3 and 0.7
+/// um/px, NA 0.25, big holes, weak grain, the long runs), and on the probe's failures 0.039
+/// (a 320x240 long run at 650 / 350 DN with 8 % texture, p-p 11 mdeg low), 0.056 (550 /
+/// 450 DN calibration, 12 mdeg off), 0.11 (700 / 300 DN with 12 % texture, p-p 12 mdeg
+/// low), 0.25 (550 / 450 DN with 8 % texture, 38 of 64 frames wrong) and 0.62 (substrate and
+/// plate both at 500 DN: 30-60 % low).
+pub const STILL_SHARE_WARN: f64 = 0.02;
+
+/// How much the texture inside the ROIs (`region`, the reference's pixels) changes over
+/// `frames` at fixed sensor pixels and along the plate's path: `[moving, still]`, DN^2 (see
+/// [`change`]). Content that moves with the plate changes on the sensor and not along its
+/// path; content that stays still, the other way round. Where `still` exceeds `moving`,
+/// most of what the ROIs see does not move with the plate, and every estimate is pulled
+/// towards zero motion (a substrate as bright as the plate: the holes' edges vanish and
+/// its texture outweighs the plate's grain; the probe's 500 / 500 DN sinusoid came out 30-60
+/// % low, every frame `ok`).
+pub fn motion_share(
+    region: &[bool],
+    w: usize,
+    frames: &[(&Spline, Pose)],
+    o: [f64; 2],
+) -> [f64; 2] {
+    let pixels = every_second(region, w);
+    [
+        change(&pixels, w, frames, o, false, region),
+        change(&pixels, w, frames, o, true, region),
+    ]
+}
+
+/// The pixels of `mask` (`w` per row) on every second row and column (that have a right
+/// neighbour): the sample [`change`] takes.
+fn every_second(mask: &[bool], w: usize) -> Vec<usize> {
+    (0..mask.len())
+        .filter(|&k| {
+            mask[k] && (k % w).is_multiple_of(2) && (k / w).is_multiple_of(2) && k % w + 1 < w
+        })
+        .collect()
+}
+
 /// ROIs per partial sum of [`scale_uncertainty`].
 const SCALE_CHUNK: usize = 16;
 
@@ -271,11 +313,7 @@ pub fn separate(
         .map(|(v, p)| *p && *v <= t)
         .collect();
     let (bi, di) = (erode(&bright, w, h, EDGE_PX), erode(&dark, w, h, EDGE_PX));
-    let sample = |m: &[bool]| -> Vec<usize> {
-        (0..w * h)
-            .filter(|&k| m[k] && (k % w) % 2 == 0 && (k / w) % 2 == 0 && k % w + 1 < w)
-            .collect()
-    };
+    let sample = |m: &[bool]| every_second(m, w);
     let (pb, pd) = (sample(&bi), sample(&di));
     let (cb, cd) = (
         change(&pb, w, frames, o, true, &bi),

@@ -478,6 +478,9 @@ pub struct FrameEstimator {
     /// The angle's relative standard error from the static layer's filled pixels
     /// ([`layers::scale_uncertainty`]), 0 without a learnt layer.
     scale_se: f64,
+    /// The learning frames' texture change inside the ROIs on the sensor and along the
+    /// plate's path ([`layers::motion_share`]); None before any learning.
+    motion_share: Option<[f64; 2]>,
     last_z: f64,
     /// The period check's shifts and their fits (scratch), and the largest move of a
     /// frame from its start in this run, px.
@@ -664,6 +667,7 @@ impl FrameEstimator {
             direct: false,
             unchecked: 0,
             must_recheck: 0,
+            motion_share: None,
             checks: 0,
             scale_se: 0.0,
             last_z: f64::INFINITY,
@@ -804,6 +808,15 @@ impl FrameEstimator {
         Some(report)
     }
 
+    /// How much the learning frames' texture inside the ROIs changes along the plate's path
+    /// against on the sensor ([`layers::motion_share`]), where that share exceeds
+    /// [`layers::STILL_SHARE_WARN`]: a good part of what the ROIs see stays still.
+    pub fn still_share(&self) -> Option<f64> {
+        self.motion_share
+            .map(|[moving, still]| still / moving.max(1e-12))
+            .filter(|r| *r > layers::STILL_SHARE_WARN)
+    }
+
     /// Splits the rechecks still due after [`FrameEstimator::learn_static`] between this
     /// copy and `other`, a clone of it that measures every second frame.
     pub fn share_rechecks(&mut self, other: &mut FrameEstimator) {
@@ -851,6 +864,7 @@ impl FrameEstimator {
             }
         }
         let frames: Vec<(&Spline, Pose)> = measured.iter().map(|(s, p)| (s, *p)).collect();
+        self.motion_share = Some(layers::motion_share(&region, w, &frames, self.o));
         let fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
         let report = StaticReport {
             frames: measured.len(),

@@ -620,12 +620,10 @@ impl<'a> Run<'a> {
         if self.twin.is_none()
             && self.phases >= 3
             && !self.holding()
-            && let Some(plan) = &self.plan
+            && let Some(plan) = self.plan.as_mut()
         {
             let mut twin = plan.clone();
-            if let Some(plan) = self.plan.as_mut() {
-                plan.share_rechecks(&mut twin);
-            }
+            plan.share_rechecks(&mut twin);
             self.twin = Some(twin);
         }
     }
@@ -1350,7 +1348,6 @@ fn release_held(
         Ok(h) => h,
         Err(e) => return Ok(Some(Stop::Failed(format!("{e:#}")))),
     };
-    ports.heartbeat.beat();
     if let Err(e) = beating(&mut ports.heartbeat, || run.learn_static(&held)) {
         return Ok(Some(Stop::Failed(format!("{e:#}"))));
     }

@@ -431,6 +431,8 @@ pub struct FrameEstimator {
     levels: Vec<Level>,
     /// Candidate periods of the reference (content shifts, px, reference axes).
     periods: Vec<[f64; 2]>,
+    /// The longest shift a recheck of a confirmed start scores ([`periods::recheck_reach`]).
+    recheck_reach: f64,
     times: StageTimes,
     // per-frame scratch (allocated once)
     frame: Image,
@@ -628,6 +630,7 @@ impl FrameEstimator {
             },
         );
         let n = layout.rois.len();
+        let recheck_reach = periods::recheck_reach(&periods);
         Ok(Self {
             width: w,
             height: h,
@@ -644,6 +647,7 @@ impl FrameEstimator {
             o,
             levels,
             periods,
+            recheck_reach,
             times: StageTimes::default(),
             frame: Image::zeros(w, h),
             framep: Image::zeros(w, h),
@@ -1136,18 +1140,9 @@ impl FrameEstimator {
         // beyond as the longest shift it scores)
         let recheck =
             self.must_recheck > 0 || self.unchecked + 1 >= RECHECK_EVERY + (self.checks & 1);
-        let rows = self.direct.then(|| {
-            let mut reach = 0.0f64;
-            if recheck {
-                periods::recheck_lattice(&self.periods, &mut self.shifts);
-                reach = self
-                    .shifts
-                    .iter()
-                    .map(|d| d[0].hypot(d[1]))
-                    .fold(0.0, f64::max);
-            }
-            self.rows_near(self.prev, reach)
-        });
+        let rows = self
+            .direct
+            .then(|| self.rows_near(self.prev, if recheck { self.recheck_reach } else { 0.0 }));
         match self.settings.mode {
             Mode::Iterative => self.fit_spline(raw, rows.flatten()),
             Mode::Thesis => filter_separable_into(

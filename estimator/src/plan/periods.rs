@@ -609,6 +609,14 @@ pub(super) fn recheck_lattice(periods: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
     lattice_from(periods, reach, out);
 }
 
+/// The longest shift of [`recheck_lattice`], px (0 without periods): how far beyond the ROIs'
+/// rows a recheck samples the frame.
+pub(super) fn recheck_reach(periods: &[[f64; 2]]) -> f64 {
+    let mut shifts = Vec::new();
+    recheck_lattice(periods, &mut shifts);
+    shifts.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max)
+}
+
 /// [`lattice`] out to `reach` exactly (the candidates beyond it appended).
 fn lattice_from(periods: &[[f64; 2]], reach: f64, out: &mut Vec<[f64; 2]>) {
     out.clear();

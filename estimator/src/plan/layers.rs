@@ -79,12 +79,24 @@ pub fn motion_share(
     frames: &[(&Spline, Pose)],
     o: [f64; 2],
 ) -> [f64; 2] {
-    let pixels = every_second(region, w);
+    let mut pixels = every_second(region, w);
+    // an even subsample beyond MOTION_SHARE_POINTS
+    let step = pixels.len().div_ceil(MOTION_SHARE_POINTS).max(1);
+    if step > 1 {
+        pixels = pixels.into_iter().step_by(step).collect();
+    }
     [
         change(&pixels, w, frames, o, false, region),
         change(&pixels, w, frames, o, true, region),
     ]
 }
+
+/// At most this many pixels enter [`motion_share`] (an even subsample beyond): its two means
+/// are then known to about 1 %, far finer than the 3x margins of [`STILL_SHARE_WARN`] on
+/// either side, and a 1534x1024 frame's 105 ROIs take 24 ms of the start instead of 109
+/// (a 640x480 frame's 16 ROIs of 64 px hold exactly this many on every second row and
+/// column).
+const MOTION_SHARE_POINTS: usize = 16_384;
 
 /// The pixels of `mask` (`w` per row) on every second row and column (that have a right
 /// neighbour): the sample [`change`] takes.

@@ -250,6 +250,16 @@ pub fn assert_success(o: &Output, what: &str) {
     );
 }
 
+/// Panics unless the run completed: exit 0, or 1 where some frames were not `ok` (the
+/// README's exit codes), not a failed run.
+pub fn assert_completed(o: &Output) {
+    assert!(
+        o.status.code() == Some(0) || o.status.code() == Some(1),
+        "{}",
+        describe(o)
+    );
+}
+
 /// One row of `rotation.csv` (measurement cells of non-ok rows are empty = `None`).
 #[derive(Debug, Clone, Deserialize)]
 pub struct RotationRow {

@@ -301,11 +301,7 @@ fn wide_plate_without_a_mask(cfg: SynthConfig, phases: u32) -> Vec<OkFrame> {
     let out = tmp.path().join("auto");
     let a = without_mask(run_args(&rec_dir.join("frames"), &rec_dir, phases, &out));
     let o = run_microvision(&a);
-    assert!(
-        o.status.code() == Some(0) || o.status.code() == Some(1),
-        "{}",
-        describe(&o)
-    );
+    assert_completed(&o);
     let truth = read_truth(&rec_dir);
     let mut ok = Vec::new();
     for (r, t) in read_rotation(&out).iter().zip(&truth) {

@@ -96,11 +96,7 @@ fn a_static_layer_near_the_plates_level_is_warned_about() {
     cfg.scene.plate_dn = 450.0;
     synth(&rec_dir, cfg, Format::Tiff);
     let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 1, &out));
-    assert!(
-        o.status.code() == Some(0) || o.status.code() == Some(1),
-        "{}",
-        describe(&o)
-    );
+    assert_completed(&o);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("poorly conditioned") && err.contains("differ by"),

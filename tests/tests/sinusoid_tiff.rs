@@ -142,12 +142,7 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     cfg.scene.pivot_frac = [-2.5, 0.4];
     let rec = synth(&rec_dir, cfg, Format::Tiff);
     let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
-    // 1: some frames are not ok (ambiguous)
-    assert!(
-        o.status.code() == Some(0) || o.status.code() == Some(1),
-        "{}",
-        describe(&o)
-    );
+    assert_completed(&o);
     let truth = read_truth(&rec_dir);
     let rows = read_rotation(&out);
     assert_eq!(rows.len(), rec.frame_count());

@@ -17,7 +17,7 @@
 use crate::cycle::CycleTracker;
 use crate::harmonics::Harmonic;
 use crate::image::Image;
-use crate::plan::{FrameEstimate, FrameEstimator, Settings, StageTimes};
+use crate::plan::{FrameEstimate, FrameEstimator, Settings, StageTimes, layers};
 use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
@@ -42,6 +42,11 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// The reason of a frame made `untrusted` by [`layers::STILL_UNTRUSTED`].
+const STILL_DOMINATES: &str = "much of the texture inside the ROIs stays still (a substrate as \
+                               bright as the plate?): the angle may be pulled towards zero by \
+                               more than a tenth of itself; choose ROIs on the plate's own \
+                               structure";
 /// Frames held to find the moving part of a non-periodic recording (a calibration series).
 const AUTO_MASK_FRAMES: usize = 8;
 
@@ -408,11 +413,12 @@ impl<'a> Run<'a> {
             tracing::warn!(
                 "much of the texture inside the ROIs stays still while the plate moves (along \
                  the plate's path it changes {:.1} % as much as on the sensor; the generator's \
-                 recordings: 0.1-0.6 %): every angle is pulled towards zero, possibly by more \
-                 than its standard error (a substrate about as bright as the plate, or more \
-                 textured?); choose ROIs on the plate's own structure, or see the README's \
-                 Known limits",
-                100.0 * share
+                 recordings: 0.1-0.6 %): every angle and p-p is pulled towards zero, by up to \
+                 {:.1} % of itself, which every standard error now includes (a substrate about \
+                 as bright as the plate, or more textured?); choose ROIs on the plate's own \
+                 structure, or see the README's Known limits",
+                100.0 * share,
+                100.0 * plan.still_pull()
             );
         }
         if let Some((contrast, texture)) = learnt.as_ref().and_then(|r| r.weak_contrast()) {
@@ -810,6 +816,14 @@ impl<'a> Run<'a> {
         }
         if e.status == Status::Ok {
             self.check_period_jump(h, &mut e);
+        }
+        // (after the jump check: the pose stays a warm start, it is measured as well as the
+        // recording allows)
+        if e.status == Status::Ok
+            && self.plan.as_ref().map_or(0.0, |p| p.still_pull()) > layers::STILL_UNTRUSTED
+        {
+            e.status = Status::Untrusted;
+            e.reason = STILL_DOMINATES;
         }
         if e.status == Status::Invalid {
             set_invalid(msg, h, e.reason);

@@ -78,9 +78,11 @@ fn calibration_png_within_one_millidegree() {
 }
 
 /// A substrate brighter than the plate and close to its level (550 against 450 DN), its
-/// texture in focus: the static layer is not separated well enough (frames `ok` but up to
-/// 11.9 mdeg off on this seed; README, Known limits). The run says so in its log, twice:
-/// the levels are close for the texture, and much of the ROIs' texture stays still.
+/// texture in focus: the static layer is not separated well enough (frames up to 11.9 mdeg
+/// off on this seed; README, Known limits). The run says so in its log, twice: the levels
+/// are close for the texture, and much of the ROIs' texture stays still. The pull of what
+/// stays still (`layers::still_pull`, 5.6 % here) is in every SE: each frame's error lies
+/// within 2 of its SE (10 of 10; 6 of 10 before the pull was included).
 #[test]
 fn a_static_layer_near_the_plates_level_is_warned_about() {
     ensure_built();
@@ -104,5 +106,52 @@ fn a_static_layer_near_the_plates_level_is_warned_about() {
         describe(&o)
     );
     // and that much of what the ROIs see stays still (5.6 % against 0.1-0.6 %)
-    assert!(err.contains("stays still"), "{}", describe(&o));
+    assert!(
+        err.contains("stays still") && err.contains("which every standard error now includes"),
+        "{}",
+        describe(&o)
+    );
+    let (rows, truth) = (read_rotation(&out), read_truth(&rec_dir));
+    assert_eq!(rows.len(), truth.len());
+    for (r, t) in rows.iter().zip(&truth).skip(1) {
+        assert_eq!(r.status, "ok", "frame {}: {r:?}", r.frame);
+        let (a, se) = (r.angle_deg.unwrap(), r.angle_se_deg.unwrap());
+        assert!(
+            (a - t.angle_deg).abs() <= 2.0 * se,
+            "frame {}: error {:.2} mdeg, SE {:.2} mdeg",
+            r.frame,
+            (a - t.angle_deg) * 1e3,
+            se * 1e3
+        );
+    }
+}
+
+/// A substrate as bright as the plate (500 against 500 DN), its texture in focus: no hole
+/// edge to separate a static layer by, and the substrate's texture outweighs the plate's
+/// grain. Every angle came out `ok` and 30-60 % low (up to 12 SE). Much of what the ROIs
+/// see stays still (62 %: a pull by more than a tenth, `layers::STILL_UNTRUSTED`), so no
+/// frame is `ok`: each is `untrusted`, with the reason.
+#[test]
+fn a_substrate_as_bright_as_the_plate_leaves_no_frame_ok() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut cfg = SynthConfig {
+        scenario: sinusoid_cycles(2),
+        seed: 2620,
+        ..SynthConfig::default()
+    };
+    cfg.scene.substrate_dn = 500.0;
+    cfg.scene.plate_dn = 500.0;
+    synth(&rec_dir, cfg, Format::Tiff);
+    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
+    assert_completed(&o);
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), 32);
+    for r in &rows {
+        assert_eq!(r.status, "untrusted", "frame {}: {r:?}", r.frame);
+        let why = r.reason.as_deref().unwrap_or("");
+        assert!(why.contains("stays still"), "frame {}: {why}", r.frame);
+    }
 }

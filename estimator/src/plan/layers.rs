@@ -65,6 +65,36 @@ pub const WEAK_CONTRAST: f64 = 10.0;
 /// plate both at 500 DN: 30-60 % low).
 pub const STILL_SHARE_WARN: f64 = 0.02;
 
+/// The relative pull towards zero motion that content which stays still may leave in every
+/// angle and translation, as a share of the measured value, bounded from [`motion_share`]'s
+/// `[moving, still]`: 0 where `r = still / moving` is within [`STILL_SHARE_WARN`] (the static
+/// layer's separation, where the recording has one, takes it out: the generator's
+/// recordings, `r` = 0.001-0.006, are measured right), else `r`. The gradient method weighs
+/// each pixel's residual by its gradient: for a small motion `d` the still content's
+/// residual, `grad S . d`, pulls the estimate by `G_S / (G_S + G_M)` of `d` (`G`: the two
+/// kinds of content's gradient energy, whose ratio `still / moving` measures), which leaves
+/// `G_M / (G_S + G_M)` of it: the pull is `r` times what is measured. A motion beyond the
+/// still texture's correlation length pulls less, and a separated layer takes out part of
+/// it, so this is a bound. Measured against it (2026-12-21, the probe's bright substrates):
+/// a 550 / 450 DN calibration, `r` 0.056, errors up to 1.2 % of the angle; a 550 / 450 DN
+/// sinusoid with 8 % texture, `r` 0.20, errors 3-14 %; a 500 / 500 DN sinusoid, `r` 0.62,
+/// errors 80-220 % of the measured angle (45-69 % of the true one).
+/// Above this [`still_pull`], every frame that would be `ok` is `untrusted` instead: the
+/// scale of the motion is not known to better than a tenth, ten times the thesis's
+/// accuracy over +/-1 deg (10 mdeg). The probe's 550 / 450 DN sinusoid with 8 % texture
+/// (`r` 0.20, errors 3-14 %) and 500 / 500 DN (0.62) lie above it, the 550 / 450 DN
+/// calibration (0.056, errors within 1.2 %) below, `ok` with the pull in its SEs.
+pub const STILL_UNTRUSTED: f64 = 0.1;
+
+pub fn still_pull([moving, still]: [f64; 2]) -> f64 {
+    let r = still / moving.max(1e-12);
+    if r > STILL_SHARE_WARN && r.is_finite() {
+        r
+    } else {
+        0.0
+    }
+}
+
 /// How much the texture inside the ROIs (`region`, the reference's pixels) changes over
 /// `frames` at fixed sensor pixels and along the plate's path: `[moving, still]`, DN^2 (see
 /// [`change`]). Content that moves with the plate changes on the sensor and not along its
@@ -754,6 +784,22 @@ pub struct ScaleUncertainty {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The pull is 0 up to the warning's share (the separated layer takes it out there), then
+    /// the share itself: a shrink by `r / (1 + r)` of the truth is `r` of what is measured.
+    #[test]
+    fn still_pull_is_the_share_above_the_warning() {
+        assert_eq!(still_pull([100.0, 0.5]), 0.0);
+        assert_eq!(still_pull([100.0, 100.0 * STILL_SHARE_WARN]), 0.0);
+        assert!((still_pull([100.0, 5.6]) - 0.056).abs() < 1e-15);
+        assert_eq!(still_pull([0.0, 0.0]), 0.0);
+        assert!(still_pull([0.0, 1.0]) > STILL_UNTRUSTED);
+        // a true motion d measured as d G_M / (G_M + G_S): the pull times the measured value
+        // makes up the difference
+        let (gm, gs, d) = (3.0, 0.6, 2.0);
+        let measured = d * gm / (gm + gs);
+        assert!((measured * (1.0 + still_pull([gm, gs])) - d).abs() < 1e-12);
+    }
 
     #[test]
     fn nearest_pixel_rounds_as_f64_round_does() {

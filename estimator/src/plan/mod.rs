@@ -784,7 +784,24 @@ impl FrameEstimator {
         frames: &[(&[u16], usize)],
         bit_depth: u32,
     ) -> Option<StaticReport> {
-        let (fit, mut report) = self.separate_static(frames, bit_depth)?;
+        let learnt = self
+            .separate_static(frames, bit_depth)
+            .map(|(fit, report)| self.install_separated(fit, report));
+        // what stays still and the layer may not have taken out: its pull, as a bound
+        self.scale_se = self.scale_se.hypot(self.still_pull());
+        learnt
+    }
+
+    /// The relative pull towards zero motion that [`layers::still_pull`] bounds from the
+    /// learning frames' [`layers::motion_share`], 0 before any learning or below
+    /// [`layers::STILL_SHARE_WARN`]. Part of [`FrameEstimator::scale_se`].
+    pub fn still_pull(&self) -> f64 {
+        self.motion_share.map_or(0.0, layers::still_pull)
+    }
+
+    /// Installs the layers [`FrameEstimator::separate_static`] separated and completes its
+    /// report (the layer's texture and scale uncertainty).
+    fn install_separated(&mut self, fit: layers::Layers, mut report: StaticReport) -> StaticReport {
         let texture = layers::observed_texture(&fit.observed, &fit.statics, self.width);
         report.texture_dn = texture.map(|t| t.rms());
         self.install_layers(&fit.plate, &fit.hole, fit.statics);
@@ -809,7 +826,7 @@ impl FrameEstimator {
         // motion: 4 of 16 frames one hole pitch off, and every cycle after them). Each is
         // checked again, with the layer, when it is measured again from that pose.
         self.must_recheck = poses.len();
-        Some(report)
+        report
     }
 
     /// How much the learning frames' texture inside the ROIs changes along the plate's path

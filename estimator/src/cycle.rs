@@ -179,6 +179,180 @@ pub fn jumped_a_period(t: [f64; 2], prev: [f64; 2], angle: f64, periods: &[[f64;
     })
 }
 
+/// The smooth path of a strobed recording's poses from frame to frame: a resonating device
+/// moves smoothly with the drive's phase, so a frame's translation follows from the last
+/// three `ok` frames before it by quadratic (Lagrange) extrapolation, to within what that
+/// extrapolation missed on the frames before. A pose a whole period off that path slipped by
+/// a period, even where the same phase of the previous cycle slipped alike (a plate with weak
+/// grain of its own beside strong static content: the image's own evidence, pulled towards
+/// the reference, favours the pose one period nearer zero motion at every swing's end).
+///
+/// Which of the two slipped, the frame or the path, the path alone cannot tell: it is
+/// trusted while it is *anchored*, that is, joined without a break to the reference (frame
+/// 0, whose pose is exact), or, after a break, once three of its points agree with the poses
+/// of their phases on an anchored path. An anchored path that a frame leaves by a period
+/// takes the frame back by that period ([`PathVerdict::Slipped`]); a path that is not
+/// anchored can only say that the two disagree ([`PathVerdict::CannotTell`]).
+#[derive(Debug, Clone)]
+pub struct Trajectory {
+    /// The last path points: sequence number, phase, translation (the newest last), at most 3.
+    last: Vec<(u64, usize, [f64; 2])>,
+    /// What the extrapolation missed on the last frames, px, each over the size of its
+    /// extrapolation's error term ([`lagrange`]), at most 3 (the newest last).
+    missed: Vec<f64>,
+    anchored: bool,
+    /// Per phase: its last translation on an anchored path.
+    anchor: Vec<Option<[f64; 2]>>,
+}
+
+/// What [`Trajectory::check`] says of a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PathVerdict {
+    /// On the path, or not judged.
+    Pass,
+    /// One period off an anchored path: the translation on the path.
+    Slipped([f64; 2]),
+    /// One period off a path that is not anchored.
+    CannotTell,
+}
+
+/// The extrapolation's expected miss (the largest of the last ones, scaled to this frame's
+/// distance from its points) must be within this share of the shortest period for
+/// [`Trajectory::check`] to judge a frame. A right frame is then taken for a slipped one only
+/// where the extrapolation misses by three quarters of a period (3.75 times the expected
+/// miss), a slipped one caught where it misses by less than a quarter.
+pub const TRAJECTORY_MARGIN: f64 = 0.2;
+
+/// The longest gap, in frames, between the path's points (frames that were not `ok`); a
+/// longer one breaks the path.
+const TRAJECTORY_GAP: u64 = 4;
+
+/// The quadratic through the three points at `x`, per axis, and the size of its error term
+/// there, `|(x - x0)(x - x1)(x - x2)|` (the factor of the third derivative).
+fn lagrange(pts: &[(u64, usize, [f64; 2])], x: u64) -> ([f64; 2], f64) {
+    let xs: Vec<f64> = pts.iter().map(|p| p.0 as f64).collect();
+    let x = x as f64;
+    let mut y = [0.0; 2];
+    for (i, p) in pts.iter().enumerate() {
+        let l: f64 = (0..pts.len())
+            .filter(|&j| j != i)
+            .map(|j| (x - xs[j]) / (xs[i] - xs[j]))
+            .product();
+        y[0] += l * p.2[0];
+        y[1] += l * p.2[1];
+    }
+    (y, xs.iter().map(|xi| (x - xi).abs()).product())
+}
+
+impl Trajectory {
+    /// A path for `phases` strobe phases, anchored at the run's start.
+    pub fn new(phases: usize) -> Self {
+        Self {
+            last: Vec::with_capacity(3),
+            missed: Vec::with_capacity(3),
+            anchored: true,
+            anchor: vec![None; phases.max(1)],
+        }
+    }
+
+    /// Judges frame `seq` of `phase` (an `ok` one: translation `t`, angle `angle` in radians)
+    /// against the path of the frames before it, where the extrapolation's expected miss is
+    /// within [`TRAJECTORY_MARGIN`] of the shortest of `periods`: about one period off it
+    /// ([`jumped_a_period`]) is [`PathVerdict::Slipped`] on an anchored path (which then goes
+    /// on through the translation on it) and [`PathVerdict::CannotTell`] on another (which
+    /// then breaks).
+    pub fn check(
+        &mut self,
+        seq: u64,
+        phase: usize,
+        t: [f64; 2],
+        angle: f64,
+        periods: &[[f64; 2]],
+    ) -> PathVerdict {
+        if self
+            .last
+            .last()
+            .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
+        {
+            self.break_off();
+        }
+        let phase = phase % self.anchor.len();
+        let shortest = periods
+            .iter()
+            .map(|p| p[0].hypot(p[1]))
+            .fold(f64::INFINITY, f64::min);
+        let predicted = (self.last.len() == 3).then(|| lagrange(&self.last, seq));
+        let expected = |w: f64| self.missed.iter().fold(f64::NAN, |m, v| v.max(m)) * w;
+        let judged = predicted.filter(|(_, w)| expected(*w) <= TRAJECTORY_MARGIN * shortest);
+        let verdict = match judged {
+            Some((p, _)) if jumped_a_period(t, p, angle, periods) => {
+                if self.anchored {
+                    // the period the frame slipped by, taken back
+                    let (s, c) = angle.sin_cos();
+                    let d = |x: &[f64; 2]| (x[0] - p[0]).hypot(x[1] - p[1]);
+                    let back = periods
+                        .iter()
+                        .map(|q| [t[0] - (c * q[0] + s * q[1]), t[1] - (-s * q[0] + c * q[1])])
+                        .min_by(|u, v| d(u).total_cmp(&d(v)))
+                        .unwrap_or(p);
+                    PathVerdict::Slipped(back)
+                } else {
+                    PathVerdict::CannotTell
+                }
+            }
+            _ => PathVerdict::Pass,
+        };
+        match verdict {
+            PathVerdict::CannotTell => {
+                self.break_off();
+                return verdict;
+            }
+            PathVerdict::Pass => {
+                if let Some((p, w)) = predicted {
+                    let miss = (t[0] - p[0]).hypot(t[1] - p[1]);
+                    // a miss of a quarter period not judged: the path may have slipped here
+                    if judged.is_none() && miss > 0.25 * shortest {
+                        self.anchored = false;
+                    }
+                    push_keep(&mut self.missed, miss / w, 3);
+                }
+            }
+            PathVerdict::Slipped(_) => {}
+        }
+        let on_path = match verdict {
+            PathVerdict::Slipped(back) => back,
+            _ => t,
+        };
+        push_keep(&mut self.last, (seq, phase, on_path), 3);
+        if !self.anchored && self.last.len() == 3 {
+            // anchored again where the path agrees with the anchored poses of its phases
+            self.anchored = self.last.iter().all(|(_, ph, x)| {
+                self.anchor[*ph].is_some_and(|a| (a[0] - x[0]).hypot(a[1] - x[1]) < 0.25 * shortest)
+            });
+        }
+        if self.anchored {
+            self.anchor[phase] = Some(on_path);
+        }
+        verdict
+    }
+
+    /// Breaks the path (a gap of more than [`TRAJECTORY_GAP`] frames, or a disagreement it
+    /// cannot resolve): it is anchored again as [`Trajectory`] says.
+    fn break_off(&mut self) {
+        self.last.clear();
+        self.missed.clear();
+        self.anchored = false;
+    }
+}
+
+/// Appends `v` to `buf`, keeping its last `n` values.
+fn push_keep<T>(buf: &mut Vec<T>, v: T, n: usize) {
+    if buf.len() == n {
+        buf.remove(0);
+    }
+    buf.push(v);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -203,6 +377,76 @@ mod tests {
         assert!((back - se).abs() < 1e-15, "{back} vs {se}");
         // never below 0 (an SE that was not widened)
         assert_eq!(crate::plan::without_scale_se(1e-4, 1.0, 0.01), 0.0);
+    }
+
+    /// A sinusoid's path sampled 16 times a cycle (12 px of swing, the 13.3 px periods of
+    /// the generator's holes): the frames at the swing's end one period nearer zero are
+    /// caught and put back on the path, every right one passes; a frame left out is bridged.
+    #[test]
+    fn a_frame_a_period_off_the_smooth_path_is_caught() {
+        let periods = [[13.3, 0.0], [0.0, 13.3], [-13.3, 0.0], [0.0, -13.3]];
+        let truth = |k: u64| {
+            let x = 2.0 * std::f64::consts::PI * k as f64 / 16.0;
+            [0.2 * x.cos(), 6.0 - 6.0 * x.cos()]
+        };
+        let slip = |t: [f64; 2]| [t[0], t[1] - 13.3];
+        let mut path = Trajectory::new(16);
+        let mut caught = Vec::new();
+        for k in 0..48u64 {
+            let slipped = (5..=10).contains(&(k % 16));
+            let t = if slipped { slip(truth(k)) } else { truth(k) };
+            match path.check(k, (k % 16) as usize, t, 0.0, &periods) {
+                PathVerdict::Slipped(back) => {
+                    caught.push(k);
+                    let want = truth(k);
+                    assert!(
+                        (back[0] - want[0]).hypot(back[1] - want[1]) < 1e-9,
+                        "{k}: {back:?}"
+                    );
+                }
+                v => assert!(!slipped && v == PathVerdict::Pass, "frame {k}: {v:?}"),
+            }
+        }
+        let want: Vec<u64> = (0..48).filter(|k| (5..=10).contains(&(k % 16))).collect();
+        assert_eq!(caught, want);
+        // a frame left out (not `ok`) before a slipped one: judged from the three before
+        let mut gap = Trajectory::new(16);
+        for k in 0..24u64 {
+            let t = if k == 21 { slip(truth(k)) } else { truth(k) };
+            if k == 20 {
+                continue;
+            }
+            let v = gap.check(k, (k % 16) as usize, t, 0.0, &periods);
+            assert_eq!(v != PathVerdict::Pass, k == 21, "frame {k}: {v:?}");
+        }
+        // a long gap breaks the path: a slip after it only disagrees with the new path until
+        // that path agrees with the anchored poses of its phases again
+        let mut broken = Trajectory::new(16);
+        for k in 0..16u64 {
+            broken.check(k, k as usize, truth(k), 0.0, &periods);
+        }
+        for k in 24..28u64 {
+            assert_eq!(
+                broken.check(k, (k % 16) as usize, truth(k), 0.0, &periods),
+                PathVerdict::Pass
+            );
+        }
+        // phases 8-11 agreed with the first cycle's: anchored again
+        assert!(matches!(
+            broken.check(28, 12, slip(truth(28)), 0.0, &periods),
+            PathVerdict::Slipped(_)
+        ));
+        // a path that swings too fast for its extrapolation is not judged
+        let mut fast = Trajectory::new(8);
+        for k in 0..32u64 {
+            let x = 2.0 * std::f64::consts::PI * k as f64 / 8.0;
+            let t = [0.0, 40.0 * x.sin() - if k % 8 == 2 { 13.3 } else { 0.0 }];
+            assert_eq!(
+                fast.check(k, (k % 8) as usize, t, 0.0, &periods),
+                PathVerdict::Pass,
+                "frame {k}"
+            );
+        }
     }
 
     #[test]

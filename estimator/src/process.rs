@@ -14,7 +14,7 @@
 //!   the estimator then publishes what it has, ends the stream and exits with an error that
 //!   names the dead process.
 
-use crate::cycle::CycleTracker;
+use crate::cycle::{CycleTracker, PathVerdict, Trajectory};
 use crate::harmonics::Harmonic;
 use crate::image::Image;
 use crate::plan::{FrameEstimate, FrameEstimator, Settings, StageTimes, layers};
@@ -128,6 +128,8 @@ struct Run<'a> {
     last_pose: Vec<Option<([f64; 2], f64)>>,
     /// The warm start before the current frame (restored when its estimate is suspect).
     warm: ([f64; 2], f64),
+    /// The smooth path of the frames' poses, for [`Run::check_path`].
+    path: Trajectory,
     window: Option<Window>,
     report: Report,
     expected: u64,
@@ -306,6 +308,7 @@ impl<'a> Run<'a> {
             cycles: CycleTracker::new(phases, HARMONICS),
             last_pose: vec![None; phases],
             warm: ([0.0; 2], 0.0),
+            path: Trajectory::new(phases),
             window: None,
             report: Report::default(),
             expected: 0,
@@ -817,6 +820,9 @@ impl<'a> Run<'a> {
         if e.status == Status::Ok {
             self.check_period_jump(h, &mut e);
         }
+        if self.phases >= 3 {
+            self.check_path(h, &mut e);
+        }
         // (after the jump check: the pose stays a warm start, it is measured as well as the
         // recording allows)
         if e.status == Status::Ok
@@ -838,6 +844,45 @@ impl<'a> Run<'a> {
         } else {
             self.report.not_ok += 1;
         }
+    }
+
+    /// Strobed recordings: an ok pose a whole period off the smooth path of the frames
+    /// before it ([`crate::cycle::Trajectory`]) is `ambiguous`, and the next frame starts
+    /// from the pose on the path.
+    fn check_path(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        if plan.periods().is_empty() {
+            return;
+        }
+        if e.status != Status::Ok {
+            // left out of the path (a gap the extrapolation allows for)
+            return;
+        }
+        let t = [e.tx_px, e.ty_px];
+        let angle = e.angle_deg;
+        let phase = h.phase as usize % self.phases;
+        let verdict = self
+            .path
+            .check(h.sequence, phase, t, angle.to_radians(), plan.periods());
+        match verdict {
+            PathVerdict::Pass => return,
+            PathVerdict::Slipped(back) => {
+                e.reason = "periodic structure: the pose is one period off the smooth path of \
+                            the frames before it";
+                self.warm = (back, angle);
+                if let Some(plan) = self.plan_for_mut(h.sequence) {
+                    plan.set_warm_start(angle, back);
+                }
+            }
+            PathVerdict::CannotTell => {
+                e.reason = "periodic structure: the pose is one period off the smooth path of \
+                            the frames before it, and which of them slipped is not known";
+            }
+        }
+        e.status = Status::Ambiguous;
+        self.last_pose[phase] = None;
     }
 
     /// Periodic recordings: an ok pose that moved by about one period against the same phase

@@ -143,11 +143,23 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     let rec = synth(&rec_dir, cfg, Format::Tiff);
     let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
     assert_completed(&o);
-    let truth = read_truth(&rec_dir);
     let rows = read_rotation(&out);
     assert_eq!(rows.len(), rec.frame_count());
+    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    println!(
+        "weak grain, one pitch of motion: {ok} of {} frames ok, {wrong} wrong",
+        rows.len()
+    );
+    assert_eq!(wrong, 0, "{wrong} frames ok but off");
+    // measured: 64 of 64 ok (48 before the low-pass, the others ambiguous)
+    assert!(ok >= 56, "only {ok} frames ok");
+}
+
+/// The `ok` frames, and those of them off by more than 5 mdeg or 0.5 px; every other frame
+/// must say why it is not `ok`.
+fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
     let (mut ok, mut wrong) = (0, 0);
-    for (r, t) in rows.iter().zip(&truth) {
+    for (r, t) in rows.iter().zip(truth) {
         if r.status != "ok" {
             assert!(
                 r.reason.as_deref().is_some_and(|s| !s.is_empty()),
@@ -164,11 +176,50 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
             println!("frame {}: ok but {e:.3} mdeg / {et:.3} px off", r.frame);
         }
     }
+    (ok, wrong)
+}
+
+/// The same weak grain under a substrate brighter than the plate (650 against 350 DN), so
+/// that still more of what the ROIs see stays still: the image's own evidence then favours,
+/// at every swing's end, the pose one pitch nearer zero motion, in the learning cycle and in
+/// every cycle after it alike, so the same-phase check sees no jump (24 frames `ok` but 13.3
+/// px off on this seed). The smooth path of the frames before (`cycle::Trajectory`) does:
+/// those frames are `ambiguous` (28; 36 `ok`, none wrong).
+#[test]
+fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        seed: 3040,
+        ..SynthConfig::default()
+    };
+    cfg.scene.grain_rms = 0.005;
+    cfg.scene.substrate_dn = 650.0;
+    cfg.scene.plate_dn = 350.0;
+    cfg.scene.pivot_frac = [-2.5, 0.4];
+    let rec = synth(&rec_dir, cfg, Format::Tiff);
+    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
+    assert_completed(&o);
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count());
+    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    let on_path = rows
+        .iter()
+        .filter(|r| {
+            r.reason
+                .as_deref()
+                .is_some_and(|s| s.contains("smooth path"))
+        })
+        .count();
     println!(
-        "weak grain, one pitch of motion: {ok} of {} frames ok, {wrong} wrong",
+        "650 / 350 DN, weak grain: {ok} of {} frames ok, {wrong} wrong, {on_path} off the path",
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
-    // measured: 64 of 64 ok (48 before the low-pass, the others ambiguous)
-    assert!(ok >= 56, "only {ok} frames ok");
+    assert!(on_path > 0, "no frame was judged off the path");
+    // measured: 36 ok
+    assert!(ok >= 28, "only {ok} frames ok");
 }

@@ -257,10 +257,11 @@ impl Trajectory {
 
     /// Judges frame `seq` of `phase` (an `ok` one: translation `t`, angle `angle` in radians)
     /// against the path of the frames before it, where the extrapolation's expected miss is
-    /// within [`TRAJECTORY_MARGIN`] of the shortest of `periods`: about one period off it
-    /// ([`jumped_a_period`]) is [`PathVerdict::Slipped`] on an anchored path (which then goes
-    /// on through the translation on it) and [`PathVerdict::CannotTell`] on another (which
-    /// then breaks).
+    /// within [`TRAJECTORY_MARGIN`] of the shortest of `periods` (the lattice: candidate
+    /// periods and their combinations): within a quarter of that shortest period of a
+    /// lattice shift off it ([`slipped_by`]) is [`PathVerdict::Slipped`] on an anchored path
+    /// (which then goes on through the translation on it) and [`PathVerdict::CannotTell`] on
+    /// another (which then breaks).
     pub fn check(
         &mut self,
         seq: u64,
@@ -277,30 +278,18 @@ impl Trajectory {
             self.break_off();
         }
         let phase = phase % self.anchor.len();
-        let shortest = periods
-            .iter()
-            .map(|p| p[0].hypot(p[1]))
-            .fold(f64::INFINITY, f64::min);
+        let shortest = shortest_period(periods);
         let predicted = (self.last.len() == 3).then(|| lagrange(&self.last, seq));
         let expected = |w: f64| self.missed.iter().fold(f64::NAN, |m, v| v.max(m)) * w;
         let judged = predicted.filter(|(_, w)| expected(*w) <= TRAJECTORY_MARGIN * shortest);
-        let verdict = match judged {
-            Some((p, _)) if jumped_a_period(t, p, angle, periods) => {
-                if self.anchored {
-                    // the period the frame slipped by, taken back
-                    let (s, c) = angle.sin_cos();
-                    let d = |x: &[f64; 2]| (x[0] - p[0]).hypot(x[1] - p[1]);
-                    let back = periods
-                        .iter()
-                        .map(|q| [t[0] - (c * q[0] + s * q[1]), t[1] - (-s * q[0] + c * q[1])])
-                        .min_by(|u, v| d(u).total_cmp(&d(v)))
-                        .unwrap_or(p);
-                    PathVerdict::Slipped(back)
-                } else {
-                    PathVerdict::CannotTell
-                }
-            }
-            _ => PathVerdict::Pass,
+        let slip = judged.and_then(|(p, _)| {
+            slipped_by([t[0] - p[0], t[1] - p[1]], angle, periods, 0.25 * shortest)
+        });
+        let verdict = match slip {
+            // the lattice shift the frame slipped by, taken back
+            Some(q) if self.anchored => PathVerdict::Slipped([t[0] - q[0], t[1] - q[1]]),
+            Some(_) => PathVerdict::CannotTell,
+            None => PathVerdict::Pass,
         };
         match verdict {
             PathVerdict::CannotTell => {
@@ -343,6 +332,31 @@ impl Trajectory {
         self.missed.clear();
         self.anchored = false;
     }
+}
+
+/// The shift of the lattice `periods` (content shifts in reference axes: the candidate
+/// periods and their combinations, e.g. `plan::period_lattice`), rotated by `angle`
+/// (radians), that lies within `tol` px of `d`, the nearest where several do; None where
+/// none does (shifts shorter than `2 tol` are not taken).
+pub fn slipped_by(d: [f64; 2], angle: f64, periods: &[[f64; 2]], tol: f64) -> Option<[f64; 2]> {
+    let (s, c) = angle.sin_cos();
+    periods
+        .iter()
+        .filter(|p| p[0].hypot(p[1]) > 2.0 * tol)
+        // the convention of `rigid::rotate`
+        .map(|p| [c * p[0] + s * p[1], -s * p[0] + c * p[1]])
+        .map(|q| (q, (d[0] - q[0]).hypot(d[1] - q[1])))
+        .filter(|(_, e)| *e < tol)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(q, _)| q)
+}
+
+/// The length of the shortest of `periods` (content shifts, px), infinite without one.
+pub fn shortest_period(periods: &[[f64; 2]]) -> f64 {
+    periods
+        .iter()
+        .map(|p| p[0].hypot(p[1]))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Appends `v` to `buf`, keeping its last `n` values.
@@ -436,6 +450,28 @@ mod tests {
             broken.check(28, 12, slip(truth(28)), 0.0, &periods),
             PathVerdict::Slipped(_)
         ));
+        // a slip by a combination of periods (4 along the rows, -3 across), given the
+        // lattice: caught and taken back by it
+        let lattice: Vec<[f64; 2]> = (-5..=5)
+            .flat_map(|i| (-5..=5).map(move |j| [6.5 * i as f64, 6.5 * j as f64]))
+            .filter(|p| p != &[0.0, 0.0])
+            .collect();
+        let mut far = Trajectory::new(16);
+        for k in 0..16u64 {
+            let mut t = truth(k);
+            if k == 14 {
+                t = [t[0] + 26.0, t[1] - 19.5];
+            }
+            let v = far.check(k, k as usize, t, 0.0, &lattice);
+            match v {
+                PathVerdict::Slipped(back) => {
+                    assert_eq!(k, 14);
+                    let want = truth(k);
+                    assert!((back[0] - want[0]).hypot(back[1] - want[1]) < 1e-9);
+                }
+                _ => assert!(k != 14 && v == PathVerdict::Pass, "frame {k}: {v:?}"),
+            }
+        }
         // a path that swings too fast for its extrapolation is not judged
         let mut fast = Trajectory::new(8);
         for k in 0..32u64 {

@@ -130,6 +130,9 @@ struct Run<'a> {
     warm: ([f64; 2], f64),
     /// The smooth path of the frames' poses, for [`Run::check_path`].
     path: Trajectory,
+    /// The lattice of the plan's periods that [`Run::check_path`] looks for slips by
+    /// (computed at the first check: the periods are fixed for a run).
+    lattice: Vec<[f64; 2]>,
     window: Option<Window>,
     report: Report,
     expected: u64,
@@ -309,6 +312,7 @@ impl<'a> Run<'a> {
             last_pose: vec![None; phases],
             warm: ([0.0; 2], 0.0),
             path: Trajectory::new(phases),
+            lattice: Vec::new(),
             window: None,
             report: Report::default(),
             expected: 0,
@@ -863,9 +867,12 @@ impl<'a> Run<'a> {
         let t = [e.tx_px, e.ty_px];
         let angle = e.angle_deg;
         let phase = h.phase as usize % self.phases;
+        if self.lattice.is_empty() {
+            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
+        }
         let verdict = self
             .path
-            .check(h.sequence, phase, t, angle.to_radians(), plan.periods());
+            .check(h.sequence, phase, t, angle.to_radians(), &self.lattice);
         match verdict {
             PathVerdict::Pass => return,
             PathVerdict::Slipped(back) => {

@@ -1,7 +1,7 @@
 //! Sinusoid as a multi-page TIFF stack: harmonics of every cycle and of the running window,
 //! p-p near the truth and within 2 of its own standard error.
 
-use synth::{Format, Scenario, SynthConfig};
+use synth::{Format, Scenario, SynthConfig, Waveform};
 use tests::*;
 
 #[test]
@@ -222,4 +222,45 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     assert!(on_path > 0, "no frame was judged off the path");
     // measured: 36 ok
     assert!(ok >= 28, "only {ok} frames ok");
+}
+
+/// Coarse sampling and sharp optics (1 um/px, NA 0.9, a 6.5 px hole pitch, 2 deg p-p): the
+/// coarse stage put every cycle's phase-14 frame 4 pitches along the rows and 3 across off
+/// (32 px), and the period check passed it (4 frames `ok` and 32.5 px off, the angle right;
+/// found by a probe of physics combinations). The smooth path looks for slips by any
+/// combination of the periods (`plan::period_lattice`): those frames are `ambiguous`.
+#[test]
+fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let mut cfg = SynthConfig {
+        scenario: Scenario::Sinusoid {
+            phases: 16,
+            cycles: 4,
+            wave: Waveform {
+                pp_deg: 2.0,
+                ..Waveform::default()
+            },
+        },
+        seed: 5112,
+        ..SynthConfig::default()
+    };
+    cfg.scene.um_per_px = 1.0;
+    cfg.scene.numerical_aperture = 0.9;
+    cfg.scene.hole_pitch_um = 6.5;
+    let rec = synth(&rec_dir, cfg, Format::Tiff);
+    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
+    assert_completed(&o);
+    let rows = read_rotation(&out);
+    assert_eq!(rows.len(), rec.frame_count());
+    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    println!(
+        "1 um/px, NA 0.9, 6.5 px pitch: {ok} of {} frames ok, {wrong} wrong",
+        rows.len()
+    );
+    assert_eq!(wrong, 0, "{wrong} frames ok but off");
+    // measured: 60 ok, the 4 phase-14 frames ambiguous
+    assert!(ok >= 56, "only {ok} frames ok");
 }

@@ -69,6 +69,11 @@ mod track;
 /// method's capture range, and far below a period of the structures it could confuse.
 pub const DIRECT_CONFIRM_PX: f64 = 0.5;
 
+/// How far a slip the smooth-path check ([`crate::cycle::Trajectory`]) looks for, px: the
+/// reach of its lattice of periods ([`period_lattice`]). The coarse stage was seen to land
+/// 4 hole pitches along the rows and 3 across off (32 px; 6.5 px pitch at 1 um/px).
+pub const PATH_REACH_PX: f64 = 128.0;
+
 /// A residual whose neighbours correlate more than this along the rows has structure in
 /// it: the warm start's answer is compared with the exhaustive search's (see
 /// [`periods::whiteness`]: measured at most 0.18 at the right pose, at least 0.48 on the
@@ -393,6 +398,15 @@ impl StaticReport {
             .filter(|t| contrast < layers::WEAK_CONTRAST * t)
             .map(|t| (contrast, t))
     }
+}
+
+/// The lattice of `periods` (content shifts, px, reference axes: the candidate periods of
+/// [`FrameEstimator::periods`]): every combination of its two shortest independent periods
+/// within `reach` px, nearest first (at most 1,024; see the period check's own lattice).
+pub fn period_lattice(periods: &[[f64; 2]], reach: f64) -> Vec<[f64; 2]> {
+    let mut out = Vec::new();
+    periods::lattice(periods, reach, &mut out);
+    out
 }
 
 /// A frame's angle SE (degrees) without the static layer's scale term of

@@ -79,13 +79,6 @@ pub const STILL_SHARE_WARN: f64 = 0.02;
 /// a 550 / 450 DN calibration, `r` 0.056, errors up to 1.2 % of the angle; a 550 / 450 DN
 /// sinusoid with 8 % texture, `r` 0.20, errors 3-14 %; a 500 / 500 DN sinusoid, `r` 0.62,
 /// errors 80-220 % of the measured angle (45-69 % of the true one).
-/// Above this [`still_pull`], every frame that would be `ok` is `untrusted` instead: the
-/// scale of the motion is not known to better than a tenth, ten times the thesis's
-/// accuracy over +/-1 deg (10 mdeg). The probe's 550 / 450 DN sinusoid with 8 % texture
-/// (`r` 0.20, errors 3-14 %) and 500 / 500 DN (0.62) lie above it, the 550 / 450 DN
-/// calibration (0.056, errors within 1.2 %) below, `ok` with the pull in its SEs.
-pub const STILL_UNTRUSTED: f64 = 0.1;
-
 pub fn still_pull([moving, still]: [f64; 2]) -> f64 {
     let r = still / moving.max(1e-12);
     if r > STILL_SHARE_WARN && r.is_finite() {
@@ -94,6 +87,13 @@ pub fn still_pull([moving, still]: [f64; 2]) -> f64 {
         0.0
     }
 }
+
+/// Above this [`still_pull`], every frame that would be `ok` is `untrusted` instead: the
+/// scale of the motion is not known to better than a tenth, ten times the thesis's
+/// accuracy over +/-1 deg (10 mdeg). The probe's 550 / 450 DN sinusoid with 8 % texture
+/// (`r` 0.20, errors 3-14 %) and 500 / 500 DN (0.62) lie above it, the 550 / 450 DN
+/// calibration (0.056, errors within 1.2 %) below, `ok` with the pull in its SEs.
+pub const STILL_UNTRUSTED: f64 = 0.1;
 
 /// How much the texture inside the ROIs (`region`, the reference's pixels) changes over
 /// `frames` at fixed sensor pixels and along the plate's path: `[moving, still]`, DN^2 (see

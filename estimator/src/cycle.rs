@@ -170,10 +170,8 @@ pub fn widen_by_jackknife(out: &mut [Harmonic], phases: usize, leave_out: &[f64]
 /// estimates slipped by a period.
 pub fn jumped_a_period(t: [f64; 2], prev: [f64; 2], angle: f64, periods: &[[f64; 2]]) -> bool {
     let d = [t[0] - prev[0], t[1] - prev[1]];
-    let (s, c) = angle.sin_cos();
     periods.iter().any(|p| {
-        // the convention of `rigid::rotate`
-        let q = [c * p[0] + s * p[1], -s * p[0] + c * p[1]];
+        let q = crate::rigid::rotate(angle, *p);
         let len = q[0].hypot(q[1]);
         (d[0] - q[0]).hypot(d[1] - q[1]) < 0.25 * len
     })
@@ -229,12 +227,12 @@ const TRAJECTORY_GAP: u64 = 4;
 
 /// The quadratic through the three points at `x`, per axis, and the size of its error term
 /// there, `|(x - x0)(x - x1)(x - x2)|` (the factor of the third derivative).
-fn lagrange(pts: &[(u64, usize, [f64; 2])], x: u64) -> ([f64; 2], f64) {
-    let xs: Vec<f64> = pts.iter().map(|p| p.0 as f64).collect();
+fn lagrange(pts: &[(u64, usize, [f64; 2]); 3], x: u64) -> ([f64; 2], f64) {
+    let xs = pts.map(|p| p.0 as f64);
     let x = x as f64;
     let mut y = [0.0; 2];
     for (i, p) in pts.iter().enumerate() {
-        let l: f64 = (0..pts.len())
+        let l: f64 = (0..3)
             .filter(|&j| j != i)
             .map(|j| (x - xs[j]) / (xs[i] - xs[j]))
             .product();
@@ -279,7 +277,9 @@ impl Trajectory {
         }
         let phase = phase % self.anchor.len();
         let shortest = shortest_period(periods);
-        let predicted = (self.last.len() == 3).then(|| lagrange(&self.last, seq));
+        let predicted = <&[_; 3]>::try_from(&self.last[..])
+            .ok()
+            .map(|pts| lagrange(pts, seq));
         let expected = |w: f64| self.missed.iter().fold(f64::NAN, |m, v| v.max(m)) * w;
         let judged = predicted.filter(|(_, w)| expected(*w) <= TRAJECTORY_MARGIN * shortest);
         let slip = judged.and_then(|(p, _)| {
@@ -291,7 +291,7 @@ impl Trajectory {
             Some(_) => PathVerdict::CannotTell,
             None => PathVerdict::Pass,
         };
-        match verdict {
+        let on_path = match verdict {
             PathVerdict::CannotTell => {
                 self.break_off();
                 return verdict;
@@ -305,12 +305,9 @@ impl Trajectory {
                     }
                     push_keep(&mut self.missed, miss / w, 3);
                 }
+                t
             }
-            PathVerdict::Slipped(_) => {}
-        }
-        let on_path = match verdict {
             PathVerdict::Slipped(back) => back,
-            _ => t,
         };
         push_keep(&mut self.last, (seq, phase, on_path), 3);
         if !self.anchored && self.last.len() == 3 {
@@ -339,12 +336,10 @@ impl Trajectory {
 /// (radians), that lies within `tol` px of `d`, the nearest where several do; None where
 /// none does (shifts shorter than `2 tol` are not taken).
 pub fn slipped_by(d: [f64; 2], angle: f64, periods: &[[f64; 2]], tol: f64) -> Option<[f64; 2]> {
-    let (s, c) = angle.sin_cos();
     periods
         .iter()
         .filter(|p| p[0].hypot(p[1]) > 2.0 * tol)
-        // the convention of `rigid::rotate`
-        .map(|p| [c * p[0] + s * p[1], -s * p[0] + c * p[1]])
+        .map(|p| crate::rigid::rotate(angle, *p))
         .map(|q| (q, (d[0] - q[0]).hypot(d[1] - q[1])))
         .filter(|(_, e)| *e < tol)
         .min_by(|a, b| a.1.total_cmp(&b.1))

@@ -445,6 +445,41 @@ pub fn tempdir() -> tempfile::TempDir {
         .expect("cannot create a temporary folder")
 }
 
+/// A recording rendered as a TIFF stack and measured by `microvision run` (its mask and
+/// single mirror exposure, [`run_args`]); the folders live as long as `tmp`.
+pub struct TiffRun {
+    pub tmp: tempfile::TempDir,
+    pub rec_dir: PathBuf,
+    pub out: PathBuf,
+    pub rec: Recording,
+    /// The run's output, which completed ([`assert_completed`]).
+    pub output: Output,
+}
+
+/// Renders `cfg` as a TIFF stack into a fresh folder and runs it at `phases` phases, as a
+/// user would; the run must complete ([`assert_completed`]).
+pub fn synth_and_run_tiff(cfg: SynthConfig, phases: u32) -> TiffRun {
+    ensure_built();
+    let tmp = tempdir();
+    let rec_dir = tmp.path().join("rec");
+    let out = tmp.path().join("out");
+    let rec = synth(&rec_dir, cfg, Format::Tiff);
+    let output = run_microvision(&run_args(
+        &rec_dir.join("frames.tiff"),
+        &rec_dir,
+        phases,
+        &out,
+    ));
+    assert_completed(&output);
+    TiffRun {
+        tmp,
+        rec_dir,
+        out,
+        rec,
+        output,
+    }
+}
+
 /// Wall time of a closure, printed as `name: N.NN s`.
 pub fn timed<T>(name: &str, f: impl FnOnce() -> T) -> T {
     let t = Instant::now();

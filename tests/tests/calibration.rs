@@ -85,10 +85,6 @@ fn calibration_png_within_one_millidegree() {
 /// within 2 of its SE (10 of 10; 6 of 10 before the pull was included).
 #[test]
 fn a_static_layer_near_the_plates_level_is_warned_about() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let out = tmp.path().join("out");
     let mut cfg = SynthConfig {
         scenario: Scenario::calibration(),
         seed: 1084,
@@ -96,22 +92,21 @@ fn a_static_layer_near_the_plates_level_is_warned_about() {
     };
     cfg.scene.substrate_dn = 550.0;
     cfg.scene.plate_dn = 450.0;
-    synth(&rec_dir, cfg, Format::Tiff);
-    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 1, &out));
-    assert_completed(&o);
+    let run = synth_and_run_tiff(cfg, 1);
+    let o = &run.output;
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("poorly conditioned") && err.contains("differ by"),
         "{}",
-        describe(&o)
+        describe(o)
     );
     // and that much of what the ROIs see stays still (5.6 % against 0.1-0.6 %)
     assert!(
         err.contains("stays still") && err.contains("which every standard error now includes"),
         "{}",
-        describe(&o)
+        describe(o)
     );
-    let (rows, truth) = (read_rotation(&out), read_truth(&rec_dir));
+    let (rows, truth) = (read_rotation(&run.out), read_truth(&run.rec_dir));
     assert_eq!(rows.len(), truth.len());
     for (r, t) in rows.iter().zip(&truth).skip(1) {
         assert_eq!(r.status, "ok", "frame {}: {r:?}", r.frame);
@@ -133,10 +128,6 @@ fn a_static_layer_near_the_plates_level_is_warned_about() {
 /// frame is `ok`: each is `untrusted`, with the reason.
 #[test]
 fn a_substrate_as_bright_as_the_plate_leaves_no_frame_ok() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let out = tmp.path().join("out");
     let mut cfg = SynthConfig {
         scenario: sinusoid_cycles(2),
         seed: 2620,
@@ -144,10 +135,8 @@ fn a_substrate_as_bright_as_the_plate_leaves_no_frame_ok() {
     };
     cfg.scene.substrate_dn = 500.0;
     cfg.scene.plate_dn = 500.0;
-    synth(&rec_dir, cfg, Format::Tiff);
-    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
-    assert_completed(&o);
-    let rows = read_rotation(&out);
+    let run = synth_and_run_tiff(cfg, 16);
+    let rows = read_rotation(&run.out);
     assert_eq!(rows.len(), 32);
     for r in &rows {
         assert_eq!(r.status, "untrusted", "frame {}: {r:?}", r.frame);

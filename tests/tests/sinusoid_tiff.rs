@@ -129,10 +129,6 @@ fn sinusoid_tiff_stack_pp_matches_the_truth_within_its_standard_error() {
 /// must be right.
 #[test]
 fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let out = tmp.path().join("out");
     let mut cfg = SynthConfig {
         scenario: Scenario::sinusoid(),
         seed: 1030,
@@ -140,12 +136,7 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     };
     cfg.scene.grain_rms = 0.005;
     cfg.scene.pivot_frac = [-2.5, 0.4];
-    let rec = synth(&rec_dir, cfg, Format::Tiff);
-    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
-    assert_completed(&o);
-    let rows = read_rotation(&out);
-    assert_eq!(rows.len(), rec.frame_count());
-    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
     println!(
         "weak grain, one pitch of motion: {ok} of {} frames ok, {wrong} wrong",
         rows.len()
@@ -153,6 +144,16 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
     // measured: 64 of 64 ok (48 before the low-pass, the others ambiguous)
     assert!(ok >= 56, "only {ok} frames ok");
+}
+
+/// `cfg` rendered and measured at 16 phases ([`synth_and_run_tiff`]): its rows, with
+/// [`ok_and_wrong`]'s counts.
+fn measure_ok_and_wrong(cfg: SynthConfig) -> (Vec<RotationRow>, usize, usize) {
+    let run = synth_and_run_tiff(cfg, 16);
+    let rows = read_rotation(&run.out);
+    assert_eq!(rows.len(), run.rec.frame_count());
+    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&run.rec_dir));
+    (rows, ok, wrong)
 }
 
 /// The `ok` frames, and those of them off by more than 5 mdeg or 0.5 px; every other frame
@@ -187,10 +188,6 @@ fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
 /// those frames are `ambiguous` (28; 36 `ok`, none wrong).
 #[test]
 fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let out = tmp.path().join("out");
     let mut cfg = SynthConfig {
         scenario: Scenario::sinusoid(),
         seed: 3040,
@@ -200,12 +197,7 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     cfg.scene.substrate_dn = 650.0;
     cfg.scene.plate_dn = 350.0;
     cfg.scene.pivot_frac = [-2.5, 0.4];
-    let rec = synth(&rec_dir, cfg, Format::Tiff);
-    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
-    assert_completed(&o);
-    let rows = read_rotation(&out);
-    assert_eq!(rows.len(), rec.frame_count());
-    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
     let on_path = rows
         .iter()
         .filter(|r| {
@@ -231,10 +223,6 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
 /// combination of the periods (`plan::period_lattice`): those frames are `ambiguous`.
 #[test]
 fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
-    ensure_built();
-    let tmp = tempdir();
-    let rec_dir = tmp.path().join("rec");
-    let out = tmp.path().join("out");
     let mut cfg = SynthConfig {
         scenario: Scenario::Sinusoid {
             phases: 16,
@@ -250,12 +238,7 @@ fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
     cfg.scene.um_per_px = 1.0;
     cfg.scene.numerical_aperture = 0.9;
     cfg.scene.hole_pitch_um = 6.5;
-    let rec = synth(&rec_dir, cfg, Format::Tiff);
-    let o = run_microvision(&run_args(&rec_dir.join("frames.tiff"), &rec_dir, 16, &out));
-    assert_completed(&o);
-    let rows = read_rotation(&out);
-    assert_eq!(rows.len(), rec.frame_count());
-    let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&rec_dir));
+    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
     println!(
         "1 um/px, NA 0.9, 6.5 px pitch: {ok} of {} frames ok, {wrong} wrong",
         rows.len()

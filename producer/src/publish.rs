@@ -328,6 +328,17 @@ type FramesPublisher = iceoryx2::port::publisher::Publisher<Ipc, [u16], FrameHea
 /// [`services::HEARTBEAT_EVERY`], so a waiting producer never misses a beat.
 const SLEEP_SLICE: Duration = Duration::from_millis(20);
 
+/// A blocked send (the estimator's queue full) retries this often before it sleeps between
+/// retries.
+const BLOCKED_RETRIES: u64 = 4;
+
+/// The sleep between two retries of a blocked send from the [`BLOCKED_RETRIES`]th on.
+/// iceoryx2 itself yields between retries, 10,000 times before it sleeps: a producer that
+/// waits for the estimator took 23 % of a 320x240 replay's CPU time on 2 cores, most of it
+/// in `sched_yield`, from the estimator's two workers. The estimator's queue of 4 frames
+/// covers the wake-up's delay (measured in the README's pipeline bench).
+const BLOCKED_SLEEP: Duration = Duration::from_micros(100);
+
 thread_local! {
     /// The heartbeat of the run on this thread. It lives here, not in [`Publishing`],
     /// because the frames publisher's backpressure handler, which must beat while a send
@@ -437,6 +448,9 @@ impl Publishing<'_> {
             {
                 BackpressureAction::DiscardDataAndFail
             } else {
+                if info.retries >= BLOCKED_RETRIES {
+                    std::thread::sleep(BLOCKED_SLEEP);
+                }
                 BackpressureAction::Retry
             }
         };

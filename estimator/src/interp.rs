@@ -19,6 +19,7 @@ const STRIP: usize = 64;
 /// The recursive prefilter (causal, then anticausal, mirror boundaries) down each column of
 /// a `w`-wide, `h`-tall block, row by row (contiguous, vectorisable: the columns are the
 /// lanes), with the causal start from a truncated sum over the first 24 rows.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn prefilter_columns(block: &mut [f32], w: usize, h: usize) {
     if h < 2 {
         return;
@@ -61,6 +62,7 @@ fn prefilter_columns(block: &mut [f32], w: usize, h: usize) {
 /// `dst[c * rows + r] = src[r * cols + c]`: the `rows x cols` row-major block `src`
 /// transposed, by 4x4 blocks of vectors (a scalar copy with strided writes was most of
 /// the horizontal pass's time); the edges that do not fill a 4x4 block one by one.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn transpose(src: &[f32], cols: usize, rows: usize, dst: &mut [f32]) {
     debug_assert!(src.len() == rows * cols && dst.len() == rows * cols);
     let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);

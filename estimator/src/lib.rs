@@ -16,6 +16,13 @@
 //! - [`cycle`]: per-cycle bookkeeping (cycle closing, per-cycle harmonics), pure;
 //! - [`window`]: running per-phase sums over the last W cycles;
 //! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
+//!
+//! The per-frame hot loops (the fine stage's Gauss-Newton step, the period check's step,
+//! the spline prefilter's column pass and transpose) are compiled twice with the
+//! `multiversion` crate: for the baseline x86-64 target and for AVX2 + FMA, chosen once at
+//! run time from the CPU. The arithmetic is the same (no fused multiply-adds: Rust does
+//! not contract `a * b + c`), so both give the same results bit for bit; the AVX2 build
+//! has the VEX encodings' non-destructive operands. Measured in the README (Speed).
 
 pub mod automask;
 pub mod cycle;

@@ -233,6 +233,7 @@ pub(super) fn next_rate(step: f64, prev: f64, rate: &mut f64) -> f64 {
 /// One Gauss-Newton step of the iterative gradient method for one ROI: the frame resampled
 /// at `centre + t + R(angle) q` against the reference. Returns the update of t and the sums
 /// (linearised at t), or None if the ROI left the frame.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn refine_step(
     tp: &Template,
     spline: &Spline,

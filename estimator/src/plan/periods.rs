@@ -459,6 +459,7 @@ fn roi_fit(
 /// Lane by lane, each row's sums in f32 (at most a few hundred terms) and the rows in f64,
 /// as the fine stage sums them; a third of the check's time went to the per-pixel sums of
 /// the whiteness it did not use.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn roi_step_fit(
     tp: &Template,
     spline: &Spline,

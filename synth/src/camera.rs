@@ -69,6 +69,7 @@ impl Camera {
         &self,
         r: usize,
         optical: &[f64],
+        light: f64,
         mut rng: Option<&mut StdRng>,
         out: &mut [u16],
     ) {
@@ -77,7 +78,7 @@ impl Camera {
             .as_ref()
             .map(|g| &g[r * self.width..(r + 1) * self.width]);
         for (c, (o, &e)) in out.iter_mut().zip(optical).enumerate() {
-            let mut s = e * gain.map_or(1.0, |g| g[c]);
+            let mut s = e * light * gain.map_or(1.0, |g| g[c]);
             if let Some(rng) = rng.as_deref_mut() {
                 let n: f64 = rng.sample(StandardNormal);
                 s += n * (s.max(0.0) * self.dn_per_e + self.read_var).sqrt();

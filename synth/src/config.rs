@@ -164,6 +164,15 @@ pub struct CameraParams {
     pub dust_depth: [f64; 2],
     /// Brightness of the mirror background scene, DN.
     pub mirror_dn: f64,
+    /// The strobe's pulse-to-pulse energy jitter: each frame's light is scaled by 1 + this
+    /// times a standard normal draw (relative RMS; 0, the default: a steady strobe). The
+    /// mirror exposure is unaffected.
+    #[serde(default)]
+    pub strobe_jitter: f64,
+    /// The strobe's drift over the recording (an LED warming up or ageing): frame `i` of
+    /// `n` gets 1 + this x i / (n - 1) of the first frame's light (0, the default: none).
+    #[serde(default)]
+    pub strobe_drift: f64,
 }
 
 impl Default for CameraParams {
@@ -177,6 +186,8 @@ impl Default for CameraParams {
             dust_size_px: [3.0, 15.0],
             dust_depth: [0.04, 0.15],
             mirror_dn: 900.0,
+            strobe_jitter: 0.0,
+            strobe_drift: 0.0,
         }
     }
 }

@@ -36,7 +36,9 @@ mod tests;
 
 use std::path::PathBuf;
 
+use rand::Rng;
 use rand::rngs::StdRng;
+use rand_distr::StandardNormal;
 
 pub use camera::MAX_DN;
 pub use config::{CameraParams, SceneParams, SynthConfig};
@@ -44,7 +46,7 @@ pub use scenario::{CALIBRATION_ANGLES_DEG, FrameTruth, HarmonicTruth, Pose, Scen
 pub use write::Format;
 
 use camera::Camera;
-use rng::{STREAM_BACKGROUND, STREAM_FRAME0, stream};
+use rng::{STREAM_BACKGROUND, STREAM_FRAME0, STREAM_STROBE0, stream};
 use scene::Scene;
 
 /// Why a recording could not be made or written. Rendering itself cannot fail.
@@ -215,13 +217,28 @@ impl Recording {
             .cfg
             .noise
             .then(|| stream(self.cfg.seed, STREAM_FRAME0 + i as u64));
-        self.expose(&pose, rng.as_mut(), out);
+        self.expose(&pose, self.light(i), rng.as_mut(), out);
+    }
+
+    /// Frame `i`'s light relative to a steady strobe's: the pulse's jitter and the drift of
+    /// `camera.strobe_jitter` and `camera.strobe_drift` (exactly 1 when both are 0).
+    pub fn light(&self, i: usize) -> f64 {
+        let cam = &self.cfg.camera;
+        let n = self.frame_count().max(2) as f64;
+        let drift = 1.0 + cam.strobe_drift * i as f64 / (n - 1.0);
+        let jitter = if cam.strobe_jitter != 0.0 {
+            let z: f64 = stream(self.cfg.seed, STREAM_STROBE0 + i as u64).sample(StandardNormal);
+            1.0 + cam.strobe_jitter * z
+        } else {
+            1.0
+        };
+        drift * jitter
     }
 
     /// Renders the scene at an arbitrary `pose` without temporal noise (FPN as configured).
     pub fn render_scene_at(&self, pose: &Pose) -> Vec<u16> {
         let mut out = vec![0; self.width() * self.height()];
-        self.expose(pose, None, &mut out);
+        self.expose(pose, 1.0, None, &mut out);
         out
     }
 
@@ -240,12 +257,17 @@ impl Recording {
         });
     }
 
-    fn expose(&self, pose: &Pose, mut rng: Option<&mut StdRng>, out: &mut [u16]) {
+    fn expose(&self, pose: &Pose, light: f64, mut rng: Option<&mut StdRng>, out: &mut [u16]) {
         let w = self.width();
         assert_eq!(out.len(), w * self.height(), "output buffer length");
         self.scene.render_rows(pose, |r, row| {
-            self.camera
-                .expose_row(r, row, rng.as_deref_mut(), &mut out[r * w..(r + 1) * w]);
+            self.camera.expose_row(
+                r,
+                row,
+                light,
+                rng.as_deref_mut(),
+                &mut out[r * w..(r + 1) * w],
+            );
         });
     }
 
@@ -269,7 +291,7 @@ impl Recording {
         };
         let mut rng = self.cfg.noise.then(|| stream(self.cfg.seed, id));
         for (r, o) in out.chunks_exact_mut(w).enumerate() {
-            self.camera.expose_row(r, &row, rng.as_mut(), o);
+            self.camera.expose_row(r, &row, 1.0, rng.as_mut(), o);
         }
         out
     }

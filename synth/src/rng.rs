@@ -12,6 +12,8 @@ pub(crate) const STREAM_PRNU: u64 = 5;
 pub(crate) const STREAM_BACKGROUND: u64 = 6;
 /// Frame `i`'s temporal noise uses stream `STREAM_FRAME0 + i`.
 pub(crate) const STREAM_FRAME0: u64 = 1 << 32;
+/// Frame `i`'s strobe pulse energy uses stream `STREAM_STROBE0 + i`.
+pub(crate) const STREAM_STROBE0: u64 = 2 << 32;
 
 fn splitmix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);

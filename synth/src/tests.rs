@@ -373,3 +373,38 @@ fn synth_render_speed() {
         println!("{w}x{h} 3x3 supersampling, noise+FPN: {ms:.1} ms/frame");
     }
 }
+
+#[test]
+fn the_strobe_scales_each_frame_s_light_as_configured() {
+    let steady = Recording::new(SynthConfig::default()).unwrap();
+    assert!((0..steady.frame_count()).all(|i| steady.light(i) == 1.0));
+    let mut cfg = SynthConfig::default();
+    cfg.camera.strobe_drift = -0.1;
+    let drifting = Recording::new(cfg.clone()).unwrap();
+    let n = drifting.frame_count();
+    assert!((drifting.light(n - 1) - 0.9).abs() < 1e-12);
+    assert!((drifting.light(n / 2) - (1.0 - 0.1 * (n / 2) as f64 / (n - 1) as f64)).abs() < 1e-12);
+    cfg.camera.strobe_drift = 0.0;
+    cfg.camera.strobe_jitter = 0.02;
+    let jittery = Recording::new(cfg).unwrap();
+    let l: Vec<f64> = (0..n).map(|i| jittery.light(i)).collect();
+    let rms = (l.iter().map(|v| (v - 1.0).powi(2)).sum::<f64>() / n as f64).sqrt();
+    // 64 draws know an rms to about +/-9 %
+    assert!(rms > 0.015 && rms < 0.025, "rms {rms}");
+    // the same frame gets the same pulse whenever it is rendered
+    assert_eq!(jittery.light(5), jittery.light(5));
+    // and the frame's values follow it (no noise, no FPN: the optical image times light)
+    let c = SynthConfig {
+        noise: false,
+        fpn: false,
+        ..jittery.config().clone()
+    };
+    let quiet = Recording::new(c).unwrap();
+    let (a, b) = (quiet.render_frame(3), quiet.render_scene_at(&quiet.pose(3)));
+    let ratio = a.iter().map(|&v| v as f64).sum::<f64>() / b.iter().map(|&v| v as f64).sum::<f64>();
+    assert!(
+        (ratio - quiet.light(3)).abs() < 1e-3,
+        "{ratio} against {}",
+        quiet.light(3)
+    );
+}

@@ -102,10 +102,12 @@ case_ long-run-scene-mag-0.3 16 32 --scenario long-run --seed 218 --width 320 --
 # low light (a quarter of the full well, 3 DN read noise), 3 % pixel gain (one mirror
 # exposure, whose pattern the flat field then keeps by its gain share), heavy dust, a substrate texture of 10 % contrast, larger holes
 # (more substrate in view), the pivot far outside the frame (nearly a translation), 8 phases
-# at 5 deg p-p
+# at 5 deg p-p; a strobe whose pulse energy jitters (3 and 5 % rms) and drifts (-10 %)
 case_ camera-low-light 16 64 --scenario sinusoid --seed 301 --camera full_well_e=2500 --camera read_noise_dn=3
 case_ camera-prnu-3pc 16 64 --scenario sinusoid --seed 302 --camera prnu=0.03
 case_ camera-dust-heavy 16 64 --scenario sinusoid --seed 303 --camera dust_spots=15 --camera 'dust_depth=[0.1,0.3]'
+case_ camera-strobe 16 64 --scenario sinusoid --seed 312 --camera strobe_jitter=0.03 --camera strobe_drift=-0.1
+case_ camera-strobe-wide 1 64 --scenario wide-periodic --seed 313 --camera strobe_jitter=0.05
 case_ scene-strong-substrate 16 64 --scenario sinusoid --seed 304 --scene substrate_texture_rms=0.1
 case_ scene-big-holes 16 64 --scenario sinusoid --seed 305 --scene hole_side_um=4
 case_ scene-pivot-far 1 64 --scenario calibration --seed 306 --scene 'pivot_frac=[-1.5,0.4]'

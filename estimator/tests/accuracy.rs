@@ -1282,3 +1282,32 @@ fn static_layer_scale_uncertainty_matches_random_draws() {
         "draws' mean {mb}"
     );
 }
+
+/// A frame 8 % darker than the reference (the strobe's pulse energy) is measured as the
+/// same frame at the reference's brightness: the brightness correction
+/// (`plan::photometric`) divides it out and measures it again. Without it the same frames
+/// came out `ambiguous` or `untrusted` (see `sinusoid_tiff`).
+#[test]
+fn a_darker_frame_is_measured_as_the_same_frame() {
+    let rec = Recording::new(cfg(Scenario::calibration(), 109, true)).unwrap();
+    let w = rec.width();
+    let mut steady = estimator_for_quiet(&rec, Settings::default(), 64);
+    let mut dim = estimator_for_quiet(&rec, Settings::default(), 64);
+    for i in 1..rec.frame_count() {
+        let f = rec.render_frame(i);
+        let darker: Vec<u16> = f
+            .iter()
+            .map(|&v| (v as f64 * 0.92).round() as u16)
+            .collect();
+        let (a, b) = (steady.estimate(&f, w, 10), dim.estimate(&darker, w, 10));
+        assert_eq!(a.status, Status::Ok, "{a:?}");
+        assert_eq!(b.status, Status::Ok, "frame {i}: {b:?}");
+        // the rounding to whole DN is the only difference left: well within the SE
+        let d = (a.angle_deg - b.angle_deg).abs();
+        assert!(
+            d < 0.5 * a.angle_se_deg,
+            "frame {i}: {d} deg apart, SE {}",
+            a.angle_se_deg
+        );
+    }
+}

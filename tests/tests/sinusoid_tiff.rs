@@ -247,3 +247,35 @@ fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
     // measured: 60 ok, the 4 phase-14 frames ambiguous
     assert!(ok >= 56, "only {ok} frames ok");
 }
+
+/// A strobe whose pulse energy jitters by 3 % (rms) from frame to frame and drifts down by 8 %
+/// over the recording (an LED warming up): every frame is measured as on a steady strobe.
+/// Before the brightness correction (`estimator::plan::photometric`), seed 401: 7 of 64
+/// frames `ambiguous` and translations up to 0.024 px off; with 5 % per frame, every frame
+/// `untrusted`.
+#[test]
+fn a_flickering_drifting_strobe_is_measured_as_a_steady_one() {
+    let mut cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        seed: 401,
+        ..SynthConfig::default()
+    };
+    cfg.camera.strobe_jitter = 0.03;
+    cfg.camera.strobe_drift = -0.08;
+    let run = synth_and_run_tiff(cfg, 16);
+    let rows = read_rotation(&run.out);
+    let truth = read_truth(&run.rec_dir);
+    assert_eq!(rows.len(), run.rec.frame_count());
+    let (mut worst, mut worst_t) = (0.0f64, 0.0f64);
+    for (r, t) in rows.iter().zip(&truth) {
+        assert_eq!(r.status, "ok", "frame {}: {:?}", r.frame, r.reason);
+        worst = worst.max((r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3);
+        worst_t = worst_t.max((r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px));
+    }
+    println!("strobe jitter 3 %, drift -8 %: max error {worst:.3} mdeg, {worst_t:.4} px");
+    // measured 0.677 mdeg / 0.0019 px (the steady strobe: 0.739 / 0.0018); guards at ~1.5x
+    assert!(
+        worst <= 1.0 && worst_t <= 0.003,
+        "{worst} mdeg, {worst_t} px"
+    );
+}

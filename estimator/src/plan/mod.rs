@@ -59,6 +59,7 @@ mod fine;
 mod fit;
 pub mod layers;
 mod periods;
+pub mod photometric;
 #[cfg(test)]
 mod scene;
 mod template;
@@ -400,6 +401,9 @@ impl StaticReport {
     }
 }
 
+/// [`FrameEstimator::brightness`] samples every this many pixels along and across the rows.
+const PHOTO_STEP: usize = 8;
+
 /// The lattice of `periods` (content shifts, px, reference axes: the candidate periods of
 /// [`FrameEstimator::periods`]): every combination of its two shortest independent periods
 /// within `reach` px, nearest first (at most 1,024; see the period check's own lattice).
@@ -479,6 +483,9 @@ pub struct FrameEstimator {
     /// Per-ROI weights of the thesis subset fits.
     wbuf: Vec<f64>,
     prev: Pose,
+    /// The frame's brightness correction (the factor its values are multiplied by in the
+    /// conversion, [`photometric`]), None when it needs none.
+    photo: Option<f32>,
     /// `prev` is the pose of the same phase of an earlier cycle (set for the next frame
     /// only): the fine stage starts from it directly, and the coarse stage runs only when
     /// its first sweep does not confirm it.
@@ -682,6 +689,7 @@ impl FrameEstimator {
             scratch: Vec::with_capacity(n),
             wbuf: Vec::with_capacity(n),
             prev: Pose::default(),
+            photo: None,
             direct: false,
             unchecked: 0,
             must_recheck: 0,
@@ -974,16 +982,46 @@ impl FrameEstimator {
         self.estimate_prepared(Some((px, stride)))
     }
 
+    /// The frame's brightness against the model's at `pose` ([`photometric`]): the frame's
+    /// spline (as converted, with the correction so far) at every [`PHOTO_STEP`]-th pixel of
+    /// every [`PHOTO_STEP`]-th row of each ROI the rigid fit kept, against the plate and the
+    /// static layer there. None where too few samples fall inside the spline.
+    pub fn brightness(&self, pose: Pose) -> Option<photometric::Brightness> {
+        let mut fit = photometric::Fit::default();
+        let statics = self.statics.as_deref();
+        for (tp, _) in self.templates.iter().zip(&self.keep).filter(|(_, k)| **k) {
+            for (k, p) in tp.px.iter().enumerate() {
+                if !(p[0] as usize).is_multiple_of(PHOTO_STEP)
+                    || !(p[1] as usize).is_multiple_of(PHOTO_STEP)
+                {
+                    continue;
+                }
+                let x = pose.apply(self.o, [p[0] as f64, p[1] as f64]);
+                if !self.spline.inside(x[0], x[1]) {
+                    continue;
+                }
+                let mut m = tp.refv[k] as f64;
+                if let (Some(st), Some(&hv)) = (statics, tp.hole.get(k))
+                    && hv != 0.0
+                {
+                    m += hv as f64 * st.sample(x[0], x[1]) as f64;
+                }
+                fit.add(m, self.spline.sample(x[0], x[1]) as f64);
+            }
+        }
+        fit.solve()
+    }
+
     /// The frame as f32, flat-fielded, into `self.frame` (rows in parallel).
     fn convert(&mut self, px: &[u16], stride: usize) {
         let w = self.width;
-        let gain = self.gain.as_deref();
+        let (gain, photo) = (self.gain.as_deref(), self.photo);
         self.frame
             .data
             .par_chunks_exact_mut(w)
             .with_min_len(32)
             .enumerate()
-            .for_each(|(r, row)| convert_row(px, stride, gain, w, r, 0, row));
+            .for_each(|(r, row)| convert_row(px, stride, (gain, photo), w, r, 0, row));
     }
 
     /// The frame's spline, from its u16 buffer when given (conversion and flat field fused
@@ -992,9 +1030,9 @@ impl FrameEstimator {
         let w = self.width;
         match raw {
             Some((px, stride)) => {
-                let gain = self.gain.as_deref();
+                let (gain, photo) = (self.gain.as_deref(), self.photo);
                 self.spline.fit_rows_with(
-                    |y, x0, dst| convert_row(px, stride, gain, w, y, x0, dst),
+                    |y, x0, dst| convert_row(px, stride, (gain, photo), w, y, x0, dst),
                     rows,
                 );
             }
@@ -1153,10 +1191,35 @@ impl FrameEstimator {
     /// not been filled from it yet: the iterative mode's spline then reads it directly
     /// (conversion and flat field fused into the prefilter's first pass: one pass over
     /// memory less), and `self.frame` is filled only if the coarse stage needs it.
-    fn estimate_prepared(&mut self, mut raw: Option<(&[u16], usize)>) -> FrameEstimate {
+    fn estimate_prepared(&mut self, raw: Option<(&[u16], usize)>) -> FrameEstimate {
+        let (prev, direct) = (self.prev, self.direct);
+        let est = self.estimate_pass(raw);
+        if raw.is_none()
+            || self.settings.mode != Mode::Iterative
+            || !(est.angle_deg.is_finite() && est.tx_px.is_finite() && est.ty_px.is_finite())
+        {
+            return est;
+        }
+        // the brightness at the measured pose, against the frame as converted: where it
+        // changed, the frame is measured again with the correction, from the same start
+        let Some(b) = self.brightness(est.pose()).filter(photometric::significant) else {
+            return est;
+        };
+        let a = self.photo.unwrap_or(1.0);
+        self.photo = Some(a / b.gain as f32);
+        (self.prev, self.direct) = (prev, direct);
+        let mut again = self.estimate_pass(raw);
+        again.attempts += est.attempts;
+        again
+    }
+
+    /// One pass of [`FrameEstimator::estimate_prepared`], with the brightness correction
+    /// as it stands.
+    fn estimate_pass(&mut self, mut raw: Option<(&[u16], usize)>) -> FrameEstimate {
         let (w, h) = (self.width, self.height);
         (self.start, self.max_move_start) = (self.prev, self.max_move);
         let t = std::time::Instant::now();
+
         if let Some((px, stride)) = raw
             && (self.settings.presmooth || self.settings.mode == Mode::Thesis)
         {
@@ -1421,11 +1484,12 @@ impl Settled {
 }
 
 /// Pixels `x0..x0 + dst.len()` of row `y` of a u16 frame (`stride` per row) as f32, times the
-/// flat-field gain (frame width `w`) when there is one.
+/// flat-field gain (frame width `w`) and the brightness correction ([`photometric`]) where
+/// there are.
 fn convert_row(
     px: &[u16],
     stride: usize,
-    gain: Option<&[f32]>,
+    (gain, photo): (Option<&[f32]>, Option<f32>),
     w: usize,
     y: usize,
     x0: usize,
@@ -1443,6 +1507,11 @@ fn convert_row(
             for (d, &s) in dst.iter_mut().zip(src) {
                 *d = s as f32;
             }
+        }
+    }
+    if let Some(a) = photo {
+        for d in dst.iter_mut() {
+            *d *= a;
         }
     }
 }

@@ -1192,7 +1192,17 @@ impl FrameEstimator {
     /// (conversion and flat field fused into the prefilter's first pass: one pass over
     /// memory less), and `self.frame` is filled only if the coarse stage needs it.
     fn estimate_prepared(&mut self, raw: Option<(&[u16], usize)>) -> FrameEstimate {
-        let (prev, direct) = (self.prev, self.direct);
+        // what a pass changes of the state from frame to frame, for a second pass from the
+        // same start (the period checks due, the warm start, the largest move)
+        let state = (
+            self.prev,
+            self.direct,
+            self.max_move,
+            self.unchecked,
+            self.checks,
+            self.must_recheck,
+            self.last_z,
+        );
         let est = self.estimate_pass(raw);
         if raw.is_none()
             || self.settings.mode != Mode::Iterative
@@ -1207,7 +1217,15 @@ impl FrameEstimator {
         };
         let a = self.photo.unwrap_or(1.0);
         self.photo = Some(a / b.gain as f32);
-        (self.prev, self.direct) = (prev, direct);
+        (
+            self.prev,
+            self.direct,
+            self.max_move,
+            self.unchecked,
+            self.checks,
+            self.must_recheck,
+            self.last_z,
+        ) = state;
         let mut again = self.estimate_pass(raw);
         again.attempts += est.attempts;
         again

@@ -273,7 +273,7 @@ fn a_flickering_drifting_strobe_is_measured_as_a_steady_one() {
         worst_t = worst_t.max((r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px));
     }
     println!("strobe jitter 3 %, drift -8 %: max error {worst:.3} mdeg, {worst_t:.4} px");
-    // measured 0.677 mdeg / 0.0019 px (the steady strobe: 0.739 / 0.0018); guards at ~1.5x
+    // measured 0.688 mdeg / 0.0020 px (the steady strobe: 0.739 / 0.0018); guards at ~1.5x
     assert!(
         worst <= 1.0 && worst_t <= 0.003,
         "{worst} mdeg, {worst_t} px"

@@ -38,7 +38,7 @@
 use crate::fpn;
 use crate::gradient::{GradSums, PREFILTER, filter_separable, filter_separable_into};
 use crate::image::Image;
-use crate::interp::Spline;
+use crate::interp::{Spline, sample_lines};
 use crate::roi::RoiLayout;
 use coarse::{Level, build_frame_levels, build_levels, coarse_refine, coarse_search};
 use rayon::prelude::*;
@@ -401,8 +401,11 @@ impl StaticReport {
     }
 }
 
-/// [`FrameEstimator::brightness`] samples every this many pixels along and across the rows.
-const PHOTO_STEP: usize = 8;
+/// About as many pixels as [`FrameEstimator::brightness`] samples (at least one row of
+/// each of 1 in so many kept ROIs): its ratio is then known to about 1.2e-3 on the
+/// generator's recordings. Measured per frame (2026-12-21, p50): 20 us at 320x240 (16 ROIs),
+/// 85 us at 1534x1024 (105 ROIs).
+const PHOTO_SAMPLES: usize = 1024;
 
 /// The lattice of `periods` (content shifts, px, reference axes: the candidate periods of
 /// [`FrameEstimator::periods`]): every combination of its two shortest independent periods
@@ -983,30 +986,55 @@ impl FrameEstimator {
     }
 
     /// The frame's brightness against the model's at `pose` ([`photometric`]): the frame's
-    /// spline (as converted, with the correction so far) at every [`PHOTO_STEP`]-th pixel of
-    /// every [`PHOTO_STEP`]-th row of each ROI the rigid fit kept, against the plate and the
-    /// static layer there. None where too few samples fall inside the spline.
+    /// spline (as converted, with the correction so far) at every `k`-th pixel of evenly
+    /// spaced rows of each ROI the rigid fit kept, so that about [`PHOTO_SAMPLES`] pixels are
+    /// sampled, against the plate and the static layer there. Along rows, because points
+    /// spread over the frame cost a cache miss each (a test of every pixel for a grid of
+    /// every 8th pixel of every 8th row took 1.1 ms of a 1534x1024 frame); every ROI, because
+    /// the static layer's texture under the moving holes moves a few ROIs' mean by up to 0.6
+    /// % (whole rows of 1 ROI in 7 did). None where too few samples fall inside the spline.
     pub fn brightness(&self, pose: Pose) -> Option<photometric::Brightness> {
         let mut fit = photometric::Fit::default();
-        let statics = self.statics.as_deref();
-        for (tp, _) in self.templates.iter().zip(&self.keep).filter(|(_, k)| **k) {
-            for (k, p) in tp.px.iter().enumerate() {
-                if !(p[0] as usize).is_multiple_of(PHOTO_STEP)
-                    || !(p[1] as usize).is_multiple_of(PHOTO_STEP)
+        // (no collected list of them: the per-frame path allocates nothing)
+        let kept = || {
+            self.templates
+                .iter()
+                .zip(&self.keep)
+                .filter_map(|(tp, k)| k.then_some(tp))
+        };
+        let cols = kept().next().map_or(1, |tp| tp.cols.max(1));
+        let n_kept = kept().count().max(1);
+        // rows of every kept ROI (the static layer's texture under the moving holes changes
+        // a few ROIs' mean by up to 0.6 %, all of them together by a fraction of that),
+        // every `stride`-th pixel along them
+        let rows_each = PHOTO_SAMPLES.div_ceil(n_kept * cols).max(1);
+        let stride = (n_kept * cols * rows_each).div_ceil(PHOTO_SAMPLES).max(1);
+        for tp in kept() {
+            let (n, rows) = (tp.cols, tp.px.len() / tp.cols.max(1));
+            let m = n.div_ceil(stride);
+            for r in 0..rows_each.min(rows) {
+                let k0 = (2 * r + 1) * rows / (2 * rows_each.min(rows)) * n;
+                let (a, b) = (tp.px[k0], tp.px[k0 + (m - 1) * stride]);
+                let x0 = pose.apply(self.o, [a[0] as f64, a[1] as f64]);
+                let x1 = pose.apply(self.o, [b[0] as f64, b[1] as f64]);
+                if m < 2 || !(self.spline.inside(x0[0], x0[1]) && self.spline.inside(x1[0], x1[1]))
                 {
                     continue;
                 }
-                let x = pose.apply(self.o, [p[0] as f64, p[1] as f64]);
-                if !self.spline.inside(x[0], x[1]) {
-                    continue;
+                let step = (m - 1) as f64;
+                let d = [(x1[0] - x0[0]) / step, (x1[1] - x0[1]) / step];
+                let at = |j: usize| k0 + j * stride;
+                match (self.statics.as_deref(), tp.hole.is_empty()) {
+                    (Some(st), false) => {
+                        sample_lines([&self.spline, st], x0, d, m, |j, [v, sv]| {
+                            let k = at(j);
+                            fit.add(tp.refv[k] as f64 + tp.hole[k] as f64 * sv as f64, v as f64)
+                        })
+                    }
+                    _ => self
+                        .spline
+                        .sample_line(x0, d, m, |j, v| fit.add(tp.refv[at(j)] as f64, v as f64)),
                 }
-                let mut m = tp.refv[k] as f64;
-                if let (Some(st), Some(&hv)) = (statics, tp.hole.get(k))
-                    && hv != 0.0
-                {
-                    m += hv as f64 * st.sample(x[0], x[1]) as f64;
-                }
-                fit.add(m, self.spline.sample(x[0], x[1]) as f64);
             }
         }
         fit.solve()

@@ -10,8 +10,8 @@
 //! plate and static layer) at the measured pose, over a subsample of the kept ROIs' pixels,
 //! is its relative brightness. Where that differs from 1 by more than [`GAIN_TOL`] and 4 of
 //! its standard errors, the frame is converted again divided by it and measured again from
-//! the same start; the correction carries over to the next frame (a drift then costs one
-//! pass a frame).
+//! the same start; the correction carries over to the next frame (a slow drift then costs a
+//! second pass only each time it has moved by the tolerance again).
 
 /// Sums of the samples: the model's values `m` and the frame's `f`.
 #[derive(Debug, Clone, Copy, Default)]
@@ -76,10 +76,13 @@ impl Fit {
 }
 
 /// Below this relative change a frame is measured as converted: on the generator's
-/// recordings with a steady strobe the ratio spreads by +/-0.25 % (vignetting, pixel gain
-/// and the static layer under a moving plate), and changes of 2-3 % were measured to do no
-/// harm.
-pub const GAIN_TOL: f64 = 5e-3;
+/// recordings with a steady strobe the ratio spreads by up to +/-0.6 % (the static layer's
+/// texture under the moving holes, vignetting, pixel gain), and changes of 2-3 % were
+/// measured to do no harm to the estimates. A correction from a steady frame's spread
+/// carries over to the next frames and did harm: 0.6 % on the first frame of a 500x380
+/// sinusoid hid the static layer from its separation (the plate's class then changed along
+/// the path as much as the substrate's).
+pub const GAIN_TOL: f64 = 1e-2;
 
 /// Whether `b` differs from 1 by more than [`GAIN_TOL`] and 4 of its standard errors.
 pub fn significant(b: &Brightness) -> bool {

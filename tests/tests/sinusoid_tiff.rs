@@ -266,12 +266,13 @@ fn a_flickering_drifting_strobe_is_measured_as_a_steady_one() {
     let rows = read_rotation(&run.out);
     let truth = read_truth(&run.rec_dir);
     assert_eq!(rows.len(), run.rec.frame_count());
-    let (mut worst, mut worst_t) = (0.0f64, 0.0f64);
-    for (r, t) in rows.iter().zip(&truth) {
-        assert_eq!(r.status, "ok", "frame {}: {:?}", r.frame, r.reason);
-        worst = worst.max((r.angle_deg.unwrap() - t.angle_deg).abs() * 1e3);
-        worst_t = worst_t.max((r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px));
-    }
+    // every frame ok, and the worst angle
+    let (worst, _) = max_angle_error_mdeg(&rows, &truth);
+    let worst_t = rows
+        .iter()
+        .zip(&truth)
+        .map(|(r, t)| (r.tx_px.unwrap() - t.tx_px).hypot(r.ty_px.unwrap() - t.ty_px))
+        .fold(0.0f64, f64::max);
     println!("strobe jitter 3 %, drift -8 %: max error {worst:.3} mdeg, {worst_t:.4} px");
     // measured 0.688 mdeg / 0.0020 px (the steady strobe: 0.739 / 0.0018); guards at ~1.5x
     assert!(

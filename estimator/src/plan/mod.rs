@@ -401,8 +401,8 @@ impl StaticReport {
     }
 }
 
-/// About as many pixels as [`FrameEstimator::brightness`] samples (at least one row of
-/// each of 1 in so many kept ROIs): its ratio is then known to about 1.2e-3 on the
+/// About as many pixels as [`FrameEstimator::brightness`] samples (rows of every kept ROI,
+/// every so many pixels along them): its ratio is then known to about 1.2e-3 on the
 /// generator's recordings. Measured per frame (2026-12-21, p50): 20 us at 320x240 (16 ROIs),
 /// 85 us at 1534x1024 (105 ROIs).
 const PHOTO_SAMPLES: usize = 1024;
@@ -1004,9 +1004,7 @@ impl FrameEstimator {
         };
         let cols = kept().next().map_or(1, |tp| tp.cols.max(1));
         let n_kept = kept().count().max(1);
-        // rows of every kept ROI (the static layer's texture under the moving holes changes
-        // a few ROIs' mean by up to 0.6 %, all of them together by a fraction of that),
-        // every `stride`-th pixel along them
+        // `rows_each` rows of every kept ROI, every `stride`-th pixel along them
         let rows_each = PHOTO_SAMPLES.div_ceil(n_kept * cols).max(1);
         let stride = (n_kept * cols * rows_each).div_ceil(PHOTO_SAMPLES).max(1);
         for tp in kept() {
@@ -1220,17 +1218,7 @@ impl FrameEstimator {
     /// (conversion and flat field fused into the prefilter's first pass: one pass over
     /// memory less), and `self.frame` is filled only if the coarse stage needs it.
     fn estimate_prepared(&mut self, raw: Option<(&[u16], usize)>) -> FrameEstimate {
-        // what a pass changes of the state from frame to frame, for a second pass from the
-        // same start (the period checks due, the warm start, the largest move)
-        let state = (
-            self.prev,
-            self.direct,
-            self.max_move,
-            self.unchecked,
-            self.checks,
-            self.must_recheck,
-            self.last_z,
-        );
+        let state = self.pass_state();
         let est = self.estimate_pass(raw);
         if raw.is_none()
             || self.settings.mode != Mode::Iterative
@@ -1245,18 +1233,36 @@ impl FrameEstimator {
         };
         let a = self.photo.unwrap_or(1.0);
         self.photo = Some(a / b.gain as f32);
-        (
-            self.prev,
-            self.direct,
-            self.max_move,
-            self.unchecked,
-            self.checks,
-            self.must_recheck,
-            self.last_z,
-        ) = state;
+        self.restore_pass_state(state);
         let mut again = self.estimate_pass(raw);
         again.attempts += est.attempts;
         again
+    }
+
+    /// What a pass of [`FrameEstimator::estimate_pass`] changes of the state it carries
+    /// from frame to frame (the warm start, the largest move, the period checks due, the
+    /// last z), for a second pass from the same start.
+    fn pass_state(&self) -> PassState {
+        PassState {
+            prev: self.prev,
+            direct: self.direct,
+            max_move: self.max_move,
+            unchecked: self.unchecked,
+            checks: self.checks,
+            must_recheck: self.must_recheck,
+            last_z: self.last_z,
+        }
+    }
+
+    /// Puts back what [`FrameEstimator::pass_state`] took.
+    fn restore_pass_state(&mut self, s: PassState) {
+        self.prev = s.prev;
+        self.direct = s.direct;
+        self.max_move = s.max_move;
+        self.unchecked = s.unchecked;
+        self.checks = s.checks;
+        self.must_recheck = s.must_recheck;
+        self.last_z = s.last_z;
     }
 
     /// One pass of [`FrameEstimator::estimate_prepared`], with the brightness correction
@@ -1265,7 +1271,6 @@ impl FrameEstimator {
         let (w, h) = (self.width, self.height);
         (self.start, self.max_move_start) = (self.prev, self.max_move);
         let t = std::time::Instant::now();
-
         if let Some((px, stride)) = raw
             && (self.settings.presmooth || self.settings.mode == Mode::Thesis)
         {
@@ -1527,6 +1532,18 @@ impl Settled {
             Settled::Final(e) | Settled::Failed(e) => e,
         }
     }
+}
+
+/// See [`FrameEstimator::pass_state`].
+#[derive(Clone, Copy)]
+struct PassState {
+    prev: Pose,
+    direct: bool,
+    max_move: f64,
+    unchecked: usize,
+    checks: usize,
+    must_recheck: usize,
+    last_z: f64,
 }
 
 /// Pixels `x0..x0 + dst.len()` of row `y` of a u16 frame (`stride` per row) as f32, times the

@@ -403,10 +403,18 @@ impl<'a> Run<'a> {
                     |u| format!(
                         "a hole interior showed it at {} of the {} px the model samples, the \
                          rest is filled: the motion's scale is uncertain by {:.3} % (in every \
-                         SE)",
+                         SE; {:.3} % with a texture that correlates over a pixel or two, {})",
                         u.observed,
                         u.sampled,
-                        100.0 * u.scale_se
+                        100.0 * u.scale_se,
+                        100.0 * u.short_range_se,
+                        u.long_range_se.map_or(
+                            "too little of it seen directly to size it at every lag".to_string(),
+                            |l| format!(
+                                "{:.3} % with the texture seen around the plate",
+                                100.0 * l
+                            )
+                        )
                     )
                 )
             ),

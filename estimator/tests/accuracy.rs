@@ -1193,8 +1193,11 @@ fn static_layer_scale_uncertainty_matches_random_draws() {
     let (fit, _) = fe.separate_static(&held, 10).expect("separated");
     let report = fe.learn_static(&held, 10).expect("learnt");
     let u = report.scale.expect("the static layer is seen in part");
-    let closed = u.scale_se;
-    assert!((fe.scale_se() - closed).abs() < 1e-15);
+    // the draws are of the short-range model; the scale SE is the larger of it and the
+    // long-range one (`plan::texture`)
+    let closed = u.short_range_se;
+    assert!((fe.scale_se() - u.scale_se).abs() < 1e-15);
+    assert!(u.scale_se >= closed && u.long_range_se.is_some(), "{u:?}");
     let measure = |plate: &[f32], statics: Vec<f32>| -> Vec<f64> {
         let mut f = estimator_for_quiet(&rec, Settings::default(), 32);
         f.install_layers(plate, &fit.hole, statics);

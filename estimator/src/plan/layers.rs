@@ -176,6 +176,9 @@ pub struct Layers {
     /// The mean levels of the plate's class interior (in the reference) and of the
     /// observed static layer, DN.
     pub levels: [f64; 2],
+    /// The sensor pixels that see the static layer directly (set by the caller, which has
+    /// the frames' pixels: [`super::texture::still_pixels`]).
+    pub still: Option<super::texture::Still>,
 }
 
 /// The mean of `v` over the pixels of `m`, None when `m` has none.
@@ -487,6 +490,7 @@ pub fn separate(
         change,
         bright_static,
         levels: [plate_level as f64, level as f64],
+        still: None,
     })
 }
 
@@ -502,6 +506,11 @@ impl ObservedTexture {
     /// The texture's spread, DN rms.
     pub(super) fn rms(&self) -> f64 {
         self.var.sqrt()
+    }
+
+    /// The correlation length, px.
+    pub(super) fn sigma(&self) -> f64 {
+        self.sigma
     }
 }
 
@@ -562,17 +571,107 @@ pub(super) fn observed_texture(
 /// on those recordings: -0.32..+0.43 % over 16 seeds (0.23 % rms; seed 7 +1.1 %),
 /// -0.10..+0.26 %, +0.035 %. The accuracy test
 /// `static_layer_scale_uncertainty_matches_random_draws` checks it against 16 draws.
-#[allow(clippy::too_many_arguments)]
+///
+/// That is [`ScaleUncertainty::short_range_se`]; `scale_se` is the larger of it and
+/// `long_range_se`, the same functional against the texture's autocovariance at every lag
+/// ([`super::texture`]), which sees a fill error alike at every hole.
 pub(super) fn scale_uncertainty(
+    functional: &Functional,
+    ObservedTexture { var, sigma }: ObservedTexture,
+    long_range_se: Option<f64>,
+) -> ScaleUncertainty {
+    let r = texture_reach(sigma);
+    let Functional {
+        g,
+        size: [bw, bh],
+        observed: seen,
+        sampled,
+        ..
+    } = functional;
+    let (bw, bh) = (*bw, *bh);
+    let kern: Vec<f64> = (0..=2 * r)
+        .map(|i| {
+            let d = i as f64 - r as f64;
+            (-d * d / (2.0 * sigma * sigma)).exp()
+        })
+        .collect();
+    let knorm2: f64 = {
+        let s1: f64 = kern.iter().map(|v| v * v).sum();
+        s1 * s1
+    };
+    // each output the taps' sum in their order, the taps that fall outside the box left
+    // out; along y, whole rows at a time
+    let blur_x = |src: &[f64]| -> Vec<f64> {
+        let mut out = vec![0.0f64; bw * bh];
+        out.par_chunks_exact_mut(bw)
+            .zip(src.par_chunks_exact(bw))
+            .for_each(|(row, s)| {
+                for (x, o) in row.iter_mut().enumerate() {
+                    let mut acc = 0.0;
+                    if x >= r && x + r < bw {
+                        for (kv, v) in kern.iter().zip(&s[x - r..=x + r]) {
+                            acc += kv * v;
+                        }
+                    } else {
+                        for (j, kv) in kern.iter().enumerate() {
+                            if let Some(v) = (x + j).checked_sub(r).and_then(|xx| s.get(xx)) {
+                                acc += kv * v;
+                            }
+                        }
+                    }
+                    *o = acc;
+                }
+            });
+        out
+    };
+    let blur_y = |src: &[f64]| -> Vec<f64> {
+        let mut out = vec![0.0f64; bw * bh];
+        out.par_chunks_exact_mut(bw)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (j, kv) in kern.iter().enumerate() {
+                    let Some(yy) = (y + j).checked_sub(r).filter(|yy| *yy < bh) else {
+                        continue;
+                    };
+                    for (o, v) in row.iter_mut().zip(&src[yy * bw..(yy + 1) * bw]) {
+                        *o += kv * v;
+                    }
+                }
+            });
+        out
+    };
+    let kg = blur_y(&blur_x(g));
+    let norm2: f64 = kg.iter().map(|v| v * v).sum();
+    let short_range_se = (var / knorm2 * norm2).sqrt();
+    ScaleUncertainty {
+        scale_se: long_range_se.map_or(short_range_se, |l| l.max(short_range_se)),
+        short_range_se,
+        long_range_se,
+        spread: var.sqrt(),
+        sigma_px: sigma,
+        observed: *seen,
+        sampled: *sampled,
+    }
+}
+
+/// The margin, px, of the short-range texture model's blur (3 sigma).
+pub(super) fn texture_reach(sigma: f64) -> usize {
+    (3.0 * sigma).ceil() as usize
+}
+
+/// The functional `G` of [`scale_uncertainty`], on a box that holds every sensor pixel the
+/// ROIs reach at `poses`, with `pad` px of margin.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn scale_functional(
     templates: &[super::template::Template],
     centres: &[[f64; 2]],
     weights: &[f64],
     o: [f64; 2],
     poses: &[Pose],
     observed: &[bool],
-    ObservedTexture { var, sigma }: ObservedTexture,
+    pad: usize,
     (w, h): (usize, usize),
-) -> Option<ScaleUncertainty> {
+) -> Option<Functional> {
     if poses.len() < 3 {
         return None;
     }
@@ -601,8 +700,7 @@ pub(super) fn scale_uncertainty(
         return None;
     }
     // G: the slope's linear functional of dS, on a box of sensor pixels that holds every
-    // point the ROIs' pixels reach, with the blur's margin
-    let r = (3.0 * sigma).ceil() as usize;
+    // point the ROIs' pixels reach, with `pad` px of margin (the short-range model's blur)
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
     for tp in templates.iter().filter(|tp| !tp.hole.is_empty()) {
         for p in [tp.px[0], tp.px[tp.px.len() - 1]] {
@@ -618,7 +716,7 @@ pub(super) fn scale_uncertainty(
     if lo[0] > hi[0] {
         return None;
     }
-    let pad = (r + 3) as f64;
+    let pad = (pad + 3) as f64;
     let x0 = (lo[0] - pad).floor().max(0.0) as usize;
     let y0 = (lo[1] - pad).floor().max(0.0) as usize;
     let x1 = ((hi[0] + pad).ceil() as usize).min(w);
@@ -705,73 +803,37 @@ pub(super) fn scale_uncertainty(
             }
         }
     }
-    let kern: Vec<f64> = (0..=2 * r)
-        .map(|i| {
-            let d = i as f64 - r as f64;
-            (-d * d / (2.0 * sigma * sigma)).exp()
-        })
-        .collect();
-    let knorm2: f64 = {
-        let s1: f64 = kern.iter().map(|v| v * v).sum();
-        s1 * s1
-    };
-    // each output the taps' sum in their order, the taps that fall outside the box left
-    // out; along y, whole rows at a time
-    let blur_x = |src: &[f64]| -> Vec<f64> {
-        let mut out = vec![0.0f64; bw * bh];
-        out.par_chunks_exact_mut(bw)
-            .zip(src.par_chunks_exact(bw))
-            .for_each(|(row, s)| {
-                for (x, o) in row.iter_mut().enumerate() {
-                    let mut acc = 0.0;
-                    if x >= r && x + r < bw {
-                        for (kv, v) in kern.iter().zip(&s[x - r..=x + r]) {
-                            acc += kv * v;
-                        }
-                    } else {
-                        for (j, kv) in kern.iter().enumerate() {
-                            if let Some(v) = (x + j).checked_sub(r).and_then(|xx| s.get(xx)) {
-                                acc += kv * v;
-                            }
-                        }
-                    }
-                    *o = acc;
-                }
-            });
-        out
-    };
-    let blur_y = |src: &[f64]| -> Vec<f64> {
-        let mut out = vec![0.0f64; bw * bh];
-        out.par_chunks_exact_mut(bw)
-            .enumerate()
-            .for_each(|(y, row)| {
-                for (j, kv) in kern.iter().enumerate() {
-                    let Some(yy) = (y + j).checked_sub(r).filter(|yy| *yy < bh) else {
-                        continue;
-                    };
-                    for (o, v) in row.iter_mut().zip(&src[yy * bw..(yy + 1) * bw]) {
-                        *o += kv * v;
-                    }
-                }
-            });
-        out
-    };
-    let kg = blur_y(&blur_x(&g));
-    let norm2: f64 = kg.iter().map(|v| v * v).sum();
-    Some(ScaleUncertainty {
-        scale_se: (var / knorm2 * norm2).sqrt(),
-        spread: var.sqrt(),
-        sigma_px: sigma,
+    Some(Functional {
+        g,
+        origin: [x0, y0],
+        size: [bw, bh],
         observed: seen,
         sampled,
     })
 }
 
+/// The scale error's linear functional of the static layer's error `dS` on the filled
+/// pixels (see [`scale_uncertainty`]): `g` on the box of `size` sensor pixels from
+/// `origin`, 0 at the observed pixels.
+pub(super) struct Functional {
+    pub g: Vec<f64>,
+    pub origin: [usize; 2],
+    pub size: [usize; 2],
+    pub observed: usize,
+    pub sampled: usize,
+}
+
 /// See [`scale_uncertainty`].
 #[derive(Clone, Copy, Debug)]
 pub struct ScaleUncertainty {
-    /// The angle's relative standard error (a fraction of the angle).
+    /// The angle's relative standard error (a fraction of the angle): the larger of the
+    /// two below.
     pub scale_se: f64,
+    /// With the texture correlated over a pixel or two (the closed form).
+    pub short_range_se: f64,
+    /// With the texture's own autocovariance at every lag, measured where the sensor sees
+    /// the static layer directly ([`super::texture`]); None where too little of it is seen.
+    pub long_range_se: Option<f64>,
     /// The observed static layer's spread, DN, and correlation length, px.
     pub spread: f64,
     pub sigma_px: f64,

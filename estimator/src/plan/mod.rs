@@ -63,6 +63,7 @@ pub mod photometric;
 #[cfg(test)]
 mod scene;
 mod template;
+mod texture;
 mod track;
 
 /// A same-phase warm start ([`FrameEstimator::set_phase_warm_start`]) is confirmed when the
@@ -827,21 +828,26 @@ impl FrameEstimator {
     /// Installs the layers [`FrameEstimator::separate_static`] separated and completes its
     /// report (the layer's texture and scale uncertainty).
     fn install_separated(&mut self, fit: layers::Layers, mut report: StaticReport) -> StaticReport {
-        let texture = layers::observed_texture(&fit.observed, &fit.statics, self.width);
+        let (w, h) = (self.width, self.height);
+        let texture = layers::observed_texture(&fit.observed, &fit.statics, w);
         report.texture_dn = texture.map(|t| t.rms());
         self.install_layers(&fit.plate, &fit.hole, fit.statics);
         let poses: Vec<Pose> = self.learned.iter().flatten().copied().collect();
         report.scale = texture.and_then(|t| {
-            layers::scale_uncertainty(
+            let f = layers::scale_functional(
                 &self.templates,
                 &self.centres,
                 &self.weights,
                 self.o,
                 &poses,
                 &fit.observed,
-                t,
-                (self.width, self.height),
-            )
+                layers::texture_reach(t.sigma()),
+                (w, h),
+            )?;
+            let long = fit.still.as_ref().and_then(|still| {
+                texture::functional_variance(&f.g, f.origin, f.size, still, (w, h))
+            });
+            Some(layers::scale_uncertainty(&f, t, long.map(f64::sqrt)))
         });
         self.scale_se = report.scale.map_or(0.0, |u| u.scale_se);
         // The learning frames' poses passed a period check made without the static layer,
@@ -880,6 +886,8 @@ impl FrameEstimator {
         if self.settings.mode != Mode::Iterative {
             return None;
         }
+        // the frames' pixels, for the still texture (`frames` names their splines below)
+        let raw = frames;
         let mut measured = Vec::with_capacity(frames.len());
         let mut reach = 0.0f64;
         let (w, h) = (self.width, self.height);
@@ -911,7 +919,17 @@ impl FrameEstimator {
         }
         let frames: Vec<(&Spline, Pose)> = measured.iter().map(|(s, p)| (s, *p)).collect();
         self.motion_share = Some(layers::motion_share(&region, w, &frames, self.o));
-        let fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
+        let mut fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
+        fit.still = layers::observed_texture(&fit.observed, &fit.statics, w).and_then(|t| {
+            texture::still_pixels(
+                raw,
+                self.gain.as_deref(),
+                &self.refimg.data,
+                (w, h),
+                fit.levels[1],
+                t.rms(),
+            )
+        });
         let report = StaticReport {
             frames: measured.len(),
             reach_px: reach,

@@ -16,13 +16,15 @@
 //!
 //! `C` is measured on the sensor pixels that see the static layer directly: those that stay
 //! still over the learning frames and whose level is the static layer's (around the plate
-//! and through its holes; the plate's own pixels move or are brighter or darker). At lag 0
-//! it is the covariance of two different frames there, so that their temporal noise, which
-//! the filled layer does not carry, drops out. Against the generator's true layer, with noise:
-//! 0.56 % against 0.53 % on seed 7, 0.41 % against 0.35 % on seed 413. It needs the texture
-//! around the plate to be the texture under it; where it is not (other films, structures
-//! of the static layer's level) the figure is an estimate of the same kind as the
-//! short-range one, and the larger of the two is taken.
+//! and through its holes; the plate's own pixels move or are brighter or darker), less
+//! their local mean (vignetting and large dust are long-range, but the fill gets them
+//! right; with them the figure on ordinary recordings was 1.5-2.5x the true substrate's).
+//! At lag 0 the frames' temporal noise, which the filled layer does not carry, is taken out.
+//! Against the same sum over the generator's true substrate, with noise: 0.50 % against
+//! 0.50 % on seed 7, 0.29 % against 0.35 % on seed 413, 0.08-0.29 % against 0.05-0.24 % on
+//! ten ordinary seeds. It needs the texture around the plate to be the texture under it;
+//! where it is not (other films, structures at the static layer's level) the figure is an
+//! estimate of the same kind as the short-range one, and the larger of the two is taken.
 
 use rayon::prelude::*;
 use rustfft::FftPlanner;

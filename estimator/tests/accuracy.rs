@@ -1099,31 +1099,12 @@ fn assert_crb_ratios(
 #[test]
 fn long_run_frame_rms_against_the_cramer_rao_bound_on_small_frames() {
     let recs = [1u64, 2, 7, 30].map(|seed| {
-        let mut c = cfg(long_run_cycles(4), seed, true);
+        let mut c = cfg(Scenario::long_run_cycles(4), seed, true);
         (c.width, c.height) = (320, 240);
         (seed, Recording::new(c).unwrap())
     });
     // regression guards at about 1.5x the measured figures (goal: 1.5x the bound)
     assert_crb_ratios("long run 320x240", &recs, 32, 2.1, 7.0);
-}
-
-/// The generator's long run cut to `n` cycles, with its drift rates (the totals scaled by
-/// `n` / 200 cycles).
-fn long_run_cycles(n: u32) -> Scenario {
-    let mut scenario = Scenario::long_run();
-    if let Scenario::LongRun {
-        cycles,
-        drift_px,
-        phase_drift_deg,
-        ..
-    } = &mut scenario
-    {
-        let k = f64::from(n) / f64::from(*cycles);
-        *cycles = n;
-        *drift_px = [drift_px[0] * k, drift_px[1] * k];
-        *phase_drift_deg *= k;
-    }
-    scenario
 }
 
 /// (rms angle error per frame after frame 0, the angle's Cramer-Rao bound), mdeg, with
@@ -1181,7 +1162,7 @@ fn slope(x: &[f64], y: &[f64]) -> f64 {
 /// -0.040 %); the scale errors left on 16 seeds of a 320x240 long run spread by 0.23 % rms.
 #[test]
 fn static_layer_scale_uncertainty_matches_random_draws() {
-    let mut c = cfg(long_run_cycles(4), 30, true);
+    let mut c = cfg(Scenario::long_run_cycles(4), 30, true);
     (c.width, c.height) = (320, 240);
     let rec = Recording::new(c).unwrap();
     let (w, h) = (rec.width(), rec.height());

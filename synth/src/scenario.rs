@@ -259,6 +259,25 @@ impl Scenario {
         }
     }
 
+    /// [`Scenario::long_run`] cut to `n` cycles, with its drift rates (the totals scaled by
+    /// `n` / 200 cycles).
+    pub fn long_run_cycles(n: u32) -> Scenario {
+        let mut scenario = Scenario::long_run();
+        if let Scenario::LongRun {
+            cycles,
+            drift_px,
+            phase_drift_deg,
+            ..
+        } = &mut scenario
+        {
+            let k = f64::from(n) / f64::from(*cycles);
+            *cycles = n;
+            *drift_px = [drift_px[0] * k, drift_px[1] * k];
+            *phase_drift_deg *= k;
+        }
+        scenario
+    }
+
     /// Frames per cycle.
     pub fn phases(&self) -> u32 {
         match self {

@@ -176,6 +176,9 @@ pub struct Layers {
     /// The mean levels of the plate's class interior (in the reference) and of the
     /// observed static layer, DN.
     pub levels: [f64; 2],
+    /// The observed static layer's texture ([`observed_texture`]; None with too little of
+    /// it observed).
+    pub(super) texture: Option<ObservedTexture>,
     /// The sensor pixels that see the static layer directly (set by the caller, which has
     /// the frames' pixels: [`super::texture::still_pixels`]).
     pub still: Option<super::texture::Still>,
@@ -482,6 +485,7 @@ pub fn separate(
         .zip(&statics)
         .map(|((r, hv), sv)| r - hv * sv)
         .collect();
+    let texture = observed_texture(&observed, &statics, w);
     Some(Layers {
         plate,
         hole,
@@ -490,6 +494,7 @@ pub fn separate(
         change,
         bright_static,
         levels: [plate_level as f64, level as f64],
+        texture,
         still: None,
     })
 }
@@ -516,7 +521,7 @@ impl ObservedTexture {
 
 /// [`ObservedTexture`] of `statics` over the `observed` pixels (`w` per row); None with too
 /// few of them or no spread.
-pub(super) fn observed_texture(
+fn observed_texture(
     observed: &[bool],
     statics: &[f32],
     w: usize,

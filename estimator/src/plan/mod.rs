@@ -829,7 +829,7 @@ impl FrameEstimator {
     /// report (the layer's texture and scale uncertainty).
     fn install_separated(&mut self, fit: layers::Layers, mut report: StaticReport) -> StaticReport {
         let (w, h) = (self.width, self.height);
-        let texture = layers::observed_texture(&fit.observed, &fit.statics, w);
+        let texture = fit.texture;
         report.texture_dn = texture.map(|t| t.rms());
         self.install_layers(&fit.plate, &fit.hole, fit.statics);
         let poses: Vec<Pose> = self.learned.iter().flatten().copied().collect();
@@ -920,7 +920,7 @@ impl FrameEstimator {
         let frames: Vec<(&Spline, Pose)> = measured.iter().map(|(s, p)| (s, *p)).collect();
         self.motion_share = Some(layers::motion_share(&region, w, &frames, self.o));
         let mut fit = layers::separate(&self.refimg, &region, &frames, self.o)?;
-        fit.still = layers::observed_texture(&fit.observed, &fit.statics, w).and_then(|t| {
+        fit.still = fit.texture.and_then(|t| {
             texture::still_pixels(
                 raw,
                 self.gain.as_deref(),

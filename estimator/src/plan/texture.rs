@@ -466,22 +466,8 @@ mod tests {
         use crate::image::Image;
         use crate::roi::RoiLayout;
         use synth::{Recording, Scenario, SynthConfig};
-        // 4 cycles of the long run, its drift scaled to them
-        let mut scenario = Scenario::long_run();
-        if let Scenario::LongRun {
-            cycles,
-            drift_px,
-            phase_drift_deg,
-            ..
-        } = &mut scenario
-        {
-            let k = 4.0 / f64::from(*cycles);
-            *cycles = 4;
-            *drift_px = [drift_px[0] * k, drift_px[1] * k];
-            *phase_drift_deg *= k;
-        }
         let rec = Recording::new(SynthConfig {
-            scenario,
+            scenario: Scenario::long_run_cycles(4),
             seed: 7,
             width: 320,
             height: 240,

@@ -521,11 +521,7 @@ impl ObservedTexture {
 
 /// [`ObservedTexture`] of `statics` over the `observed` pixels (`w` per row); None with too
 /// few of them or no spread.
-fn observed_texture(
-    observed: &[bool],
-    statics: &[f32],
-    w: usize,
-) -> Option<ObservedTexture> {
+fn observed_texture(observed: &[bool], statics: &[f32], w: usize) -> Option<ObservedTexture> {
     let ks: Vec<usize> = (0..observed.len()).filter(|&k| observed[k]).collect();
     if ks.len() < 16 {
         return None;

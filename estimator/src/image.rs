@@ -1,5 +1,6 @@
 //! Gray images as `f32` planes, and loading of the auxiliary images (mask, background).
 
+use shared::grey::{Samples, tiff_layout as layout_of, to_grey};
 use std::path::{Path, PathBuf};
 
 /// A gray image, row-major, `width * height` samples, pixel (row r, col c) at x = c, y = r.
@@ -90,6 +91,7 @@ impl Image {
         let (w, h) = (w as usize, h as usize);
         let mut sum = vec![0.0f64; w * h];
         let mut pages = 0usize;
+        let mut grey = Vec::new();
         if let Some(raw) = shared::imagej::layout(&mut dec) {
             // one directory, then every page's raw pixels (an ImageJ stack of more than 4 GiB)
             let held = raw.pages_held(file_len);
@@ -123,6 +125,8 @@ impl Image {
                     dims.0, dims.1
                 )));
             }
+            let (channels, _) =
+                layout_of(&mut dec).map_err(|e| err(format!("page {pages}: {e}")))?;
             let page = dec
                 .read_image()
                 .map_err(|e| err(format!("page {pages}: {e}")))?;
@@ -134,10 +138,23 @@ impl Image {
                 }
                 n
             };
-            let n = match page {
-                DecodingResult::U8(d) => add(&mut sum, &mut d.iter().map(|&x| x as f64 * 257.0)),
-                DecodingResult::U16(d) => add(&mut sum, &mut d.iter().map(|&x| x as f64)),
-                _ => return Err(err(format!("page {pages}: not 8- or 16-bit gray"))),
+            let n = match (&page, channels) {
+                (DecodingResult::U8(d), 1) => {
+                    add(&mut sum, &mut d.iter().map(|&x| x as f64 * 257.0))
+                }
+                (DecodingResult::U16(d), 1) => add(&mut sum, &mut d.iter().map(|&x| x as f64)),
+                // colour, alpha, floating point: grey as the producer reads frames
+                _ => {
+                    Samples::of_tiff(&page)
+                        .and_then(|s| to_grey(s, channels as usize, &mut grey))
+                        .map_err(|e| err(format!("page {pages}: {e}")))?;
+                    let scale = if matches!(page, DecodingResult::U8(_)) {
+                        257.0
+                    } else {
+                        1.0
+                    };
+                    add(&mut sum, &mut grey.iter().map(|&x| x as f64 * scale))
+                }
             };
             if n != w * h {
                 return Err(err(format!(
@@ -232,6 +249,30 @@ mod tests {
         std::fs::write(&path, b"not a tiff").unwrap();
         let e = Image::load(&path).unwrap_err().to_string();
         assert!(e.contains("bg.tif"), "{e}");
+    }
+
+    /// A mirror stack saved as 32-bit floating point (ImageJ's "32-bit") or as RGB loads as
+    /// the frames do (`shared::grey`): floats as counts, grey RGB exactly.
+    #[test]
+    fn floating_point_and_rgb_mirror_stacks_load_as_grey() {
+        use tiff::encoder::{TiffEncoder, colortype};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bg.tif");
+        {
+            let mut enc = TiffEncoder::new(std::fs::File::create(&path).unwrap()).unwrap();
+            for k in 0..2 {
+                let px: Vec<f32> = (0..12).map(|i| 100.0 * i as f32 + k as f32).collect();
+                enc.write_image::<colortype::Gray32Float>(4, 3, &px)
+                    .unwrap();
+            }
+            let px: Vec<u16> = (0..36).map(|i| 100 * (i / 3) + 2).collect();
+            enc.write_image::<colortype::RGB16>(4, 3, &px).unwrap();
+        }
+        let (img, n) = Image::load_counted(&path).unwrap();
+        assert_eq!((img.width, img.height, n), (4, 3, 3));
+        for i in 0..12 {
+            assert!((img.data[i] - (100.0 * i as f32 + 1.0)).abs() < 1e-4, "{i}");
+        }
     }
 
     /// ImageJ's layout for stacks of more than 4 GiB (one directory, then the raw pages):

@@ -16,9 +16,12 @@
 //!   the first page the file does not hold.
 //! - a single PNG file (one frame) or a single TIFF file (a stack of its pages).
 //!
-//! Pixels: 8- or 16-bit grayscale only. `bit_depth` is what the file says: 8 for 8-bit
-//! files, 16 for 16-bit files. 10/12-bit camera data stored in 16-bit containers are
-//! reported as 16 (as ImageJ does); the estimator only needs an upper bound.
+//! Pixels: 8- or 16-bit grayscale, read as they are. `bit_depth` is what the file says: 8
+//! for 8-bit files, 16 for 16-bit files. 10/12-bit camera data stored in 16-bit containers
+//! are reported as 16 (as ImageJ does); the estimator only needs an upper bound. Other
+//! layouts become grey frames by [`shared::grey::to_grey`]: grey with alpha, RGB and RGBA (8 or 16 bit;
+//! a frame extracted from a video by `ffmpeg` is RGB by default) and 32-bit floating-point
+//! grey (ImageJ's "32-bit" type). Palette, CMYK and signed-integer images are errors.
 //!
 //! Before decoding, the claimed size is checked against [`MAX_PIXELS`] and against what the
 //! file could possibly hold (no codec used here expands more than [`MAX_EXPANSION`]:1), so a
@@ -29,6 +32,7 @@
 use crate::source::{Frame, FrameError, FrameSource, Location, MAX_PIXELS, Read, now_ns};
 use image::ImageDecoder;
 use image::codecs::png::PngDecoder;
+use shared::grey;
 use shared::imagej::{ImageJRaw, layout as imagej_raw};
 use std::cmp::Ordering;
 use std::fs::File;
@@ -137,17 +141,36 @@ fn decode_png<R: BufRead + Seek>(
     limits.max_alloc = Some(MAX_PIXELS * 2 + (1 << 20));
     let dec = PngDecoder::with_limits(r, limits).map_err(image_fault)?;
     let (w, h) = dec.dimensions();
-    let (bpp, depth) = match dec.color_type() {
-        image::ColorType::L8 => (1, 8),
-        image::ColorType::L16 => (2, 16),
+    use image::ColorType as C;
+    let (channels, depth): (u32, u32) = match dec.color_type() {
+        C::L8 => (1, 8),
+        C::L16 => (1, 16),
+        C::La8 => (2, 8),
+        C::La16 => (2, 16),
+        C::Rgb8 => (3, 8),
+        C::Rgb16 => (3, 16),
+        C::Rgba8 => (4, 8),
+        C::Rgba16 => (4, 16),
         other => {
             return Err(Fault::Unsupported(format!(
-                "PNG color type {other:?}, need 8- or 16-bit grayscale"
+                "PNG color type {other:?}, need grey, grey with alpha, RGB or RGBA of 8 or 16 bits"
             )));
         }
     };
-    let n = check_size(w, h, bpp, file_len)?;
-    if depth == 16 {
+    let n = check_size(w, h, u64::from(channels * depth / 8), file_len)?;
+    if channels > 1 {
+        scratch.resize(dec.total_bytes() as usize, 0);
+        dec.read_image(&mut scratch[..]).map_err(image_fault)?;
+        let samples =
+            if depth == 16 {
+                grey::Samples::U16(bytemuck::try_cast_slice(&scratch[..]).map_err(|e| {
+                    Fault::Decode(format!("16-bit samples not aligned in memory: {e}"))
+                })?)
+            } else {
+                grey::Samples::U8(&scratch[..])
+            };
+        grey::to_grey(samples, channels as usize, &mut frame.pixels).map_err(Fault::Unsupported)?;
+    } else if depth == 16 {
         frame.pixels.resize(n, 0);
         dec.read_image(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
             .map_err(image_fault)?;
@@ -174,24 +197,21 @@ fn decode_tiff_page<R: std::io::Read + Seek>(
     scratch: &mut Vec<u8>,
 ) -> Result<(), Fault> {
     let (w, h) = dec.dimensions().map_err(tiff_fault)?;
-    let (bpp, depth) = match dec.colortype().map_err(tiff_fault)? {
-        tiff::ColorType::Gray(8) => (1, 8),
-        tiff::ColorType::Gray(16) => (2, 16),
-        other => {
+    let (channels, bits) = grey::tiff_layout(dec).map_err(Fault::Unsupported)?;
+    let n = check_size(w, h, u64::from(channels * bits / 8), file_len)?;
+    let depth = bits.min(16);
+    if channels > 1 || bits == 32 {
+        let decoded = dec.read_image().map_err(tiff_fault)?;
+        let samples = grey::Samples::of_tiff(&decoded).map_err(Fault::Unsupported)?;
+        grey::to_grey(samples, channels as usize, &mut frame.pixels).map_err(Fault::Unsupported)?;
+        if frame.pixels.len() != n {
+            // planar configuration 2 (each channel a plane of its own): read as one plane
             return Err(Fault::Unsupported(format!(
-                "TIFF color type {other:?}, need 8- or 16-bit grayscale"
+                "TIFF page decodes to {} samples for {n} pixels (colour planes stored apart?)",
+                frame.pixels.len()
             )));
         }
-    };
-    if let Ok(Some(format)) = dec.find_tag_unsigned::<u16>(tiff::tags::Tag::SampleFormat)
-        && format != 1
-    {
-        return Err(Fault::Unsupported(format!(
-            "TIFF sample format {format} (need unsigned integers)"
-        )));
-    }
-    let n = check_size(w, h, bpp, file_len)?;
-    if depth == 16 {
+    } else if depth == 16 {
         frame.pixels.resize(n, 0);
         dec.read_image_bytes(bytemuck::cast_slice_mut(&mut frame.pixels[..]))
             .map_err(tiff_fault)?;

@@ -88,7 +88,7 @@ pub enum FrameError {
         at: Location,
         reason: String,
     },
-    /// The frame is a valid image but not 8- or 16-bit grayscale.
+    /// The frame is a valid image in a layout that cannot become a grey frame (see `files`).
     #[error("frame {index} ({at}): unsupported image: {reason}")]
     Unsupported {
         index: u64,

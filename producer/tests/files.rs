@@ -190,10 +190,10 @@ fn corrupt_and_truncated_files_are_bad_frames_and_replay_goes_on() {
     std::fs::write(dir.path().join("f1.png"), &bytes[..bytes.len() / 2]).unwrap();
     // f3: garbage with a TIFF extension
     std::fs::write(dir.path().join("f3.tif"), b"this is no tiff").unwrap();
-    // f4: RGB PNG (unsupported)
-    ImageBuffer::<image::Rgb<u8>, _>::from_raw(2, 2, vec![0u8; 12])
+    // f4: 32-bit unsigned integer TIFF (unsupported)
+    tiff::encoder::TiffEncoder::new(std::fs::File::create(dir.path().join("f4.tif")).unwrap())
         .unwrap()
-        .save(dir.path().join("f4.png"))
+        .write_image::<tiff::encoder::colortype::Gray32>(2, 2, &[0u32; 4])
         .unwrap();
     write_png16(&dir.path().join("f5.png"), 16, 16, &px);
 
@@ -569,4 +569,79 @@ fn thumbnail_pages_of_a_stack_are_no_frames() {
     for (k, f) in frames.iter().enumerate() {
         assert_eq!(f.as_ref().unwrap().pixels, full(k as u16), "frame {k}");
     }
+}
+
+/// Encodes one image with the `image` crate (PNG by magic bytes on decode).
+fn png_bytes<P: image::Pixel<Subpixel = S> + image::PixelWithColorType, S: bytemuck::Pod>(
+    w: u32,
+    h: u32,
+    samples: Vec<S>,
+) -> Vec<u8>
+where
+    [S]: image::EncodableLayout,
+{
+    let img = ImageBuffer::<P, _>::from_raw(w, h, samples).unwrap();
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png).unwrap();
+    bytes.into_inner()
+}
+
+fn decoded(bytes: &[u8]) -> Result<Frame, FrameError> {
+    let mut f = Frame::default();
+    files::decode_bytes(bytes, &mut f).map(|()| f)
+}
+
+/// Frames saved as colour (a video's frames extracted by ffmpeg are RGB) or with an alpha
+/// channel are read as grey: a grey pixel keeps its value exactly, a coloured one becomes
+/// its Rec. 601 luma; the bit depth is the file's.
+#[test]
+fn colour_and_alpha_pngs_are_read_as_grey() {
+    use image::{LumaA, Rgb, Rgba};
+    let grey16 = [0u16, 1000, 65535, 77];
+    let rgb16: Vec<u16> = grey16.iter().flat_map(|&v| [v, v, v]).collect();
+    let f = decoded(&png_bytes::<Rgb<u16>, u16>(2, 2, rgb16)).unwrap();
+    assert_eq!((f.pixels.as_slice(), f.bit_depth), (&grey16[..], 16));
+    let la16: Vec<u16> = grey16.iter().flat_map(|&v| [v, 123]).collect();
+    let f = decoded(&png_bytes::<LumaA<u16>, u16>(2, 2, la16)).unwrap();
+    assert_eq!(f.pixels, grey16);
+    // 8-bit RGBA, one pixel coloured: 0.299 x 200 + 0.587 x 100 + 0.114 x 50 = 124.2
+    let rgba8 = vec![9, 9, 9, 255, 200, 100, 50, 255, 0, 0, 0, 0];
+    let f = decoded(&png_bytes::<Rgba<u8>, u8>(3, 1, rgba8)).unwrap();
+    assert_eq!((f.pixels.as_slice(), f.bit_depth), (&[9u16, 124, 0][..], 8));
+}
+
+/// TIFF pages in RGB and 32-bit floating point (ImageJ's "32-bit"): floats holding counts
+/// are rounded, floats in 0..=1 are scaled to 16 bits, and a value no frame can hold is an
+/// error that names it.
+#[test]
+fn colour_and_floating_point_tiff_pages_are_read_as_grey() {
+    use tiff::encoder::{TiffEncoder, colortype};
+    type Encoder<'a> = TiffEncoder<&'a mut std::io::Cursor<Vec<u8>>>;
+    let tiff = |write: &dyn Fn(&mut Encoder)| {
+        let mut c = std::io::Cursor::new(Vec::new());
+        write(&mut TiffEncoder::new(&mut c).unwrap());
+        c.into_inner()
+    };
+    let rgb = tiff(&|e| {
+        e.write_image::<colortype::RGB16>(2, 1, &[500, 500, 500, 1000, 0, 0])
+            .unwrap()
+    });
+    let f = decoded(&rgb).unwrap();
+    assert_eq!((f.pixels.as_slice(), f.bit_depth), (&[500u16, 299][..], 16));
+    let counts = tiff(&|e| {
+        e.write_image::<colortype::Gray32Float>(3, 1, &[0.0, 512.4, 1023.0])
+            .unwrap()
+    });
+    assert_eq!(decoded(&counts).unwrap().pixels, vec![0, 512, 1023]);
+    let unit = tiff(&|e| {
+        e.write_image::<colortype::Gray32Float>(3, 1, &[0.0, 0.5, 1.0])
+            .unwrap()
+    });
+    assert_eq!(decoded(&unit).unwrap().pixels, vec![0, 32768, 65535]);
+    let negative = tiff(&|e| {
+        e.write_image::<colortype::Gray32Float>(3, 1, &[10.0, -3.5, 2.0])
+            .unwrap()
+    });
+    let err = decoded(&negative).unwrap_err().to_string();
+    assert!(err.contains("pixel 1 is -3.5"), "{err}");
 }

@@ -7,6 +7,8 @@
 //!   each service with identical settings on both sides;
 //! - [`config`]: the configuration type (TOML file, same key names as the command-line flags);
 //! - [`logging`]: the one log set-up of every process;
+//! - [`grey`]: grey pixels from colour and floating-point images, for frames and mirror
+//!   stacks alike;
 //! - [`imagej`]: the layout of ImageJ's TIFF stacks of more than 4 GiB, which both the
 //!   producer (frames) and the estimator (a mirror stack) read.
 //!
@@ -14,6 +16,7 @@
 //! into the loaned shared-memory sample by the producer: nothing is copied between processes.
 
 pub mod config;
+pub mod grey;
 pub mod imagej;
 pub mod logging;
 pub mod services;

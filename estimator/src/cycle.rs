@@ -203,6 +203,20 @@ pub struct Trajectory {
     anchor: Vec<Option<[f64; 2]>>,
 }
 
+/// Where [`Trajectory::place`] puts a frame that its image cannot place.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement {
+    /// On a path smooth enough to tell every pose shifted by a period from it: the frame's
+    /// own pose, which the path vouches for.
+    Vouched,
+    /// On the path, but the path is not smooth enough to vouch for it.
+    OnPath,
+    /// A period off the path: the translation on the path.
+    Back([f64; 2]),
+    /// Not placed (no anchored path, or one too rough to tell).
+    Unplaced,
+}
+
 /// What [`Trajectory::check`] says of a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PathVerdict {
@@ -220,6 +234,17 @@ pub enum PathVerdict {
 /// where the extrapolation misses by three quarters of a period (3.75 times the expected
 /// miss), a slipped one caught where it misses by less than a quarter.
 pub const TRAJECTORY_MARGIN: f64 = 0.2;
+
+/// How much more than a pure sinusoid's the path's third derivative may be before the
+/// extrapolation has missed anything: room for a second harmonic of half the first's
+/// amplitude (whose third derivative is 8 times its amplitude's share), or a sinusoid
+/// sampled at half as many phases as the run says.
+pub const FIRST_MISS_FACTOR: f64 = 4.0;
+
+/// [`TRAJECTORY_MARGIN`] for [`Placement::Vouched`]: half of it, so that the path vouches
+/// for a frame its image cannot place only where its extrapolation would have to miss by
+/// ten times its expected miss to put a frame a period off on the path.
+pub const VOUCH_MARGIN: f64 = 0.1;
 
 /// The longest gap, in frames, between the path's points (frames that were not `ok`); a
 /// longer one breaks the path.
@@ -280,7 +305,15 @@ impl Trajectory {
         let predicted = <&[_; 3]>::try_from(&self.last[..])
             .ok()
             .map(|pts| lagrange(pts, seq));
-        let expected = |w: f64| self.missed.iter().fold(f64::NAN, |m, v| v.max(m)) * w;
+        // what the extrapolation missed before, or before it has missed anything (the run's
+        // first frames, or after a break), what a sinusoid at the drive's frequency through
+        // the points would miss
+        let per_w = if self.missed.is_empty() {
+            self.first_miss()
+        } else {
+            self.missed.iter().fold(f64::NAN, |m, v| v.max(m))
+        };
+        let expected = |w: f64| per_w * w;
         let judged = predicted.filter(|(_, w)| expected(*w) <= TRAJECTORY_MARGIN * shortest);
         let slip = judged.and_then(|(p, _)| {
             slipped_by([t[0] - p[0], t[1] - p[1]], angle, periods, 0.25 * shortest)
@@ -322,6 +355,115 @@ impl Trajectory {
         verdict
     }
 
+    /// The expected miss per unit of the extrapolation's error term before any miss was
+    /// measured: the error term's factor is a third of the path's third derivative, and a
+    /// sinusoid at the drive's frequency, `2 pi / phases` radians per frame, has a third
+    /// derivative that large times its first; [`FIRST_MISS_FACTOR`] times that, with the
+    /// first derivative the steepest slope between the path's points. NaN without 3 points.
+    fn first_miss(&self) -> f64 {
+        if self.last.len() < 3 {
+            return f64::NAN;
+        }
+        let h = std::f64::consts::TAU / self.anchor.len() as f64;
+        let slope = self
+            .last
+            .windows(2)
+            .map(|p| {
+                let (a, b) = (p[0], p[1]);
+                (b.2[0] - a.2[0]).hypot(b.2[1] - a.2[1]) / (b.0 - a.0) as f64
+            })
+            .fold(0.0, f64::max);
+        FIRST_MISS_FACTOR * h * h * slope / 6.0
+    }
+
+    /// Where the path places frame `seq` of `phase` (translation `t`) that its own image
+    /// cannot place: the period check found a pose shifted by whole periods to fit about as
+    /// well. Only an anchored path places anything, and only where its extrapolation's
+    /// expected miss (measured, or [`Trajectory::first_miss`] before any) is small against the
+    /// shortest of `periods`: within [`VOUCH_MARGIN`] of it and `t` within a quarter of that
+    /// period of the extrapolation, so that every pose shifted by a period lies at least
+    /// three quarters of one off it, [`Placement::Vouched`]; within [`TRAJECTORY_MARGIN`],
+    /// [`Placement::OnPath`] there, or [`Placement::Back`] where `t` lies a lattice shift off
+    /// it. Each of those three continues the path through the placed translation, as
+    /// [`Trajectory::check`] does; [`Placement::Unplaced`] leaves the path as it was (the
+    /// frame is a gap in it, as one that is not `ok`).
+    pub fn place(
+        &mut self,
+        seq: u64,
+        phase: usize,
+        t: [f64; 2],
+        angle: f64,
+        periods: &[[f64; 2]],
+    ) -> Placement {
+        if !self.anchored
+            || self
+                .last
+                .last()
+                .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
+        {
+            return Placement::Unplaced;
+        }
+        let Ok(pts) = <&[_; 3]>::try_from(&self.last[..]) else {
+            return Placement::Unplaced;
+        };
+        let (p, w) = lagrange(pts, seq);
+        let shortest = shortest_period(periods);
+        let per_w = if self.missed.is_empty() {
+            self.first_miss()
+        } else {
+            self.missed.iter().fold(f64::NAN, |m, v| v.max(m))
+        };
+        let expected = per_w * w;
+        let miss = (t[0] - p[0]).hypot(t[1] - p[1]);
+        // (NaN, no miss to go by: not judged)
+        let judged = expected <= TRAJECTORY_MARGIN * shortest;
+        let placed = if !judged {
+            return Placement::Unplaced;
+        } else if miss < 0.25 * shortest {
+            push_keep(&mut self.missed, miss / w, 3);
+            if expected <= VOUCH_MARGIN * shortest {
+                Placement::Vouched
+            } else {
+                Placement::OnPath
+            }
+        } else if let Some(q) =
+            slipped_by([t[0] - p[0], t[1] - p[1]], angle, periods, 0.25 * shortest)
+        {
+            Placement::Back([t[0] - q[0], t[1] - q[1]])
+        } else {
+            return Placement::Unplaced;
+        };
+        let at = match placed {
+            Placement::Back(b) => b,
+            _ => t,
+        };
+        push_keep(&mut self.last, (seq, phase, at), 3);
+        let phases = self.anchor.len();
+        self.anchor[phase % phases] = Some(at);
+        placed
+    }
+
+    /// Continues the path through frame `seq` of `phase` at `t`, taken as right (a pose of
+    /// the learning cycle placed by [`unwrap_cycle`]): the path is anchored from there on.
+    pub fn seed(&mut self, seq: u64, phase: usize, t: [f64; 2]) {
+        if self
+            .last
+            .last()
+            .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
+        {
+            self.last.clear();
+            self.missed.clear();
+        }
+        if let Ok(pts) = <&[_; 3]>::try_from(&self.last[..]) {
+            let (p, w) = lagrange(pts, seq);
+            push_keep(&mut self.missed, (t[0] - p[0]).hypot(t[1] - p[1]) / w, 3);
+        }
+        push_keep(&mut self.last, (seq, phase, t), 3);
+        let phases = self.anchor.len();
+        self.anchor[phase % phases] = Some(t);
+        self.anchored = true;
+    }
+
     /// Breaks the path (a gap of more than [`TRAJECTORY_GAP`] frames, or a disagreement it
     /// cannot resolve): it is anchored again as [`Trajectory`] says.
     fn break_off(&mut self) {
@@ -329,6 +471,144 @@ impl Trajectory {
         self.missed.clear();
         self.anchored = false;
     }
+}
+
+/// The largest second difference (per frame squared, px) that [`unwrap_cycle`] accepts in
+/// the path it makes, as a share of the shortest period: a slip by a period adds at least a
+/// sixth of one (beside a gap of three frames), a sinusoid of 13.5 px p-p at 16 phases 1.0
+/// px.
+pub const UNWRAP_ROUGHNESS: f64 = 0.15;
+
+/// The learning cycle's path, unwrapped: a strobed recording's frames of its first cycle,
+/// `pts` (each its frame's offset from the reference, translation and angle in radians; the
+/// reference first, at offset 0 and zero translation; offsets below `phases`, in order,
+/// gaps of at most 3 frames, the cycle's end included), may each have slipped by a shift
+/// of `lattice` (within `reach` px). The shifts that make the cycle smoothest, closed on
+/// itself (the cycle's next frame is the reference again): those that minimise the sum of
+/// the squared second differences, by dynamic programming over each frame's candidate
+/// shifts (none, or a lattice shift turned by its angle). None where even the smoothest
+/// has a second difference above [`UNWRAP_ROUGHNESS`] of the shortest period (a path too
+/// fast to tell a slip from its own curvature), or where `pts` is not as said. Any other
+/// choice of shifts than the one returned then has a second difference of at least the
+/// shortest period less twice that, the reference's being fixed: the smooth cycle is
+/// unique.
+pub fn unwrap_cycle(
+    pts: &[(u64, [f64; 2], f64)],
+    phases: usize,
+    lattice: &[[f64; 2]],
+    reach: f64,
+) -> Option<Vec<[f64; 2]>> {
+    let shortest = shortest_period(lattice);
+    let m = pts.len();
+    let gaps_ok = pts
+        .windows(2)
+        .all(|w| w[1].0 > w[0].0 && w[1].0 - w[0].0 <= 3)
+        && pts
+            .last()
+            .is_some_and(|l| (phases as u64) > l.0 && phases as u64 - l.0 <= 3);
+    if m < 4 || pts[0].0 != 0 || !gaps_ok || !shortest.is_finite() {
+        return None;
+    }
+    let cands: Vec<Vec<[f64; 2]>> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, &(_, _, a))| {
+            let mut c = vec![[0.0, 0.0]];
+            if i > 0 {
+                c.extend(
+                    lattice
+                        .iter()
+                        .filter(|p| p[0].hypot(p[1]) <= reach)
+                        .map(|p| crate::rigid::rotate(a, *p)),
+                );
+            }
+            c
+        })
+        .collect();
+    let x = |j: usize| {
+        if j < m {
+            pts[j].0 as f64
+        } else {
+            (pts[j - m].0 + phases as u64) as f64
+        }
+    };
+    let u = |j: usize, q: [f64; 2]| {
+        let t = pts[j % m].1;
+        [t[0] - q[0], t[1] - q[1]]
+    };
+    // twice the second divided difference at j (the second difference on a unit grid)
+    let d2 = |j: usize, a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+        let (x0, x1, x2) = (x(j - 2), x(j - 1), x(j));
+        let (ua, ub, uc) = (u(j - 2, a), u(j - 1, b), u(j, c));
+        let k = 2.0 / (x2 - x0);
+        [
+            k * ((uc[0] - ub[0]) / (x2 - x1) - (ub[0] - ua[0]) / (x1 - x0)),
+            k * ((uc[1] - ub[1]) / (x2 - x1) - (ub[1] - ua[1]) / (x1 - x0)),
+        ]
+    };
+    let sq = |v: [f64; 2]| v[0] * v[0] + v[1] * v[1];
+    let mut best: Option<(f64, Vec<usize>)> = None;
+    for q1 in 0..cands[1].len() {
+        // states (shift index of frame j - 1, of frame j), their cost and back pointers
+        let mut back: Vec<Vec<usize>> = Vec::with_capacity(m);
+        // frame 0's only shift (none), frame 1's q1
+        let mut cost_ab = vec![f64::INFINITY; cands[1].len()];
+        cost_ab[q1] = 0.0;
+        for j in 2..m {
+            let (na, nb, nc) = (cands[j - 2].len(), cands[j - 1].len(), cands[j].len());
+            let mut next = vec![f64::INFINITY; nb * nc];
+            let mut bp = vec![0usize; nb * nc];
+            for a in 0..na {
+                for b in 0..nb {
+                    let c0 = cost_ab[a * nb + b];
+                    if !c0.is_finite() {
+                        continue;
+                    }
+                    for c in 0..nc {
+                        let v = c0 + sq(d2(j, cands[j - 2][a], cands[j - 1][b], cands[j][c]));
+                        if v < next[b * nc + c] {
+                            next[b * nc + c] = v;
+                            bp[b * nc + c] = a;
+                        }
+                    }
+                }
+            }
+            back.push(bp);
+            cost_ab = next;
+        }
+        // the cycle closed: the reference (shift 0) and frame 1 (shift q1) come again
+        let (nb, nc) = (cands[m - 2].len(), cands[m - 1].len());
+        for b in 0..nb {
+            for c in 0..nc {
+                let c0 = cost_ab[b * nc + c];
+                if !c0.is_finite() {
+                    continue;
+                }
+                let (qb, qc) = (cands[m - 2][b], cands[m - 1][c]);
+                let v = c0
+                    + sq(d2(m, qb, qc, [0.0, 0.0]))
+                    + sq(d2(m + 1, qc, [0.0, 0.0], cands[1][q1]));
+                if best.as_ref().is_none_or(|(bv, _)| v < *bv) {
+                    let mut idx = vec![0usize; m];
+                    idx[1] = q1;
+                    (idx[m - 2], idx[m - 1]) = (b, c);
+                    for j in (2..m).rev() {
+                        idx[j - 2] = back[j - 2][idx[j - 1] * cands[j].len() + idx[j]];
+                    }
+                    best = Some((v, idx));
+                }
+            }
+        }
+    }
+    let (_, idx) = best?;
+    let q: Vec<[f64; 2]> = idx.iter().enumerate().map(|(j, &i)| cands[j][i]).collect();
+    let rough = (2..m + 2)
+        .map(|j| {
+            let s = |k: usize| if k < m { q[k] } else { q[k - m] };
+            sq(d2(j, s(j - 2), s(j - 1), s(j))).sqrt()
+        })
+        .fold(0.0, f64::max);
+    (rough <= UNWRAP_ROUGHNESS * shortest).then_some(q)
 }
 
 /// The shift of the lattice `periods` (content shifts in reference axes: the candidate
@@ -478,6 +758,172 @@ mod tests {
                 "frame {k}"
             );
         }
+    }
+
+    /// A slip in the run's first frames, before the extrapolation has missed anything (the
+    /// 650 / 350 DN plate with weak grain, seed 3001: frames 3-9 of the first cycle `ok` and
+    /// one diagonal period, 18.9 px, off): judged from what a sinusoid at the drive's
+    /// frequency through the first three points would miss, caught and taken back; a path
+    /// that swings too fast for that (40 px at 8 phases) is still not judged.
+    #[test]
+    fn a_slip_in_the_first_frames_is_caught() {
+        let periods = [[13.3, 0.0], [0.0, 13.3], [-13.3, 0.0], [0.0, -13.3]];
+        let lattice = crate::plan::period_lattice(&periods, 40.0);
+        let truth = |k: u64| {
+            let x = std::f64::consts::TAU * k as f64 / 16.0;
+            [-0.2 * x.sin(), 6.75 - 6.75 * x.cos()]
+        };
+        let mut path = Trajectory::new(16);
+        for k in 0..16u64 {
+            let t = truth(k);
+            let slipped = (3..=9).contains(&k);
+            let seen = if slipped {
+                [t[0] - 13.3, t[1] - 13.3]
+            } else {
+                t
+            };
+            match path.check(k, k as usize, seen, 0.0, &lattice) {
+                PathVerdict::Slipped(back) => {
+                    assert!(slipped, "frame {k} taken for a slip");
+                    assert!(
+                        (back[0] - t[0]).hypot(back[1] - t[1]) < 1e-9,
+                        "{k}: {back:?}"
+                    );
+                }
+                v => assert!(!slipped && v == PathVerdict::Pass, "frame {k}: {v:?}"),
+            }
+        }
+        let mut fast = Trajectory::new(8);
+        for k in 0..4u64 {
+            let x = std::f64::consts::TAU * k as f64 / 8.0;
+            let t = [0.0, 40.0 * x.sin() - if k == 3 { 13.3 } else { 0.0 }];
+            assert_eq!(
+                fast.check(k, k as usize, t, 0.0, &periods),
+                PathVerdict::Pass
+            );
+        }
+    }
+
+    /// The learning cycle of the 650 / 350 DN plate with weak grain (seed 3004): frames 2
+    /// and 3 not measured, 4-9 one period nearer zero motion (one of them diagonally): the
+    /// unwrapped cycle takes each slip back and nothing else; the same cycle swinging too
+    /// fast for its sampling (60 px p-p at 8 phases) is not unwrapped.
+    #[test]
+    fn the_learning_cycle_is_unwrapped_to_its_smooth_path() {
+        let periods = [[13.3, 0.0], [0.0, 13.3], [-13.3, 0.0], [0.0, -13.3]];
+        let lattice = crate::plan::period_lattice(&periods, 40.0);
+        let truth = |k: u64, n: f64, a: f64| {
+            let x = std::f64::consts::TAU * k as f64 / n;
+            [-0.2 * x.sin(), a - a * x.cos()]
+        };
+        let slip = |k: u64| match k {
+            4..=9 if k == 6 => [-13.3, -13.3],
+            4..=9 => [0.0, -13.3],
+            _ => [0.0, 0.0],
+        };
+        let pts: Vec<(u64, [f64; 2], f64)> = (0..16u64)
+            .filter(|k| !(2..=3).contains(k))
+            .map(|k| {
+                let (t, q) = (truth(k, 16.0, 6.75), slip(k));
+                (k, [t[0] + q[0], t[1] + q[1]], 0.0)
+            })
+            .collect();
+        let q = unwrap_cycle(&pts, 16, &lattice, 30.0).expect("a smooth cycle");
+        for (&(k, _, _), q) in pts.iter().zip(&q) {
+            let want = slip(k);
+            assert!(
+                (q[0] - want[0]).hypot(q[1] - want[1]) < 1e-9,
+                "frame {k}: {q:?}"
+            );
+        }
+        // nothing slipped: nothing taken back
+        let right: Vec<_> = (0..16u64).map(|k| (k, truth(k, 16.0, 6.75), 0.0)).collect();
+        let q = unwrap_cycle(&right, 16, &lattice, 30.0).unwrap();
+        assert!(q.iter().all(|q| q == &[0.0, 0.0]));
+        let fast: Vec<_> = (0..8u64).map(|k| (k, truth(k, 8.0, 30.0), 0.0)).collect();
+        assert_eq!(unwrap_cycle(&fast, 8, &lattice, 30.0), None);
+        // not from the reference, or a gap of 4 frames: not unwrapped
+        assert_eq!(unwrap_cycle(&right[1..], 16, &lattice, 30.0), None);
+        let gap: Vec<_> = right
+            .iter()
+            .filter(|p| !(3..=6).contains(&p.0))
+            .copied()
+            .collect();
+        assert_eq!(unwrap_cycle(&gap, 16, &lattice, 30.0), None);
+    }
+
+    /// A frame whose image cannot tell the periods apart: the anchored path vouches for it
+    /// where it lies on the path (and it joins the path), never where it lies a period off,
+    /// nor where the path is too rough to tell, nor before the path has a miss to go by.
+    #[test]
+    fn the_smooth_path_vouches_only_for_a_frame_on_it() {
+        let periods = [[13.3, 0.0], [0.0, 13.3], [-13.3, 0.0], [0.0, -13.3]];
+        let truth = |k: u64| {
+            let x = std::f64::consts::TAU * k as f64 / 16.0;
+            [0.2 * x.cos(), 6.0 - 6.0 * x.cos()]
+        };
+        let mut path = Trajectory::new(16);
+        // frames 0-2 make the path: nothing to place a frame by before them
+        for k in 0..3u64 {
+            assert_eq!(
+                path.clone().place(k, k as usize, truth(k), 0.0, &periods),
+                Placement::Unplaced
+            );
+            path.check(k, k as usize, truth(k), 0.0, &periods);
+        }
+        path.check(3, 3, truth(3), 0.0, &periods);
+        for k in 4..40u64 {
+            let t = truth(k);
+            let off = [t[0], t[1] - 13.3];
+            assert!(matches!(
+                path.clone().place(k, (k % 16) as usize, off, 0.0, &periods),
+                Placement::Back(b) if (b[0] - t[0]).hypot(b[1] - t[1]) < 1e-9
+            ));
+            // a third of a period off the path: not placed either
+            let between = [t[0] + 4.5, t[1]];
+            assert_eq!(
+                path.clone()
+                    .place(k, (k % 16) as usize, between, 0.0, &periods),
+                Placement::Unplaced
+            );
+            if k % 3 == 0 {
+                let p = path.place(k, (k % 16) as usize, t, 0.0, &periods);
+                assert_eq!(p, Placement::Vouched, "{k}");
+            } else {
+                assert_eq!(
+                    path.check(k, (k % 16) as usize, t, 0.0, &periods),
+                    PathVerdict::Pass
+                );
+            }
+        }
+        // the frames vouched for are on the path: a slip after them is still caught
+        let t = truth(40);
+        assert!(matches!(
+            path.check(40, 8, [t[0], t[1] - 13.3], 0.0, &periods),
+            PathVerdict::Slipped(_)
+        ));
+        // a path not anchored (after a long gap, a period off the anchored poses of its
+        // phases) vouches for nothing, not even a frame on it
+        let mut broken = path.clone();
+        let shifted = |k: u64| [truth(k)[0] + 13.3, truth(k)[1]];
+        for k in 50..54u64 {
+            broken.check(k, (k % 16) as usize, shifted(k), 0.0, &periods);
+        }
+        assert_eq!(
+            broken.place(54, 6, shifted(54), 0.0, &periods),
+            Placement::Unplaced
+        );
+        // a path whose extrapolation misses by more than a tenth of a period: too rough
+        let mut rough = Trajectory::new(8);
+        for k in 0..16u64 {
+            let x = std::f64::consts::TAU * k as f64 / 8.0;
+            rough.check(k, (k % 8) as usize, [0.0, 12.0 * x.sin()], 0.0, &periods);
+        }
+        let x = std::f64::consts::TAU * 16.0 / 8.0;
+        assert!(!matches!(
+            rough.place(16, 0, [0.0, 12.0 * x.sin()], 0.0, &periods),
+            Placement::Vouched
+        ));
     }
 
     #[test]

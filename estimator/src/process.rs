@@ -14,10 +14,10 @@
 //!   the estimator then publishes what it has, ends the stream and exits with an error that
 //!   names the dead process.
 
-use crate::cycle::{CycleTracker, PathVerdict, Trajectory};
+use crate::cycle::{CycleTracker, PathVerdict, Placement, Trajectory};
 use crate::harmonics::Harmonic;
 use crate::image::Image;
-use crate::plan::{FrameEstimate, FrameEstimator, Settings, StageTimes, layers};
+use crate::plan::{AMBIGUOUS_PERIODS, FrameEstimate, FrameEstimator, Settings, StageTimes, layers};
 use crate::roi::RoiLayout;
 use crate::window::Window;
 use anyhow::{Context, Result, bail};
@@ -42,6 +42,20 @@ const PEER_POLL: Duration = Duration::from_millis(250);
 /// How long the estimator waits for a producer that never shows up.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const HARMONICS: usize = 3;
+/// The reason of an `ok` frame that the period check alone left `ambiguous` and the smooth
+/// path of the frames before it placed ([`Run::vouch_by_path`]).
+const VOUCHED_BY_PATH: &str = "periodic structure: a pose shifted by whole periods fits the frame \
+                               about as well; the smooth path of the frames before it places it";
+/// The reason of an `ok` frame of the learning cycle that the period check alone left
+/// `ambiguous` and the cycle's unwrapped path placed ([`Run::judge_by_learnt_cycle`]).
+const VOUCHED_BY_LEARNT: &str = "periodic structure: a pose shifted by whole periods fits the \
+                                 frame about as well; the learning cycle's smooth path places it";
+/// The reason of a frame of the learning cycle a period off the cycle's unwrapped path.
+const OFF_LEARNT_CYCLE: &str = "periodic structure: the pose is one period off the smooth path \
+                                of the learning cycle";
+/// How far, in shortest periods, [`crate::cycle::unwrap_cycle`] looks for a learning frame's
+/// slip (two periods along, and the diagonals).
+const UNWRAP_REACH_PERIODS: f64 = 2.5;
 /// The reason of a frame made `untrusted` by [`layers::STILL_UNTRUSTED`].
 const STILL_DOMINATES: &str = "much of the texture inside the ROIs stays still (a substrate as \
                                bright as the plate?): the angle may be pulled towards zero by \
@@ -133,6 +147,9 @@ struct Run<'a> {
     /// The lattice of the plan's periods that [`Run::check_path`] looks for slips by
     /// (computed at the first check: the periods are fixed for a run).
     lattice: Vec<[f64; 2]>,
+    /// The learning cycle's frames on its unwrapped path ([`crate::cycle::unwrap_cycle`]):
+    /// sequence number and translation, judged by [`Run::judge_by_learnt_cycle`].
+    learnt_path: Vec<(u64, [f64; 2])>,
     window: Option<Window>,
     report: Report,
     expected: u64,
@@ -313,6 +330,7 @@ impl<'a> Run<'a> {
             warm: ([0.0; 2], 0.0),
             path: Trajectory::new(phases),
             lattice: Vec::new(),
+            learnt_path: Vec::new(),
             window: None,
             report: Report::default(),
             expected: 0,
@@ -456,8 +474,93 @@ impl<'a> Run<'a> {
                         Some((p.t, p.angle.to_degrees()));
                 }
             }
+            self.unwrap_learning_cycle(held, h0);
         }
         Ok(())
+    }
+
+    /// Periodic structure in a strobed recording: the learning cycle's poses unwrapped to
+    /// their smooth path ([`crate::cycle::unwrap_cycle`]); a pose a period off it is taken
+    /// back (its phase's same-phase start with it), and the frames are judged by that path
+    /// when they are measured again ([`Run::judge_by_learnt_cycle`]).
+    fn unwrap_learning_cycle(&mut self, held: &[(FrameHeader, Vec<u16>)], h0: &FrameHeader) {
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        if plan.periods().is_empty() {
+            return;
+        }
+        if self.lattice.is_empty() {
+            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
+        }
+        let s0 = h0.sequence;
+        let pts: Vec<(u64, [f64; 2], f64, usize)> = held
+            .iter()
+            .filter(|f| like_the_first(f, h0))
+            .zip(plan.learned_poses())
+            .filter_map(|((h, _), p)| {
+                p.map(|p| {
+                    (
+                        h.sequence - s0,
+                        p.t,
+                        p.angle,
+                        h.phase as usize % self.phases,
+                    )
+                })
+            })
+            .take_while(|p| p.0 < self.phases as u64)
+            .collect();
+        let reach = UNWRAP_REACH_PERIODS * crate::cycle::shortest_period(&self.lattice);
+        let path: Vec<_> = pts.iter().map(|p| (p.0, p.1, p.2)).collect();
+        let Some(shifts) = crate::cycle::unwrap_cycle(&path, self.phases, &self.lattice, reach)
+        else {
+            return;
+        };
+        let mut taken_back = 0;
+        for (p, q) in pts.iter().zip(&shifts) {
+            let u = [p.1[0] - q[0], p.1[1] - q[1]];
+            if q != &[0.0, 0.0] {
+                taken_back += 1;
+                self.last_pose[p.3] = Some((u, p.2.to_degrees()));
+            }
+            self.learnt_path.push((s0 + p.0, u));
+        }
+        if taken_back > 0 {
+            tracing::info!(
+                "periodic structure: {taken_back} of the learning cycle's {} poses lay a period \
+                 off its smooth path and were taken back",
+                pts.len()
+            );
+        }
+    }
+
+    /// A frame of the learning cycle measured again, against the cycle's unwrapped path
+    /// (`u`, its translation there): an `ok` pose a period off it is `ambiguous` (the next
+    /// frame starts from `u`); a pose that the period check left `ambiguous` but lies on it
+    /// is `ok` (the smooth cycle is unique, [`crate::cycle::unwrap_cycle`]). The path of the
+    /// frames after it goes on from `u`.
+    fn judge_by_learnt_cycle(&mut self, h: &FrameHeader, e: &mut FrameEstimate, u: [f64; 2]) {
+        let shortest = crate::cycle::shortest_period(&self.lattice);
+        let d = [e.tx_px - u[0], e.ty_px - u[1]];
+        let on_path = d[0].hypot(d[1]) < 0.25 * shortest;
+        let angle = e.angle_deg;
+        if e.status == Status::Ok
+            && !on_path
+            && crate::cycle::slipped_by(d, angle.to_radians(), &self.lattice, 0.25 * shortest)
+                .is_some()
+        {
+            e.status = Status::Ambiguous;
+            e.reason = OFF_LEARNT_CYCLE;
+            self.warm = (u, angle);
+            if let Some(plan) = self.plan_for_mut(h.sequence) {
+                plan.set_warm_start(angle, u);
+            }
+        } else if e.status == Status::Ambiguous && e.reason == AMBIGUOUS_PERIODS && on_path {
+            e.status = Status::Ok;
+            e.reason = VOUCHED_BY_LEARNT;
+        }
+        self.path
+            .seed(h.sequence, h.phase as usize % self.phases, u);
     }
 
     /// Warns when the given mask misses what moves in the held frames (an inverted mask:
@@ -824,6 +927,17 @@ impl<'a> Run<'a> {
 
     /// A measured frame's estimate into its message (after the period-jump check).
     fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, mut e: FrameEstimate) {
+        let image_ambiguous = e.status == Status::Ambiguous && e.reason == AMBIGUOUS_PERIODS;
+        let learnt = self
+            .learnt_path
+            .iter()
+            .find(|(s, _)| *s == h.sequence)
+            .map(|(_, u)| *u);
+        if let Some(u) = learnt {
+            self.judge_by_learnt_cycle(h, &mut e, u);
+        } else if image_ambiguous && self.phases >= 3 {
+            self.vouch_by_path(h, &mut e);
+        }
         if e.status == Status::Ambiguous && self.phases >= 3 {
             // the pose this phase started from may itself be a period off: the next cycle's
             // frame of this phase starts afresh (the coarse stage and the full period check)
@@ -832,7 +946,7 @@ impl<'a> Run<'a> {
         if e.status == Status::Ok {
             self.check_period_jump(h, &mut e);
         }
-        if self.phases >= 3 {
+        if self.phases >= 3 && !image_ambiguous && learnt.is_none() {
             self.check_path(h, &mut e);
         }
         // (after the jump check: the pose stays a warm start, it is measured as well as the
@@ -898,6 +1012,43 @@ impl<'a> Run<'a> {
         }
         e.status = Status::Ambiguous;
         self.last_pose[phase] = None;
+    }
+
+    /// Strobed recordings: a frame that the period check left `ambiguous` (its image fits a
+    /// pose shifted by whole periods about as well) is `ok` where the smooth path of the
+    /// frames before it vouches for it ([`crate::cycle::Trajectory::place`]); the reason
+    /// says so. Where the path puts it a period off, it stays `ambiguous` and the next frame
+    /// starts from the pose on the path.
+    fn vouch_by_path(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        if plan.periods().is_empty() {
+            return;
+        }
+        if self.lattice.is_empty() {
+            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
+        }
+        let phase = h.phase as usize % self.phases;
+        let angle = e.angle_deg;
+        let t = [e.tx_px, e.ty_px];
+        match self
+            .path
+            .place(h.sequence, phase, t, angle.to_radians(), &self.lattice)
+        {
+            Placement::Vouched => {
+                e.status = Status::Ok;
+                e.reason = VOUCHED_BY_PATH;
+            }
+            // still `ambiguous`, but the next frame starts from the pose on the path
+            Placement::Back(back) => {
+                self.warm = (back, angle);
+                if let Some(plan) = self.plan_for_mut(h.sequence) {
+                    plan.set_warm_start(angle, back);
+                }
+            }
+            Placement::OnPath | Placement::Unplaced => {}
+        }
     }
 
     /// Periodic recordings: an ok pose that moved by about one period against the same phase

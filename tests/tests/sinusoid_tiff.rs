@@ -201,9 +201,10 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     let on_path = rows
         .iter()
         .filter(|r| {
-            r.reason
-                .as_deref()
-                .is_some_and(|s| s.contains("smooth path"))
+            r.status != "ok"
+                && r.reason
+                    .as_deref()
+                    .is_some_and(|s| s.contains("smooth path"))
         })
         .count();
     println!(
@@ -214,6 +215,33 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     assert!(on_path > 0, "no frame was judged off the path");
     // measured: 36 ok
     assert!(ok >= 28, "only {ok} frames ok");
+}
+
+/// The same physics on seed 3010: the learning cycle's frames 3-9 were learnt a pitch nearer
+/// zero motion, before the path had missed anything to judge them by, and every later cycle
+/// started from them: 20 frames `ok` and 13.3 px off. The path's first frames
+/// (`cycle::FIRST_MISS_FACTOR`), the frames the period check leaves `ambiguous` placed on it
+/// (`cycle::Trajectory::place`), and the learning cycle unwrapped to its smooth path
+/// (`cycle::unwrap_cycle`) leave none.
+#[test]
+fn a_learning_cycle_a_pitch_off_is_taken_back() {
+    let mut cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        seed: 3010,
+        ..SynthConfig::default()
+    };
+    cfg.scene.grain_rms = 0.005;
+    cfg.scene.substrate_dn = 650.0;
+    cfg.scene.plate_dn = 350.0;
+    cfg.scene.pivot_frac = [-2.5, 0.4];
+    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
+    println!(
+        "650 / 350 DN, weak grain, seed 3010: {ok} of {} frames ok, {wrong} wrong",
+        rows.len()
+    );
+    assert_eq!(wrong, 0, "{wrong} frames ok but off (20 before)");
+    // measured: 42 ok (48 before, 20 of them a pitch off)
+    assert!(ok >= 34, "only {ok} frames ok");
 }
 
 /// Coarse sampling and sharp optics (1 um/px, NA 0.9, a 6.5 px hole pitch, 2 deg p-p): the

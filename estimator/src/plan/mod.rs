@@ -76,6 +76,11 @@ pub const DIRECT_CONFIRM_PX: f64 = 0.5;
 /// 4 hole pitches along the rows and 3 across off (32 px; 6.5 px pitch at 1 um/px).
 pub const PATH_REACH_PX: f64 = 128.0;
 
+/// The reason of a frame that the period check leaves `ambiguous`.
+pub const AMBIGUOUS_PERIODS: &str = "periodic structure: a pose shifted by whole periods fits the \
+                                     frame about as well (within 5 sigma); the estimate may be \
+                                     off by a whole period";
+
 /// A residual whose neighbours correlate more than this along the rows has structure in
 /// it: the warm start's answer is compared with the exhaustive search's (see
 /// [`periods::whiteness`]: measured at most 0.18 at the right pose, at least 0.48 on the
@@ -1213,8 +1218,7 @@ impl FrameEstimator {
             }
         }
         est.status = Status::Ambiguous;
-        est.reason = "periodic structure: a pose shifted by whole periods fits the frame about as well \
-                      (within 5 sigma); the estimate may be off by a whole period";
+        est.reason = AMBIGUOUS_PERIODS;
         est
     }
 

@@ -487,10 +487,11 @@ pub const UNWRAP_ROUGHNESS: f64 = 0.15;
 /// itself (the cycle's next frame is the reference again): those that minimise the sum of
 /// the squared second differences, by dynamic programming over each frame's candidate
 /// shifts (none, or a lattice shift turned by its angle). None where even the smoothest
-/// has a second difference above [`UNWRAP_ROUGHNESS`] of the shortest period (a path too
+/// has a second difference above [`UNWRAP_ROUGHNESS`] of the shortest period, or above a
+/// third of what a slip by that period adds where it adds least (beside gaps) (a path too
 /// fast to tell a slip from its own curvature), or where `pts` is not as said. Any other
-/// choice of shifts than the one returned then has a second difference of at least the
-/// shortest period less twice that, the reference's being fixed: the smooth cycle is
+/// choice of shifts than the one returned then has a second difference well above the
+/// largest of the returned path's, the reference's being fixed: the smooth cycle is
 /// unique.
 pub fn unwrap_cycle(
     pts: &[(u64, [f64; 2], f64)],
@@ -608,7 +609,29 @@ pub fn unwrap_cycle(
             sq(d2(j, s(j - 2), s(j - 1), s(j))).sqrt()
         })
         .fold(0.0, f64::max);
-    (rough <= UNWRAP_ROUGHNESS * shortest).then_some(q)
+    // what a slip by the shortest period at one frame adds to the second differences it
+    // enters (the largest of them), at the frame where that is least (beside gaps): the
+    // path's own roughness must stay under a third of it, so that a slip is never smoother
+    let weights = |j: usize| {
+        let (x0, x1, x2) = (x(j - 2), x(j - 1), x(j));
+        let k = 2.0 / (x2 - x0);
+        [
+            k / (x1 - x0),
+            k * (1.0 / (x2 - x1) + 1.0 / (x1 - x0)),
+            k / (x2 - x1),
+        ]
+    };
+    let signal = (1..m)
+        .map(|i| {
+            (2..m + 2)
+                .flat_map(|j| (0..3).map(move |r| (j, r)))
+                .filter(|&(j, r)| (j - 2 + r) % m == i)
+                .map(|(j, r)| weights(j)[r])
+                .fold(0.0, f64::max)
+        })
+        .fold(f64::INFINITY, f64::min)
+        * shortest;
+    (rough <= UNWRAP_ROUGHNESS * shortest && 3.0 * rough < signal).then_some(q)
 }
 
 /// The shift of the lattice `periods` (content shifts in reference axes: the candidate
@@ -842,6 +865,17 @@ mod tests {
         assert!(q.iter().all(|q| q == &[0.0, 0.0]));
         let fast: Vec<_> = (0..8u64).map(|k| (k, truth(k, 8.0, 30.0), 0.0)).collect();
         assert_eq!(unwrap_cycle(&fast, 8, &lattice, 30.0), None);
+        // a curved path (24 px p-p: second differences up to 1.85 px) is unwrapped from
+        // every frame, but not where a frame sits between two gaps of 3, where a slip by a
+        // period would add only 3 px
+        let curved: Vec<_> = (0..16u64).map(|k| (k, truth(k, 16.0, 12.0), 0.0)).collect();
+        assert!(unwrap_cycle(&curved, 16, &lattice, 30.0).is_some());
+        let sparse: Vec<_> = curved
+            .iter()
+            .filter(|p| ![2, 3, 5, 6].contains(&p.0))
+            .copied()
+            .collect();
+        assert_eq!(unwrap_cycle(&sparse, 16, &lattice, 30.0), None);
         // not from the reference, or a gap of 4 frames: not unwrapped
         assert_eq!(unwrap_cycle(&right[1..], 16, &lattice, 30.0), None);
         let gap: Vec<_> = right

@@ -474,15 +474,15 @@ impl Trajectory {
 }
 
 /// The largest second difference (per frame squared, px) that [`unwrap_cycle`] accepts in
-/// the path it makes, as a share of the shortest period: a slip by a period adds at least a
-/// sixth of one (beside a gap of three frames), a sinusoid of 13.5 px p-p at 16 phases 1.0
-/// px.
+/// the path it makes, as a share of the shortest period (a sinusoid of 13.5 px p-p at 16
+/// phases: 1.0 px); beside gaps a slip adds less, and [`unwrap_cycle`] asks for less there.
 pub const UNWRAP_ROUGHNESS: f64 = 0.15;
 
 /// The learning cycle's path, unwrapped: a strobed recording's frames of its first cycle,
 /// `pts` (each its frame's offset from the reference, translation and angle in radians; the
 /// reference first, at offset 0 and zero translation; offsets below `phases`, in order,
-/// gaps of at most 3 frames, the cycle's end included), may each have slipped by a shift
+/// steps of at most [`TRAJECTORY_GAP`] frames, the cycle's end included), may each have
+/// slipped by a shift
 /// of `lattice` (within `reach` px). The shifts that make the cycle smoothest, closed on
 /// itself (the cycle's next frame is the reference again): those that minimise the sum of
 /// the squared second differences, by dynamic programming over each frame's candidate
@@ -503,10 +503,10 @@ pub fn unwrap_cycle(
     let m = pts.len();
     let gaps_ok = pts
         .windows(2)
-        .all(|w| w[1].0 > w[0].0 && w[1].0 - w[0].0 <= 3)
+        .all(|w| w[1].0 > w[0].0 && w[1].0 - w[0].0 <= TRAJECTORY_GAP)
         && pts
             .last()
-            .is_some_and(|l| (phases as u64) > l.0 && phases as u64 - l.0 <= 3);
+            .is_some_and(|l| (phases as u64) > l.0 && phases as u64 - l.0 <= TRAJECTORY_GAP);
     if m < 4 || pts[0].0 != 0 || !gaps_ok || !shortest.is_finite() {
         return None;
     }
@@ -876,7 +876,7 @@ mod tests {
             .copied()
             .collect();
         assert_eq!(unwrap_cycle(&sparse, 16, &lattice, 30.0), None);
-        // not from the reference, or a gap of 4 frames: not unwrapped
+        // not from the reference, or 4 frames in a row missing: not unwrapped
         assert_eq!(unwrap_cycle(&right[1..], 16, &lattice, 30.0), None);
         let gap: Vec<_> = right
             .iter()

@@ -240,7 +240,7 @@ fn a_learning_cycle_a_pitch_off_is_taken_back() {
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off (20 before)");
-    // measured: 42 ok (48 before, 20 of them a pitch off)
+    // measured: 43 ok (48 before, 20 of them a pitch off)
     assert!(ok >= 34, "only {ok} frames ok");
 }
 

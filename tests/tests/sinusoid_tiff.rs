@@ -185,7 +185,7 @@ fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
 /// at every swing's end, the pose one pitch nearer zero motion, in the learning cycle and in
 /// every cycle after it alike, so the same-phase check sees no jump (24 frames `ok` but 13.3
 /// px off on this seed). The smooth path of the frames before (`cycle::Trajectory`) does:
-/// those frames are `ambiguous` (28; 36 `ok`, none wrong).
+/// those frames are `ambiguous` (24; 40 `ok`, none wrong).
 #[test]
 fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     let mut cfg = SynthConfig {
@@ -213,8 +213,9 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
     assert!(on_path > 0, "no frame was judged off the path");
-    // measured: 36 ok
-    assert!(ok >= 28, "only {ok} frames ok");
+    // measured: 40 ok (36 before the path placed the frames the period check leaves
+    // ambiguous, `cycle::Trajectory::place`)
+    assert!(ok >= 34, "only {ok} frames ok");
 }
 
 /// The same physics on seed 3010: the learning cycle's frames 3-9 were learnt a pitch nearer

@@ -293,11 +293,7 @@ impl Trajectory {
         angle: f64,
         periods: &[[f64; 2]],
     ) -> PathVerdict {
-        if self
-            .last
-            .last()
-            .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
-        {
+        if self.breaks_at(seq) {
             self.break_off();
         }
         let phase = phase % self.anchor.len();
@@ -305,14 +301,7 @@ impl Trajectory {
         let predicted = <&[_; 3]>::try_from(&self.last[..])
             .ok()
             .map(|pts| lagrange(pts, seq));
-        // what the extrapolation missed before, or before it has missed anything (the run's
-        // first frames, or after a break), what a sinusoid at the drive's frequency through
-        // the points would miss
-        let per_w = if self.missed.is_empty() {
-            self.first_miss()
-        } else {
-            self.missed.iter().fold(f64::NAN, |m, v| v.max(m))
-        };
+        let per_w = self.expected_miss();
         let expected = |w: f64| per_w * w;
         let judged = predicted.filter(|(_, w)| expected(*w) <= TRAJECTORY_MARGIN * shortest);
         let slip = judged.and_then(|(p, _)| {
@@ -355,6 +344,26 @@ impl Trajectory {
         verdict
     }
 
+    /// Whether frame `seq` cannot continue the path: not after its last point, or more than
+    /// [`TRAJECTORY_GAP`] frames after it.
+    fn breaks_at(&self, seq: u64) -> bool {
+        self.last
+            .last()
+            .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
+    }
+
+    /// The expected miss per unit of the extrapolation's error term: the largest of the
+    /// last misses, or, before the extrapolation has missed anything (the run's first
+    /// frames, or after a break), [`Trajectory::first_miss`]; NaN (nothing to judge by)
+    /// without either.
+    fn expected_miss(&self) -> f64 {
+        if self.missed.is_empty() {
+            self.first_miss()
+        } else {
+            self.missed.iter().fold(f64::NAN, |m, v| v.max(m))
+        }
+    }
+
     /// The expected miss per unit of the extrapolation's error term before any miss was
     /// measured: the error term's factor is a third of the path's third derivative, and a
     /// sinusoid at the drive's frequency, `2 pi / phases` radians per frame, has a third
@@ -395,12 +404,7 @@ impl Trajectory {
         angle: f64,
         periods: &[[f64; 2]],
     ) -> Placement {
-        if !self.anchored
-            || self
-                .last
-                .last()
-                .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
-        {
+        if !self.anchored || self.breaks_at(seq) {
             return Placement::Unplaced;
         }
         let Ok(pts) = <&[_; 3]>::try_from(&self.last[..]) else {
@@ -408,12 +412,7 @@ impl Trajectory {
         };
         let (p, w) = lagrange(pts, seq);
         let shortest = shortest_period(periods);
-        let per_w = if self.missed.is_empty() {
-            self.first_miss()
-        } else {
-            self.missed.iter().fold(f64::NAN, |m, v| v.max(m))
-        };
-        let expected = per_w * w;
+        let expected = self.expected_miss() * w;
         let miss = (t[0] - p[0]).hypot(t[1] - p[1]);
         // (NaN, no miss to go by: not judged)
         let judged = expected <= TRAJECTORY_MARGIN * shortest;
@@ -446,11 +445,7 @@ impl Trajectory {
     /// Continues the path through frame `seq` of `phase` at `t`, taken as right (a pose of
     /// the learning cycle placed by [`unwrap_cycle`]): the path is anchored from there on.
     pub fn seed(&mut self, seq: u64, phase: usize, t: [f64; 2]) {
-        if self
-            .last
-            .last()
-            .is_some_and(|(s, _, _)| seq <= *s || seq - *s > TRAJECTORY_GAP)
-        {
+        if self.breaks_at(seq) {
             self.last.clear();
             self.missed.clear();
         }
@@ -537,14 +532,23 @@ pub fn unwrap_cycle(
         let t = pts[j % m].1;
         [t[0] - q[0], t[1] - q[1]]
     };
-    // twice the second divided difference at j (the second difference on a unit grid)
-    let d2 = |j: usize, a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+    // twice the second divided difference at j (the second difference on a unit grid):
+    // the weights of its three points (the middle one's taken away)
+    let weights = |j: usize| {
         let (x0, x1, x2) = (x(j - 2), x(j - 1), x(j));
-        let (ua, ub, uc) = (u(j - 2, a), u(j - 1, b), u(j, c));
         let k = 2.0 / (x2 - x0);
         [
-            k * ((uc[0] - ub[0]) / (x2 - x1) - (ub[0] - ua[0]) / (x1 - x0)),
-            k * ((uc[1] - ub[1]) / (x2 - x1) - (ub[1] - ua[1]) / (x1 - x0)),
+            k / (x1 - x0),
+            k * (1.0 / (x2 - x1) + 1.0 / (x1 - x0)),
+            k / (x2 - x1),
+        ]
+    };
+    let d2 = |j: usize, a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+        let [w0, w1, w2] = weights(j);
+        let (ua, ub, uc) = (u(j - 2, a), u(j - 1, b), u(j, c));
+        [
+            w0 * ua[0] - w1 * ub[0] + w2 * uc[0],
+            w0 * ua[1] - w1 * ub[1] + w2 * uc[1],
         ]
     };
     let sq = |v: [f64; 2]| v[0] * v[0] + v[1] * v[1];
@@ -612,15 +616,6 @@ pub fn unwrap_cycle(
     // what a slip by the shortest period at one frame adds to the second differences it
     // enters (the largest of them), at the frame where that is least (beside gaps): the
     // path's own roughness must stay under a third of it, so that a slip is never smoother
-    let weights = |j: usize| {
-        let (x0, x1, x2) = (x(j - 2), x(j - 1), x(j));
-        let k = 2.0 / (x2 - x0);
-        [
-            k / (x1 - x0),
-            k * (1.0 / (x2 - x1) + 1.0 / (x1 - x0)),
-            k / (x2 - x1),
-        ]
-    };
     let signal = (1..m)
         .map(|i| {
             (2..m + 2)

@@ -484,15 +484,12 @@ impl<'a> Run<'a> {
     /// back (its phase's same-phase start with it), and the frames are judged by that path
     /// when they are measured again ([`Run::judge_by_learnt_cycle`]).
     fn unwrap_learning_cycle(&mut self, held: &[(FrameHeader, Vec<u16>)], h0: &FrameHeader) {
+        if !self.path_lattice() {
+            return;
+        }
         let Some(plan) = self.plan.as_ref() else {
             return;
         };
-        if plan.periods().is_empty() {
-            return;
-        }
-        if self.lattice.is_empty() {
-            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
-        }
         let s0 = h0.sequence;
         let pts: Vec<(u64, [f64; 2], f64, usize)> = held
             .iter()
@@ -551,10 +548,7 @@ impl<'a> Run<'a> {
         {
             e.status = Status::Ambiguous;
             e.reason = OFF_LEARNT_CYCLE;
-            self.warm = (u, angle);
-            if let Some(plan) = self.plan_for_mut(h.sequence) {
-                plan.set_warm_start(angle, u);
-            }
+            self.start_next_from(h.sequence, u, angle);
         } else if e.status == Status::Ambiguous && e.reason == AMBIGUOUS_PERIODS && on_path {
             e.status = Status::Ok;
             e.reason = VOUCHED_BY_LEARNT;
@@ -972,14 +966,35 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// Whether the plan has periods for the path to look for slips by: then their lattice
+    /// is in `lattice` (computed at the first call: the periods are fixed for a run).
+    fn path_lattice(&mut self) -> bool {
+        let Some(plan) = self.plan.as_ref() else {
+            return false;
+        };
+        if plan.periods().is_empty() {
+            return false;
+        }
+        if self.lattice.is_empty() {
+            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
+        }
+        true
+    }
+
+    /// The warm start after frame `seq`: translation `t` at `angle` (degrees), here and in
+    /// the copy of the plan that measured that frame.
+    fn start_next_from(&mut self, seq: u64, t: [f64; 2], angle: f64) {
+        self.warm = (t, angle);
+        if let Some(plan) = self.plan_for_mut(seq) {
+            plan.set_warm_start(angle, t);
+        }
+    }
+
     /// Strobed recordings: an ok pose a whole period off the smooth path of the frames
     /// before it ([`crate::cycle::Trajectory`]) is `ambiguous`, and the next frame starts
     /// from the pose on the path.
     fn check_path(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
-        let Some(plan) = self.plan.as_ref() else {
-            return;
-        };
-        if plan.periods().is_empty() {
+        if !self.path_lattice() {
             return;
         }
         if e.status != Status::Ok {
@@ -989,9 +1004,6 @@ impl<'a> Run<'a> {
         let t = [e.tx_px, e.ty_px];
         let angle = e.angle_deg;
         let phase = h.phase as usize % self.phases;
-        if self.lattice.is_empty() {
-            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
-        }
         let verdict = self
             .path
             .check(h.sequence, phase, t, angle.to_radians(), &self.lattice);
@@ -1000,10 +1012,7 @@ impl<'a> Run<'a> {
             PathVerdict::Slipped(back) => {
                 e.reason = "periodic structure: the pose is one period off the smooth path of \
                             the frames before it";
-                self.warm = (back, angle);
-                if let Some(plan) = self.plan_for_mut(h.sequence) {
-                    plan.set_warm_start(angle, back);
-                }
+                self.start_next_from(h.sequence, back, angle);
             }
             PathVerdict::CannotTell => {
                 e.reason = "periodic structure: the pose is one period off the smooth path of \
@@ -1020,14 +1029,8 @@ impl<'a> Run<'a> {
     /// says so. Where the path puts it a period off, it stays `ambiguous` and the next frame
     /// starts from the pose on the path.
     fn vouch_by_path(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
-        let Some(plan) = self.plan.as_ref() else {
+        if !self.path_lattice() {
             return;
-        };
-        if plan.periods().is_empty() {
-            return;
-        }
-        if self.lattice.is_empty() {
-            self.lattice = crate::plan::period_lattice(plan.periods(), crate::plan::PATH_REACH_PX);
         }
         let phase = h.phase as usize % self.phases;
         let angle = e.angle_deg;
@@ -1042,10 +1045,7 @@ impl<'a> Run<'a> {
             }
             // still `ambiguous`, but the next frame starts from the pose on the path
             Placement::Back(back) => {
-                self.warm = (back, angle);
-                if let Some(plan) = self.plan_for_mut(h.sequence) {
-                    plan.set_warm_start(angle, back);
-                }
+                self.start_next_from(h.sequence, back, angle);
             }
             Placement::OnPath | Placement::Unplaced => {}
         }
@@ -1069,9 +1069,7 @@ impl<'a> Run<'a> {
                 e.reason = "periodic structure: the pose jumped by one period against the same \
                             phase of the previous cycle";
                 let warm = self.warm;
-                if let Some(plan) = self.plan_for_mut(h.sequence) {
-                    plan.set_warm_start(warm.1, warm.0);
-                }
+                self.start_next_from(h.sequence, warm.0, warm.1);
                 return;
             }
             self.last_pose[phase] = Some((t, e.angle_deg));

@@ -188,16 +188,7 @@ fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
 /// those frames are `ambiguous` (24; 40 `ok`, none wrong).
 #[test]
 fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
-    let mut cfg = SynthConfig {
-        scenario: Scenario::sinusoid(),
-        seed: 3040,
-        ..SynthConfig::default()
-    };
-    cfg.scene.grain_rms = 0.005;
-    cfg.scene.substrate_dn = 650.0;
-    cfg.scene.plate_dn = 350.0;
-    cfg.scene.pivot_frac = [-2.5, 0.4];
-    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
+    let (rows, ok, wrong) = measure_ok_and_wrong(weak_grain_bright_substrate(3040));
     let on_path = rows
         .iter()
         .filter(|r| {
@@ -218,6 +209,22 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
     assert!(ok >= 34, "only {ok} frames ok");
 }
 
+/// A sinusoid of a plate with a third of the generator's grain under a substrate brighter
+/// than it (650 against 350 DN), the pivot 2.5 frame widths out (a swing of about one hole
+/// pitch).
+fn weak_grain_bright_substrate(seed: u64) -> SynthConfig {
+    let mut cfg = SynthConfig {
+        scenario: Scenario::sinusoid(),
+        seed,
+        ..SynthConfig::default()
+    };
+    cfg.scene.grain_rms = 0.005;
+    cfg.scene.substrate_dn = 650.0;
+    cfg.scene.plate_dn = 350.0;
+    cfg.scene.pivot_frac = [-2.5, 0.4];
+    cfg
+}
+
 /// The same physics on seed 3010: the learning cycle's frames 3-9 were learnt a pitch nearer
 /// zero motion, before the path had missed anything to judge them by, and every later cycle
 /// started from them: 20 frames `ok` and 13.3 px off. The path's first frames
@@ -226,16 +233,7 @@ fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
 /// (`cycle::unwrap_cycle`) leave none.
 #[test]
 fn a_learning_cycle_a_pitch_off_is_taken_back() {
-    let mut cfg = SynthConfig {
-        scenario: Scenario::sinusoid(),
-        seed: 3010,
-        ..SynthConfig::default()
-    };
-    cfg.scene.grain_rms = 0.005;
-    cfg.scene.substrate_dn = 650.0;
-    cfg.scene.plate_dn = 350.0;
-    cfg.scene.pivot_frac = [-2.5, 0.4];
-    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
+    let (rows, ok, wrong) = measure_ok_and_wrong(weak_grain_bright_substrate(3010));
     println!(
         "650 / 350 DN, weak grain, seed 3010: {ok} of {} frames ok, {wrong} wrong",
         rows.len()

@@ -14,6 +14,7 @@
 //! - [`harmonics`]: per-cycle DFT with propagated errors;
 //! - [`plan`]: the per-frame estimator that ties them together;
 //! - [`cycle`]: per-cycle bookkeeping (cycle closing, per-cycle harmonics), pure;
+//! - [`pivot`]: the pivot a rotating device turns about, against period slips, pure;
 //! - [`window`]: running per-phase sums over the last W cycles;
 //! - [`process`]: the `mv-estimator` loop over iceoryx2 (the only module with IPC).
 //!
@@ -32,6 +33,7 @@ pub mod harmonics;
 pub mod image;
 pub mod interp;
 pub mod pairs;
+pub mod pivot;
 pub mod plan;
 pub mod process;
 pub mod rigid;

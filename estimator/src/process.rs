@@ -17,6 +17,7 @@
 use crate::cycle::{CycleTracker, PathVerdict, Placement, Trajectory};
 use crate::harmonics::Harmonic;
 use crate::image::Image;
+use crate::pivot::{PivotLine, PivotVerdict};
 use crate::plan::{AMBIGUOUS_PERIODS, FrameEstimate, FrameEstimator, Settings, StageTimes, layers};
 use crate::roi::RoiLayout;
 use crate::window::Window;
@@ -53,6 +54,26 @@ const VOUCHED_BY_LEARNT: &str = "periodic structure: a pose shifted by whole per
 /// The reason of a frame of the learning cycle a period off the cycle's unwrapped path.
 const OFF_LEARNT_CYCLE: &str = "periodic structure: the pose is one period off the smooth path \
                                 of the learning cycle";
+/// The reason of an `ok` frame that the period check alone left `ambiguous` and the pivot
+/// of the run's frames placed ([`Run::vouch_by_pivot`]).
+const VOUCHED_BY_PIVOT: &str = "periodic structure: a pose shifted by whole periods fits the \
+                                frame about as well; the pivot the frames turn about places it";
+/// The reason of an `ok` frame a period from other frames (the same phase of the cycle
+/// before, the smooth path, the learning cycle's) but on the curve of the pivot the frames
+/// turn about ([`Run::overrule_by_pivot`]).
+const ON_PIVOT: &str = "periodic structure: the pose lies a whole period from the frames it \
+                        was checked against, but on the pivot the frames turn about";
+/// The reason of an `ok` frame whose image fit a pose a period away better, measured at the
+/// pose on the curve of the pivot the frames turn about ([`Run::check_pivot`]).
+const PLACED_BY_PIVOT: &str = "periodic structure: the image fits a pose a whole period away \
+                               better, but the pivot the frames turn about places it here";
+/// The reason of a frame a period off the curve of the pivot the frames turn about, that did
+/// not converge on the curve when measured from there ([`Run::check_pivot`]).
+const OFF_PIVOT: &str = "periodic structure: the pose is one period off the pivot the frames \
+                         turn about";
+/// Frames a pivot is sought from at least ([`crate::pivot::PivotLine`]; two cycles of a
+/// strobed recording, when more).
+const PIVOT_SEEK_FRAMES: usize = 16;
 /// How far, in shortest periods, [`crate::cycle::unwrap_cycle`] looks for a learning frame's
 /// slip (two periods along, and the diagonals).
 const UNWRAP_REACH_PERIODS: f64 = 2.5;
@@ -150,6 +171,9 @@ struct Run<'a> {
     /// The learning cycle's frames on its unwrapped path ([`crate::cycle::unwrap_cycle`]):
     /// sequence number and translation, judged by [`Run::judge_by_learnt_cycle`].
     learnt_path: Vec<(u64, [f64; 2])>,
+    /// The pivot the frames turn about, for [`Run::check_pivot`] and
+    /// [`Run::vouch_by_pivot`].
+    pivot: PivotLine,
     window: Option<Window>,
     report: Report,
     expected: u64,
@@ -269,6 +293,9 @@ fn fill(msg: &mut EstimateMsg, e: &FrameEstimate) {
         msg.tx_px = e.tx_px;
         msg.ty_px = e.ty_px;
         msg.rms_px = e.rms_px;
+        // why an `ok` frame is trusted where that is not plain (a pose placed by the path
+        // or the pivot)
+        wire::set_text(&mut msg.text, e.reason);
         msg.angle_lsq_deg = e.lsq_deg;
         msg.angle_wlsq_deg = e.wlsq_deg;
         if let Some(p) = e.pairs {
@@ -331,6 +358,7 @@ impl<'a> Run<'a> {
             path: Trajectory::new(phases),
             lattice: Vec::new(),
             learnt_path: Vec::new(),
+            pivot: PivotLine::new(PIVOT_SEEK_FRAMES.max(2 * phases)),
             window: None,
             report: Report::default(),
             expected: 0,
@@ -442,6 +470,14 @@ impl<'a> Run<'a> {
                 frames.len()
             ),
         }
+        if let Some(r) = learnt.as_ref().filter(|r| r.taken_back > 0) {
+            tracing::info!(
+                "periodic structure: {} of the learning frames lay a whole period off the pivot \
+                 the others turn about, and were taken back onto it before the layers were \
+                 fitted",
+                r.taken_back
+            );
+        }
         if let Some(share) = plan.still_share() {
             tracing::warn!(
                 "much of the texture inside the ROIs stays still while the plate moves (along \
@@ -476,7 +512,46 @@ impl<'a> Run<'a> {
             }
             self.unwrap_learning_cycle(held, h0);
         }
+        self.seed_pivot(held, h0);
         Ok(())
+    }
+
+    /// Periodic structure: the pivot sought from the learning frames' poses (on the learning
+    /// cycle's unwrapped path where it has one), before they are measured again.
+    fn seed_pivot(&mut self, held: &[(FrameHeader, Vec<u16>)], h0: &FrameHeader) {
+        if !self.path_lattice() {
+            return;
+        }
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        let points: Vec<(f64, [f64; 2])> = held
+            .iter()
+            .filter(|f| like_the_first(f, h0))
+            .zip(plan.learned_poses())
+            .filter_map(|((h, _), p)| {
+                let p = (*p)?;
+                let t = self
+                    .learnt_path
+                    .iter()
+                    .find(|(s, _)| *s == h.sequence)
+                    .map_or(p.t, |(_, u)| *u);
+                Some((p.angle, t))
+            })
+            .collect();
+        let through = held.last().map_or(0, |(h, _)| h.sequence);
+        self.pivot.seed(&points, through, &self.lattice);
+        if let Some(p) = self.pivot.pivot() {
+            tracing::info!(
+                "periodic structure: the learning frames turn about a pivot at ({:.0}, {:.0}) px \
+                 from the reference point ({} frames within {:.2} px rms of its curve); a pose \
+                 a period off it is `ambiguous`",
+                p.u[0],
+                p.u[1],
+                p.on_curve,
+                p.rms
+            );
+        }
     }
 
     /// Periodic structure in a strobed recording: the learning cycle's poses unwrapped to
@@ -873,7 +948,7 @@ impl<'a> Run<'a> {
                     None => {}
                 }
                 let e = plan.estimate(px, h.stride as usize, h.bit_depth);
-                self.finish(&mut msg, h, e);
+                self.finish(&mut msg, h, px, e);
             }
         }
         msg.compute_us = t0.elapsed().as_secs_f64() * 1e6;
@@ -911,8 +986,8 @@ impl<'a> Run<'a> {
             };
         let ((ea, ua), (eb, ub)) = rayon::join(|| job(pl_a, ha, pa, sa), || job(pl_b, hb, pb, sb));
         self.report.paired += 2;
-        for (msg, h, e, us) in [(&mut ma, ha, ea, ua), (&mut mb, hb, eb, ub)] {
-            self.finish(msg, h, e);
+        for (msg, h, px, e, us) in [(&mut ma, ha, pa, ea, ua), (&mut mb, hb, pb, eb, ub)] {
+            self.finish(msg, h, px, e);
             msg.compute_us = us;
             self.tally(msg);
         }
@@ -920,8 +995,9 @@ impl<'a> Run<'a> {
     }
 
     /// A measured frame's estimate into its message (after the period-jump check).
-    fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, mut e: FrameEstimate) {
+    fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, px: &[u16], mut e: FrameEstimate) {
         let image_ambiguous = e.status == Status::Ambiguous && e.reason == AMBIGUOUS_PERIODS;
+        let measured_ok = e.status == Status::Ok;
         let learnt = self
             .learnt_path
             .iter()
@@ -931,6 +1007,9 @@ impl<'a> Run<'a> {
             self.judge_by_learnt_cycle(h, &mut e, u);
         } else if image_ambiguous && self.phases >= 3 {
             self.vouch_by_path(h, &mut e);
+        }
+        if image_ambiguous && e.status == Status::Ambiguous {
+            self.vouch_by_pivot(h, &mut e);
         }
         if e.status == Status::Ambiguous && self.phases >= 3 {
             // the pose this phase started from may itself be a period off: the next cycle's
@@ -942,6 +1021,12 @@ impl<'a> Run<'a> {
         }
         if self.phases >= 3 && !image_ambiguous && learnt.is_none() {
             self.check_path(h, &mut e);
+        }
+        if measured_ok && e.status == Status::Ambiguous {
+            self.overrule_by_pivot(h, px, &mut e);
+        }
+        if e.status == Status::Ok && !image_ambiguous {
+            self.check_pivot(h, px, &mut e);
         }
         // (after the jump check: the pose stays a warm start, it is measured as well as the
         // recording allows)
@@ -1048,6 +1133,130 @@ impl<'a> Run<'a> {
                 self.start_next_from(h.sequence, back, angle);
             }
             Placement::OnPath | Placement::Unplaced => {}
+        }
+    }
+
+    /// Periodic structure: an ok pose a whole period off the curve of the pivot the frames
+    /// turn about ([`crate::pivot`]) is measured again from the pose a period back, on the
+    /// curve ([`FrameEstimator::estimate_at`]): where it converges there, that is the
+    /// frame's `ok` answer (the reason says so), otherwise the frame is `ambiguous` and the
+    /// next frame starts from the pose on the curve. A pose on the curve follows it (its
+    /// drift).
+    fn check_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
+        if !self.path_lattice() {
+            return;
+        }
+        let angle = e.angle_deg;
+        let t = [e.tx_px, e.ty_px];
+        let PivotVerdict::Slipped(back) =
+            self.pivot
+                .judge(h.sequence, angle.to_radians(), t, &self.lattice)
+        else {
+            return;
+        };
+        if self.measure_on_pivot(h, px, e, back) {
+            return;
+        }
+        e.status = Status::Ambiguous;
+        e.reason = OFF_PIVOT;
+        self.start_next_from(h.sequence, back, angle);
+        if self.phases >= 3 {
+            self.last_pose[h.phase as usize % self.phases] = None;
+        }
+    }
+
+    /// Measures a frame again from `back`, the pose on the pivot's curve a period from its
+    /// own ([`FrameEstimator::estimate_at`]); where it converges there and on the curve, that
+    /// is the frame's `ok` answer, with the reason [`PLACED_BY_PIVOT`], the curve follows
+    /// it, and the next frame and this phase's next start from it. Returns whether it did.
+    fn measure_on_pivot(
+        &mut self,
+        h: &FrameHeader,
+        px: &[u16],
+        e: &mut FrameEstimate,
+        back: [f64; 2],
+    ) -> bool {
+        let near = crate::pivot::JUDGE_SHARE * crate::cycle::shortest_period(&self.lattice);
+        let plan = self
+            .plan_for_mut(h.sequence)
+            .expect("a measured frame has a plan");
+        let again = plan.estimate_at(px, h.stride as usize, h.bit_depth, e.angle_deg, back);
+        let placed = again.status == Status::Ok
+            && (again.tx_px - back[0]).hypot(again.ty_px - back[1]) < near
+            && matches!(
+                self.pivot.judge(
+                    h.sequence,
+                    again.angle_deg.to_radians(),
+                    [again.tx_px, again.ty_px],
+                    &self.lattice
+                ),
+                PivotVerdict::On
+            );
+        if !placed {
+            // the warm start as it was (the measurement moved the plan's)
+            let (t, angle) = self.warm;
+            self.start_next_from(h.sequence, t, angle);
+            return false;
+        }
+        let (iterations, attempts) = (e.iterations, e.attempts);
+        *e = FrameEstimate {
+            reason: PLACED_BY_PIVOT,
+            iterations: iterations + again.iterations,
+            attempts: attempts + again.attempts,
+            ..again
+        };
+        let (t, angle) = ([e.tx_px, e.ty_px], e.angle_deg);
+        self.start_next_from(h.sequence, t, angle);
+        if self.phases >= 3 {
+            self.last_pose[h.phase as usize % self.phases] = Some((t, angle));
+        }
+        true
+    }
+
+    /// Periodic structure: an `ok` frame that a check against other frames made `ambiguous`
+    /// (a period from the same phase of the cycle before, from the smooth path or from the
+    /// learning cycle's) is `ok` again where it lies on the curve of the pivot the frames
+    /// turn about: then those frames slipped, not this one; the next frame, and this phase's
+    /// next, start from it.
+    fn overrule_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
+        if !self.path_lattice() {
+            return;
+        }
+        let (angle, t) = (e.angle_deg, [e.tx_px, e.ty_px]);
+        match self.pivot.place(angle.to_radians(), t, &self.lattice) {
+            Some(None) => {}
+            Some(Some(back)) => {
+                self.measure_on_pivot(h, px, e, back);
+                return;
+            }
+            None => return,
+        }
+        e.status = Status::Ok;
+        e.reason = ON_PIVOT;
+        self.start_next_from(h.sequence, t, angle);
+        if self.phases >= 3 {
+            self.last_pose[h.phase as usize % self.phases] = Some((t, angle));
+        }
+    }
+
+    /// Periodic structure: a frame that the period check left `ambiguous` is `ok` where it
+    /// lies on the curve of the pivot the frames turn about ([`crate::pivot::PivotLine::place`]);
+    /// where that curve puts it a period off, the next frame starts from the pose on it.
+    fn vouch_by_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+        if !self.path_lattice() {
+            return;
+        }
+        let angle = e.angle_deg;
+        match self
+            .pivot
+            .place(angle.to_radians(), [e.tx_px, e.ty_px], &self.lattice)
+        {
+            Some(None) => {
+                e.status = Status::Ok;
+                e.reason = VOUCHED_BY_PIVOT;
+            }
+            Some(Some(back)) => self.start_next_from(h.sequence, back, angle),
+            None => {}
         }
     }
 

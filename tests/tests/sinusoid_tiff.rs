@@ -149,7 +149,11 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
 /// `cfg` rendered and measured at 16 phases ([`synth_and_run_tiff`]): its rows, with
 /// [`ok_and_wrong`]'s counts.
 fn measure_ok_and_wrong(cfg: SynthConfig) -> (Vec<RotationRow>, usize, usize) {
-    let run = synth_and_run_tiff(cfg, 16);
+    let phases = match cfg.scenario {
+        Scenario::Sinusoid { phases, .. } => phases,
+        _ => 16,
+    };
+    let run = synth_and_run_tiff(cfg, phases);
     let rows = read_rotation(&run.out);
     assert_eq!(rows.len(), run.rec.frame_count());
     let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&run.rec_dir));
@@ -184,29 +188,21 @@ fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
 /// that still more of what the ROIs see stays still: the image's own evidence then favours,
 /// at every swing's end, the pose one pitch nearer zero motion, in the learning cycle and in
 /// every cycle after it alike, so the same-phase check sees no jump (24 frames `ok` but 13.3
-/// px off on this seed). The smooth path of the frames before (`cycle::Trajectory`) does:
-/// those frames are `ambiguous` (24; 40 `ok`, none wrong).
+/// px off on this seed). The smooth path of the frames before (`cycle::Trajectory`) made
+/// those frames `ambiguous` (24; 40 `ok`, none wrong); since the learning frames a period
+/// off the pivot they turn about are taken back before the static layer is fitted
+/// (`estimator::pivot`), they are measured right: 64 `ok`.
 #[test]
-fn a_pitch_slip_at_every_swings_end_is_caught_by_the_smooth_path() {
+fn a_pitch_slip_at_every_swings_end_is_never_ok() {
     let (rows, ok, wrong) = measure_ok_and_wrong(weak_grain_bright_substrate(3040));
-    let on_path = rows
-        .iter()
-        .filter(|r| {
-            r.status != "ok"
-                && r.reason
-                    .as_deref()
-                    .is_some_and(|s| s.contains("smooth path"))
-        })
-        .count();
     println!(
-        "650 / 350 DN, weak grain: {ok} of {} frames ok, {wrong} wrong, {on_path} off the path",
+        "650 / 350 DN, weak grain: {ok} of {} frames ok, {wrong} wrong",
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
-    assert!(on_path > 0, "no frame was judged off the path");
-    // measured: 40 ok (36 before the path placed the frames the period check leaves
-    // ambiguous, `cycle::Trajectory::place`)
-    assert!(ok >= 34, "only {ok} frames ok");
+    // measured: 64 ok (40 with the path alone, 36 before it placed the frames the period
+    // check leaves ambiguous, `cycle::Trajectory::place`)
+    assert!(ok >= 58, "only {ok} frames ok");
 }
 
 /// A sinusoid of a plate with a third of the generator's grain under a substrate brighter
@@ -239,8 +235,48 @@ fn a_learning_cycle_a_pitch_off_is_taken_back() {
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off (20 before)");
-    // measured: 43 ok (48 before, 20 of them a pitch off)
-    assert!(ok >= 34, "only {ok} frames ok");
+    // measured: 64 ok since the pivot (43 before it; 48 before the path, 20 of them a
+    // pitch off)
+    assert!(ok >= 58, "only {ok} frames ok");
+}
+
+/// Weak grain beside strong still content at 8 phases (a substrate at 559 DN under a plate
+/// at 374, 4.5 % texture, 0.64 um/px, a 6.5 um pitch, the pivot 1.86 frame widths out;
+/// seed 8143 of a random probe): phases 2-5, the swing's far half, were measured a pitch
+/// nearer zero motion in the learning cycle and in every cycle after it (16 frames `ok` and
+/// 10.1 px off), too coarse a path for the smooth path to judge. The pivot the learning
+/// frames turn about (`estimator::pivot`) shows them a period off: they are taken back
+/// before the static layer is fitted, and every frame is right.
+#[test]
+fn slips_at_8_phases_are_taken_back_onto_the_pivot() {
+    let mut cfg = SynthConfig {
+        scenario: Scenario::Sinusoid {
+            phases: 8,
+            cycles: 4,
+            wave: Waveform {
+                pp_deg: 0.515,
+                ..Waveform::default()
+            },
+        },
+        seed: 8143,
+        ..SynthConfig::default()
+    };
+    cfg.scene.grain_rms = 0.0052;
+    cfg.scene.substrate_texture_rms = 0.0447;
+    cfg.scene.substrate_dn = 559.0;
+    cfg.scene.plate_dn = 374.0;
+    cfg.scene.um_per_px = 0.643;
+    cfg.scene.hole_pitch_um = 6.52;
+    cfg.scene.hole_side_um = 2.93;
+    cfg.scene.pivot_frac = [-1.86, 0.27];
+    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
+    println!(
+        "8 phases, weak grain, seed 8143: {ok} of {} frames ok, {wrong} wrong",
+        rows.len()
+    );
+    assert_eq!(wrong, 0, "{wrong} frames ok but off (16 before)");
+    // measured: 32 of 32 ok
+    assert!(ok >= 28, "only {ok} frames ok");
 }
 
 /// Coarse sampling and sharp optics (1 um/px, NA 0.9, a 6.5 px hole pitch, 2 deg p-p): the
@@ -271,8 +307,9 @@ fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
         rows.len()
     );
     assert_eq!(wrong, 0, "{wrong} frames ok but off");
-    // measured: 60 ok, the 4 phase-14 frames ambiguous
-    assert!(ok >= 56, "only {ok} frames ok");
+    // measured: 64 ok since the pivot (`estimator::pivot`; 60 before it, the 4 phase-14
+    // frames ambiguous)
+    assert!(ok >= 60, "only {ok} frames ok");
 }
 
 /// A strobe whose pulse energy jitters by 3 % (rms) from frame to frame and drifts down by 8 %

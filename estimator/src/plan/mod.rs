@@ -393,6 +393,10 @@ pub struct StaticReport {
     pub levels: [f64; 2],
     /// The observed static layer's texture, DN rms (None with too little of it observed).
     pub texture_dn: Option<f64>,
+    /// Learning frames whose pose lay a whole period off the curve of the pivot the
+    /// learning frames turn about, and were taken back onto it before the layers were
+    /// fitted ([`crate::pivot`]).
+    pub taken_back: usize,
 }
 
 impl StaticReport {
@@ -499,6 +503,9 @@ pub struct FrameEstimator {
     /// only): the fine stage starts from it directly, and the coarse stage runs only when
     /// its first sweep does not confirm it.
     direct: bool,
+    /// A pose placed from outside the image ([`FrameEstimator::estimate_at`]), for the
+    /// frame being measured.
+    placed: Option<Pose>,
     /// Confirmed same-phase starts since the last period check, and that check's z.
     unchecked: usize,
     /// The checks so far, whose parity picks the next gap ([`RECHECK_EVERY`]).
@@ -700,6 +707,7 @@ impl FrameEstimator {
             prev: Pose::default(),
             photo: None,
             direct: false,
+            placed: None,
             unchecked: 0,
             must_recheck: 0,
             motion_share: None,
@@ -916,6 +924,7 @@ impl FrameEstimator {
         if measured.len() < 3 || reach < 0.1 {
             return None;
         }
+        let taken_back = self.onto_pivot(&mut measured);
         let mut region = vec![false; w * h];
         for tp in self.templates.iter() {
             for p in &tp.px {
@@ -943,8 +952,38 @@ impl FrameEstimator {
             scale: None,
             levels: fit.levels,
             texture_dn: None,
+            taken_back,
         };
         Some((fit, report))
+    }
+
+    /// Periodic structure: the learning frames' poses that lie a whole period off the curve
+    /// of the pivot they turn about ([`crate::pivot::consensus`]) are taken back onto it,
+    /// here and in [`FrameEstimator::learned_poses`], so that the layers are fitted at the
+    /// poses the plate had: a static layer fitted at poses a period off makes the right
+    /// pose fit worse than the slipped one when the frames are measured again. The angle
+    /// stays (a shift by a period moves every ROI alike). Returns how many were taken back.
+    fn onto_pivot(&mut self, measured: &mut [(Spline, Pose)]) -> usize {
+        if self.periods.is_empty() {
+            return 0;
+        }
+        let lattice = period_lattice(&self.periods, PATH_REACH_PX);
+        let points: Vec<(f64, [f64; 2])> = measured.iter().map(|(_, p)| (p.angle, p.t)).collect();
+        let Some(pivot) = crate::pivot::consensus(&points, &lattice) else {
+            return 0;
+        };
+        let mut taken_back = 0;
+        let learned = self.learned.iter_mut().flatten();
+        for ((_, pose), learnt) in measured.iter_mut().zip(learned) {
+            if let Some(s) = crate::pivot::shift_off(&pivot, pose.angle, pose.t, &lattice)
+                && s != [0.0; 2]
+            {
+                pose.t = [pose.t[0] - s[0], pose.t[1] - s[1]];
+                *learnt = *pose;
+                taken_back += 1;
+            }
+        }
+        taken_back
     }
 
     /// The poses at which the last [`FrameEstimator::learn_static`] (or
@@ -1006,6 +1045,26 @@ impl FrameEstimator {
         }
         self.times.prepare_us = micros(t0);
         self.estimate_prepared(Some((px, stride)))
+    }
+
+    /// Measures one frame from a pose placed from outside its image (angle in degrees,
+    /// translation of the reference point in px): the fine stage from that pose, without the
+    /// coarse stage or the period check. For a pose that the run's other frames place a
+    /// whole period from the one the period check chose (the pivot they turn about,
+    /// [`crate::pivot`]); the caller checks that it converged there.
+    pub fn estimate_at(
+        &mut self,
+        px: &[u16],
+        stride: usize,
+        bit_depth: u32,
+        angle_deg: f64,
+        t: [f64; 2],
+    ) -> FrameEstimate {
+        self.set_warm_start(angle_deg, t);
+        self.placed = Some(self.prev);
+        let e = self.estimate(px, stride, bit_depth);
+        self.placed = None;
+        e
     }
 
     /// The frame's brightness against the model's at `pose` ([`photometric`]): the frame's
@@ -1323,6 +1382,12 @@ impl FrameEstimator {
             ),
         }
         self.times.prefilter_us = micros(t);
+        if let Some(pose) = self.placed {
+            let t = std::time::Instant::now();
+            let est = self.fine(pose);
+            self.times.fine_us += micros(t);
+            return self.settle(est, 1, false, false).estimate();
+        }
         let mut attempts = 0;
         if std::mem::take(&mut self.direct) {
             attempts += 1;
@@ -1819,6 +1884,7 @@ mod tests {
             scale: None,
             levels,
             texture_dn,
+            taken_back: 0,
         };
         // the generator's default, and its sweep's bright substrate: well apart
         assert_eq!(report([720.0, 260.0], Some(10.8)).weak_contrast(), None);

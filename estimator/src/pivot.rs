@@ -202,10 +202,10 @@ pub fn refit(points: &[(f64, [f64; 2])], d: Option<[f64; 2]>) -> Option<Pivot> {
         return None;
     }
     // rows of (I - R): x: [1 - c, -s], y: [s, 1 - c]; with d free, +[1, 0] / [0, 1]
-    let k = if d.is_some() { 2 } else { 4 };
-    let mut ata = nalgebra::DMatrix::<f64>::zeros(k, k);
-    let mut atb = nalgebra::DVector::<f64>::zeros(k);
+    // (fixed-size normal equations: no allocation in the per-frame path)
     let d0 = d.unwrap_or([0.0; 2]);
+    let mut ata = nalgebra::Matrix4::<f64>::zeros();
+    let mut atb = nalgebra::Vector4::<f64>::zeros();
     for (a, t) in points {
         let (s, c) = a.sin_cos();
         let rows: [([f64; 4], f64); 2] = [
@@ -213,15 +213,21 @@ pub fn refit(points: &[(f64, [f64; 2])], d: Option<[f64; 2]>) -> Option<Pivot> {
             ([s, 1.0 - c, 0.0, 1.0], t[1] - d0[1]),
         ];
         for (row, b) in rows {
-            for i in 0..k {
+            for i in 0..4 {
                 atb[i] += row[i] * b;
-                for j in 0..k {
+                for j in 0..4 {
                     ata[(i, j)] += row[i] * row[j];
                 }
             }
         }
     }
-    let x = ata.lu().solve(&atb)?;
+    let x = if d.is_some() {
+        let m = ata.fixed_view::<2, 2>(0, 0).into_owned();
+        let v = m.lu().solve(&atb.fixed_rows::<2>(0).into_owned())?;
+        nalgebra::Vector4::new(v[0], v[1], 0.0, 0.0)
+    } else {
+        ata.lu().solve(&atb)?
+    };
     let u = [x[0], x[1]];
     let d = d.unwrap_or_else(|| [x[2], x[3]]);
     let ss: f64 = points

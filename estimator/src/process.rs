@@ -65,8 +65,9 @@ const ON_PIVOT: &str = "periodic structure: the pose lies a whole period from th
                         was checked against, but on the pivot the frames turn about";
 /// The reason of an `ok` frame whose image fit a pose a period away better, measured at the
 /// pose on the curve of the pivot the frames turn about ([`Run::check_pivot`]).
-const PLACED_BY_PIVOT: &str = "periodic structure: the image fits a pose a whole period away \
-                               better, but the pivot the frames turn about places it here";
+const PLACED_BY_PIVOT: &str = "periodic structure: measured again at the pose the pivot the \
+                               frames turn about puts it at, a whole period from the one its \
+                               image chose";
 /// The reason of a frame a period off the curve of the pivot the frames turn about, that did
 /// not converge on the curve when measured from there ([`Run::check_pivot`]).
 const OFF_PIVOT: &str = "periodic structure: the pose is one period off the pivot the frames \
@@ -1009,7 +1010,7 @@ impl<'a> Run<'a> {
             self.vouch_by_path(h, &mut e);
         }
         if image_ambiguous && e.status == Status::Ambiguous {
-            self.vouch_by_pivot(h, &mut e);
+            self.vouch_by_pivot(h, px, &mut e);
         }
         if e.status == Status::Ambiguous && self.phases >= 3 {
             // the pose this phase started from may itself be a period off: the next cycle's
@@ -1241,8 +1242,9 @@ impl<'a> Run<'a> {
 
     /// Periodic structure: a frame that the period check left `ambiguous` is `ok` where it
     /// lies on the curve of the pivot the frames turn about ([`crate::pivot::PivotLine::place`]);
-    /// where that curve puts it a period off, the next frame starts from the pose on it.
-    fn vouch_by_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+    /// where that curve puts it a period off, it is measured again from the pose on the curve
+    /// ([`Run::measure_on_pivot`]), and where that fails the next frame starts from there.
+    fn vouch_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
         if !self.path_lattice() {
             return;
         }
@@ -1255,8 +1257,10 @@ impl<'a> Run<'a> {
                 e.status = Status::Ok;
                 e.reason = VOUCHED_BY_PIVOT;
             }
-            Some(Some(back)) => self.start_next_from(h.sequence, back, angle),
-            None => {}
+            Some(Some(back)) if !self.measure_on_pivot(h, px, e, back) => {
+                self.start_next_from(h.sequence, back, angle);
+            }
+            Some(Some(_)) | None => {}
         }
     }
 

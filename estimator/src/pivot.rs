@@ -270,6 +270,10 @@ pub enum PivotVerdict {
     /// Not judged (no pivot yet, an angle beyond what it was fitted over, or a frame the
     /// curve does not explain).
     NotJudged,
+    /// A period off the curve, and so every frame for as long as a slip lasts at most
+    /// (`seek_from / 2` frames in a row): the device itself moved (a knock by about a
+    /// period), or the curve was wrong. The pivot is dropped for the rest of the run.
+    Moved,
 }
 
 /// The pivot of a run, followed from frame to frame.
@@ -281,6 +285,10 @@ pub struct PivotLine {
     /// The last frames on the curve, for the refit (the newest last).
     window: Vec<(f64, [f64; 2])>,
     misses: usize,
+    /// Frames in a row a period off the curve (judged or placed), since the last on it.
+    slips: usize,
+    /// The pivot was dropped ([`MAX_MISSES`], [`PivotVerdict::Moved`]): not sought again.
+    dropped: bool,
     /// Pending frames a consensus is sought from at most.
     seek_from: usize,
     /// The last frame [`PivotLine::seed`] offered.
@@ -299,6 +307,21 @@ impl PivotLine {
     /// The pivot, once found.
     pub fn pivot(&self) -> Option<&Pivot> {
         self.pivot.as_ref()
+    }
+
+    /// Whether a frame a period off the curve may be measured again at the pose on it: while
+    /// the frames in a row off it are at most a quarter of `seek_from` (half a cycle of a
+    /// strobed run; a slip at the swing's end lasts a few phases, a knock of the device every
+    /// frame after it).
+    pub fn may_place(&self) -> bool {
+        self.pivot.is_some() && self.slips <= self.seek_from / 4
+    }
+
+    /// Whether a frame lies on the curve (within [`JUDGE_SHARE`] of a period), without
+    /// judging it.
+    pub fn on_curve(&self, angle: f64, t: [f64; 2], lattice: &[[f64; 2]]) -> bool {
+        self.pivot
+            .is_some_and(|p| shift_off(&p, angle, t, lattice) == Some([0.0; 2]))
     }
 
     /// Frames whose poses are known before they are judged (a learning cycle, frames up to
@@ -339,7 +362,10 @@ impl PivotLine {
         let short = shortest(lattice);
         let Some(p) = self.pivot else {
             // sought from the run's first frames only (drift 0), every [`SEEK_EVERY`] of them
-            if self.pending.len() < self.seek_from && self.seeded.is_none_or(|s| seq > s) {
+            if !self.dropped
+                && self.pending.len() < self.seek_from
+                && self.seeded.is_none_or(|s| seq > s)
+            {
                 self.pending.push((angle, t));
                 if self.pending.len().is_multiple_of(SEEK_EVERY) {
                     self.seek(lattice);
@@ -354,7 +380,7 @@ impl PivotLine {
         let r = [t[0] - q[0], t[1] - q[1]];
         let tol = JUDGE_SHARE * short;
         if r[0].hypot(r[1]) < tol {
-            self.misses = 0;
+            (self.misses, self.slips) = (0, 0);
             if self.window.len() == WINDOW {
                 self.window.remove(0);
             }
@@ -374,20 +400,35 @@ impl PivotLine {
         }
         if let Some(l) = crate::cycle::slipped_by(r, angle, lattice, tol) {
             self.misses = 0;
+            self.slips += 1;
+            if self.slips >= self.seek_from / 2 {
+                self.drop_pivot();
+                return PivotVerdict::Moved;
+            }
             return PivotVerdict::Slipped([t[0] - l[0], t[1] - l[1]]);
         }
         self.misses += 1;
         if self.misses >= MAX_MISSES {
-            // not sought again: the run's first frames did not show a lasting one
-            self.pivot = None;
+            self.drop_pivot();
         }
         PivotVerdict::NotJudged
     }
 
+    /// Not sought again: the run's first frames did not show a lasting one.
+    fn drop_pivot(&mut self) {
+        self.pivot = None;
+        self.dropped = true;
+    }
+
     /// Where the curve puts a frame whose image fits poses a period apart about as well:
     /// on the curve (`Some(None)`), a period off it (`Some(Some(back))`), or not placed.
-    /// The frame does not change the curve.
-    pub fn place(&self, angle: f64, t: [f64; 2], lattice: &[[f64; 2]]) -> Option<Option<[f64; 2]>> {
+    /// The frame does not change the curve, only the count of frames in a row off it.
+    pub fn place(
+        &mut self,
+        angle: f64,
+        t: [f64; 2],
+        lattice: &[[f64; 2]],
+    ) -> Option<Option<[f64; 2]>> {
         let p = self.pivot?;
         let short = shortest(lattice);
         if !short.is_finite() || angle.abs() > EXTRAPOLATE * p.span.max(1e-9) {
@@ -398,10 +439,13 @@ impl PivotLine {
         // on it within the fit's own tolerance: every pose a period away lies at least
         // (1 - FIT_SHARE) of a period off
         if r[0].hypot(r[1]) < FIT_SHARE * short {
+            self.slips = 0;
             return Some(None);
         }
-        crate::cycle::slipped_by(r, angle, lattice, JUDGE_SHARE * short)
-            .map(|l| Some([t[0] - l[0], t[1] - l[1]]))
+        let back = crate::cycle::slipped_by(r, angle, lattice, JUDGE_SHARE * short)
+            .map(|l| [t[0] - l[0], t[1] - l[1]])?;
+        self.slips += 1;
+        Some(Some(back))
     }
 }
 
@@ -516,6 +560,37 @@ mod tests {
             let s = shift_off(&p, *a, *t, &lattice()).expect("explained");
             assert!((t[0] - s[0] - tt[0]).hypot(t[1] - s[1] - tt[1]) < 1e-6);
         }
+    }
+
+    #[test]
+    fn a_knock_by_a_period_drops_the_pivot_within_a_cycle() {
+        let mut line = PivotLine::new(16);
+        line.seed(&cycle(16, 0.4), 15, &lattice());
+        assert!(line.may_place());
+        // every frame after the knock a period off: placed for up to a quarter of
+        // seek_from, then only judged, then the pivot is dropped for good
+        let mut verdicts = Vec::new();
+        for k in 0..16u64 {
+            let (a, t) = cycle(16, 0.4)[k as usize];
+            let l = rotate(a, [PITCH, 0.0]);
+            verdicts.push((
+                line.judge(16 + k, a, [t[0] + l[0], t[1] + l[1]], &lattice()),
+                line.may_place(),
+            ));
+        }
+        let moved = verdicts
+            .iter()
+            .position(|v| v.0 == PivotVerdict::Moved)
+            .expect("dropped");
+        assert_eq!(moved, 7, "{verdicts:?}");
+        assert!(
+            verdicts[..4]
+                .iter()
+                .all(|v| matches!(v.0, PivotVerdict::Slipped(_)) && v.1)
+        );
+        assert!(verdicts[4..7].iter().all(|v| !v.1));
+        assert!(line.pivot().is_none());
+        assert!(verdicts[8..].iter().all(|v| v.0 == PivotVerdict::NotJudged));
     }
 
     #[test]

@@ -1149,13 +1149,23 @@ impl<'a> Run<'a> {
         }
         let angle = e.angle_deg;
         let t = [e.tx_px, e.ty_px];
-        let PivotVerdict::Slipped(back) =
-            self.pivot
-                .judge(h.sequence, angle.to_radians(), t, &self.lattice)
-        else {
-            return;
+        let back = match self
+            .pivot
+            .judge(h.sequence, angle.to_radians(), t, &self.lattice)
+        {
+            PivotVerdict::Slipped(back) => back,
+            PivotVerdict::Moved => {
+                tracing::warn!(
+                    "periodic structure: from frame {} on, every frame lies a whole period off \
+                     the pivot the frames turned about: the device moved (a knock?); the pivot \
+                     is no longer used",
+                    h.sequence
+                );
+                return;
+            }
+            PivotVerdict::On | PivotVerdict::NotJudged => return,
         };
-        if self.measure_on_pivot(h, px, e, back) {
+        if self.pivot.may_place() && self.measure_on_pivot(h, px, e, back) {
             return;
         }
         e.status = Status::Ambiguous;
@@ -1184,14 +1194,10 @@ impl<'a> Run<'a> {
         let again = plan.estimate_at(px, h.stride as usize, h.bit_depth, e.angle_deg, back);
         let placed = again.status == Status::Ok
             && (again.tx_px - back[0]).hypot(again.ty_px - back[1]) < near
-            && matches!(
-                self.pivot.judge(
-                    h.sequence,
-                    again.angle_deg.to_radians(),
-                    [again.tx_px, again.ty_px],
-                    &self.lattice
-                ),
-                PivotVerdict::On
+            && self.pivot.on_curve(
+                again.angle_deg.to_radians(),
+                [again.tx_px, again.ty_px],
+                &self.lattice,
             );
         if !placed {
             // the warm start as it was (the measurement moved the plan's)
@@ -1227,7 +1233,9 @@ impl<'a> Run<'a> {
         match self.pivot.place(angle.to_radians(), t, &self.lattice) {
             Some(None) => {}
             Some(Some(back)) => {
-                self.measure_on_pivot(h, px, e, back);
+                if self.pivot.may_place() {
+                    self.measure_on_pivot(h, px, e, back);
+                }
                 return;
             }
             None => return,
@@ -1257,7 +1265,9 @@ impl<'a> Run<'a> {
                 e.status = Status::Ok;
                 e.reason = VOUCHED_BY_PIVOT;
             }
-            Some(Some(back)) if !self.measure_on_pivot(h, px, e, back) => {
+            Some(Some(back))
+                if !(self.pivot.may_place() && self.measure_on_pivot(h, px, e, back)) =>
+            {
                 self.start_next_from(h.sequence, back, angle);
             }
             Some(Some(_)) | None => {}

@@ -65,9 +65,9 @@ const ON_PIVOT: &str = "periodic structure: the pose lies a whole period from th
                         was checked against, but on the pivot the frames turn about";
 /// The reason of an `ok` frame whose image fit a pose a period away better, measured at the
 /// pose on the curve of the pivot the frames turn about ([`Run::check_pivot`]).
-const PLACED_BY_PIVOT: &str = "periodic structure: its image chose a pose a whole period \
-                               away; the pivot the frames turn about puts it here (the angle \
-                               as measured)";
+const PLACED_BY_PIVOT: &str = "periodic structure: measured again at the pose the pivot the \
+                               frames turn about puts it at, a whole period from the one its \
+                               image chose";
 /// The reason of a frame a period off the curve of the pivot the frames turn about, that did
 /// not converge on the curve when measured from there ([`Run::check_pivot`]).
 const OFF_PIVOT: &str = "periodic structure: the pose is one period off the pivot the frames \
@@ -949,7 +949,7 @@ impl<'a> Run<'a> {
                     None => {}
                 }
                 let e = plan.estimate(px, h.stride as usize, h.bit_depth);
-                self.finish(&mut msg, h, e);
+                self.finish(&mut msg, h, px, e);
             }
         }
         msg.compute_us = t0.elapsed().as_secs_f64() * 1e6;
@@ -987,8 +987,8 @@ impl<'a> Run<'a> {
             };
         let ((ea, ua), (eb, ub)) = rayon::join(|| job(pl_a, ha, pa, sa), || job(pl_b, hb, pb, sb));
         self.report.paired += 2;
-        for (msg, h, e, us) in [(&mut ma, ha, ea, ua), (&mut mb, hb, eb, ub)] {
-            self.finish(msg, h, e);
+        for (msg, h, px, e, us) in [(&mut ma, ha, pa, ea, ua), (&mut mb, hb, pb, eb, ub)] {
+            self.finish(msg, h, px, e);
             msg.compute_us = us;
             self.tally(msg);
         }
@@ -996,7 +996,7 @@ impl<'a> Run<'a> {
     }
 
     /// A measured frame's estimate into its message (after the period-jump check).
-    fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, mut e: FrameEstimate) {
+    fn finish(&mut self, msg: &mut EstimateMsg, h: &FrameHeader, px: &[u16], mut e: FrameEstimate) {
         let image_ambiguous = e.status == Status::Ambiguous && e.reason == AMBIGUOUS_PERIODS;
         let measured_ok = e.status == Status::Ok;
         let learnt = self
@@ -1010,7 +1010,7 @@ impl<'a> Run<'a> {
             self.vouch_by_path(h, &mut e);
         }
         if image_ambiguous && e.status == Status::Ambiguous {
-            self.vouch_by_pivot(h, &mut e);
+            self.vouch_by_pivot(h, px, &mut e);
         }
         if e.status == Status::Ambiguous && self.phases >= 3 {
             // the pose this phase started from may itself be a period off: the next cycle's
@@ -1024,10 +1024,10 @@ impl<'a> Run<'a> {
             self.check_path(h, &mut e);
         }
         if measured_ok && e.status == Status::Ambiguous {
-            self.overrule_by_pivot(h, &mut e);
+            self.overrule_by_pivot(h, px, &mut e);
         }
         if e.status == Status::Ok && !image_ambiguous {
-            self.check_pivot(h, &mut e);
+            self.check_pivot(h, px, &mut e);
         }
         // (after the jump check: the pose stays a warm start, it is measured as well as the
         // recording allows)
@@ -1138,11 +1138,12 @@ impl<'a> Run<'a> {
     }
 
     /// Periodic structure: an ok pose a whole period off the curve of the pivot the frames
-    /// turn about ([`crate::pivot`]) is put onto it ([`Run::place_on_pivot`]) while the
-    /// frames in a row off it are few enough ([`crate::pivot::PivotLine::may_place`]),
-    /// otherwise it is `ambiguous` and the next frame starts from the pose on the curve. A
-    /// pose on it follows the curve (its drift).
-    fn check_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+    /// turn about ([`crate::pivot`]) is measured again from the pose a period back, on the
+    /// curve ([`FrameEstimator::estimate_at`]): where it converges there, that is the
+    /// frame's `ok` answer (the reason says so), otherwise the frame is `ambiguous` and the
+    /// next frame starts from the pose on the curve. A pose on the curve follows it (its
+    /// drift).
+    fn check_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
         if !self.path_lattice() {
             return;
         }
@@ -1164,8 +1165,7 @@ impl<'a> Run<'a> {
             }
             PivotVerdict::On | PivotVerdict::NotJudged => return,
         };
-        if self.pivot.may_place() {
-            self.place_on_pivot(h, e, back);
+        if self.pivot.may_place() && self.measure_on_pivot(h, px, e, back) {
             return;
         }
         e.status = Status::Ambiguous;
@@ -1176,23 +1176,48 @@ impl<'a> Run<'a> {
         }
     }
 
-    /// Puts a frame a period off the pivot's curve onto it: its translation becomes `back`,
-    /// the pose on the curve a lattice vector from its own, and it is `ok` with the reason
-    /// [`PLACED_BY_PIVOT`]. The angle, its SE and the fit's other figures stay: a shift by a
-    /// period moves every ROI alike, so the rigid fit's rotation is the same at both poses
-    /// (measuring the frame again from `back` gave, on two random probes, the same or worse
-    /// angles: the layer's pull at the right pose). The next frame and this phase's next
-    /// start from it.
-    fn place_on_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate, back: [f64; 2]) {
-        e.tx_px = back[0];
-        e.ty_px = back[1];
-        e.status = Status::Ok;
-        e.reason = PLACED_BY_PIVOT;
-        let angle = e.angle_deg;
-        self.start_next_from(h.sequence, back, angle);
-        if self.phases >= 3 {
-            self.last_pose[h.phase as usize % self.phases] = Some((back, angle));
+    /// Measures a frame again from `back`, the pose on the pivot's curve a period from its
+    /// own ([`FrameEstimator::estimate_at`]); where it converges there and on the curve, that
+    /// is the frame's `ok` answer, with the reason [`PLACED_BY_PIVOT`], the curve follows
+    /// it, and the next frame and this phase's next start from it. Returns whether it did.
+    fn measure_on_pivot(
+        &mut self,
+        h: &FrameHeader,
+        px: &[u16],
+        e: &mut FrameEstimate,
+        back: [f64; 2],
+    ) -> bool {
+        let near = crate::pivot::JUDGE_SHARE * crate::cycle::shortest_period(&self.lattice);
+        let plan = self
+            .plan_for_mut(h.sequence)
+            .expect("a measured frame has a plan");
+        let again = plan.estimate_at(px, h.stride as usize, h.bit_depth, e.angle_deg, back);
+        let placed = again.status == Status::Ok
+            && (again.tx_px - back[0]).hypot(again.ty_px - back[1]) < near
+            && self.pivot.on_curve(
+                again.angle_deg.to_radians(),
+                [again.tx_px, again.ty_px],
+                &self.lattice,
+            );
+        if !placed {
+            // the warm start as it was (the measurement moved the plan's)
+            let (t, angle) = self.warm;
+            self.start_next_from(h.sequence, t, angle);
+            return false;
         }
+        let (iterations, attempts) = (e.iterations, e.attempts);
+        *e = FrameEstimate {
+            reason: PLACED_BY_PIVOT,
+            iterations: iterations + again.iterations,
+            attempts: attempts + again.attempts,
+            ..again
+        };
+        let (t, angle) = ([e.tx_px, e.ty_px], e.angle_deg);
+        self.start_next_from(h.sequence, t, angle);
+        if self.phases >= 3 {
+            self.last_pose[h.phase as usize % self.phases] = Some((t, angle));
+        }
+        true
     }
 
     /// Periodic structure: an `ok` frame that a check against other frames made `ambiguous`
@@ -1200,7 +1225,7 @@ impl<'a> Run<'a> {
     /// learning cycle's) is `ok` again where it lies on the curve of the pivot the frames
     /// turn about: then those frames slipped, not this one; the next frame, and this phase's
     /// next, start from it.
-    fn overrule_by_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+    fn overrule_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
         if !self.path_lattice() {
             return;
         }
@@ -1209,7 +1234,7 @@ impl<'a> Run<'a> {
             Some(None) => {}
             Some(Some(back)) => {
                 if self.pivot.may_place() {
-                    self.place_on_pivot(h, e, back);
+                    self.measure_on_pivot(h, px, e, back);
                 }
                 return;
             }
@@ -1225,9 +1250,9 @@ impl<'a> Run<'a> {
 
     /// Periodic structure: a frame that the period check left `ambiguous` is `ok` where it
     /// lies on the curve of the pivot the frames turn about ([`crate::pivot::PivotLine::place`]);
-    /// where that curve puts it a period off, it is put onto it ([`Run::place_on_pivot`]),
-    /// or, after too many frames in a row off it, the next frame starts from there.
-    fn vouch_by_pivot(&mut self, h: &FrameHeader, e: &mut FrameEstimate) {
+    /// where that curve puts it a period off, it is measured again from the pose on the curve
+    /// ([`Run::measure_on_pivot`]), and where that fails the next frame starts from there.
+    fn vouch_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
         if !self.path_lattice() {
             return;
         }
@@ -1240,9 +1265,12 @@ impl<'a> Run<'a> {
                 e.status = Status::Ok;
                 e.reason = VOUCHED_BY_PIVOT;
             }
-            Some(Some(back)) if self.pivot.may_place() => self.place_on_pivot(h, e, back),
-            Some(Some(back)) => self.start_next_from(h.sequence, back, angle),
-            None => {}
+            Some(Some(back))
+                if !(self.pivot.may_place() && self.measure_on_pivot(h, px, e, back)) =>
+            {
+                self.start_next_from(h.sequence, back, angle);
+            }
+            Some(Some(_)) | None => {}
         }
     }
 

@@ -503,6 +503,9 @@ pub struct FrameEstimator {
     /// only): the fine stage starts from it directly, and the coarse stage runs only when
     /// its first sweep does not confirm it.
     direct: bool,
+    /// A pose placed from outside the image ([`FrameEstimator::estimate_at`]), for the
+    /// frame being measured.
+    placed: Option<Pose>,
     /// Confirmed same-phase starts since the last period check, and that check's z.
     unchecked: usize,
     /// The checks so far, whose parity picks the next gap ([`RECHECK_EVERY`]).
@@ -704,6 +707,7 @@ impl FrameEstimator {
             prev: Pose::default(),
             photo: None,
             direct: false,
+            placed: None,
             unchecked: 0,
             must_recheck: 0,
             motion_share: None,
@@ -1043,6 +1047,26 @@ impl FrameEstimator {
         self.estimate_prepared(Some((px, stride)))
     }
 
+    /// Measures one frame from a pose placed from outside its image (angle in degrees,
+    /// translation of the reference point in px): the fine stage from that pose, without the
+    /// coarse stage or the period check. For a pose that the run's other frames place a
+    /// whole period from the one the period check chose (the pivot they turn about,
+    /// [`crate::pivot`]); the caller checks that it converged there.
+    pub fn estimate_at(
+        &mut self,
+        px: &[u16],
+        stride: usize,
+        bit_depth: u32,
+        angle_deg: f64,
+        t: [f64; 2],
+    ) -> FrameEstimate {
+        self.set_warm_start(angle_deg, t);
+        self.placed = Some(self.prev);
+        let e = self.estimate(px, stride, bit_depth);
+        self.placed = None;
+        e
+    }
+
     /// The frame's brightness against the model's at `pose` ([`photometric`]): the frame's
     /// spline (as converted, with the correction so far) at every `k`-th pixel of evenly
     /// spaced rows of each ROI the rigid fit kept, so that about [`PHOTO_SAMPLES`] pixels are
@@ -1358,6 +1382,12 @@ impl FrameEstimator {
             ),
         }
         self.times.prefilter_us = micros(t);
+        if let Some(pose) = self.placed {
+            let t = std::time::Instant::now();
+            let est = self.fine(pose);
+            self.times.fine_us += micros(t);
+            return self.settle(est, 1, false, false).estimate();
+        }
         let mut attempts = 0;
         if std::mem::take(&mut self.direct) {
             attempts += 1;

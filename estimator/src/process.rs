@@ -72,6 +72,9 @@ const PLACED_BY_PIVOT: &str = "periodic structure: measured again at the pose th
 /// not converge on the curve when measured from there ([`Run::check_pivot`]).
 const OFF_PIVOT: &str = "periodic structure: the pose is one period off the pivot the frames \
                          turn about";
+/// A frame measured again on the pivot's curve ([`Run::measure_on_pivot`]) must give the
+/// angle of its first measurement to within this many of their combined SEs.
+const SAME_ANGLE_SE: f64 = 3.0;
 /// Frames a pivot is sought from at least ([`crate::pivot::PivotLine`]; two cycles of a
 /// strobed recording, when more).
 const PIVOT_SEEK_FRAMES: usize = 16;
@@ -1177,9 +1180,10 @@ impl<'a> Run<'a> {
     }
 
     /// Measures a frame again from `back`, the pose on the pivot's curve a period from its
-    /// own ([`FrameEstimator::estimate_at`]); where it converges there and on the curve, that
-    /// is the frame's `ok` answer, with the reason [`PLACED_BY_PIVOT`], the curve follows
-    /// it, and the next frame and this phase's next start from it. Returns whether it did.
+    /// own ([`FrameEstimator::estimate_at`]); where it converges there and on the curve, at
+    /// the angle the first measurement gave ([`SAME_ANGLE_SE`]), that is the frame's `ok`
+    /// answer, with the reason [`PLACED_BY_PIVOT`], and the next frame and this phase's next
+    /// start from it. Returns whether it did.
     fn measure_on_pivot(
         &mut self,
         h: &FrameHeader,
@@ -1192,7 +1196,13 @@ impl<'a> Run<'a> {
             .plan_for_mut(h.sequence)
             .expect("a measured frame has a plan");
         let again = plan.estimate_at(px, h.stride as usize, h.bit_depth, e.angle_deg, back);
+        // converged on the curve, and at the angle the first measurement gave (a shift by a
+        // period moves every ROI alike, so both fits see the same rotation; where they
+        // disagree, the still content pulls one of them, and which is not known)
+        let consistent = (again.angle_deg - e.angle_deg).abs()
+            <= SAME_ANGLE_SE * again.angle_se_deg.hypot(e.angle_se_deg);
         let placed = again.status == Status::Ok
+            && consistent
             && (again.tx_px - back[0]).hypot(again.ty_px - back[1]) < near
             && self.pivot.on_curve(
                 again.angle_deg.to_radians(),

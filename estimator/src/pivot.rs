@@ -13,13 +13,14 @@
 //! pixel), or the line is not used.
 //!
 //! The line is found by consensus ([`consensus`]): each frame with a non-zero angle
-//! proposes the pivot that puts it on the curve with `d = 0`; a proposal scores every frame
-//! it explains on the curve (+1), a period off it (-[`SLIP_COST`]: slips are the exception)
-//! or not at all (-1). The best proposal must beat every proposal that explains some frame
-//! differently by [`MARGIN`]. With `d` pinned at 0 (the reference frame lies on the curve
-//! by definition), frames that slipped by the same period do not agree with each other on
-//! a pivot, while right frames do. Afterwards `u` and `d` are refitted by least squares
-//! over the last frames on the curve, so the drift is followed.
+//! proposes the pivots that put it, or its pose shifted by a near lattice vector, on the
+//! curve with `d = 0`; a proposal scores every frame it explains on the curve (+1), a
+//! period off it (1 - [`SLIP_COST`]: slips are the exception) or not at all
+//! (-[`UNEXPLAINED_COST`]). The best proposal must beat every proposal that puts some
+//! frame half a period elsewhere by [`MARGIN`]. With `d` pinned at 0 (the reference frame
+//! lies on the curve by definition), frames that slipped by the same period do not agree
+//! with each other on a pivot, while right frames do. Afterwards `u` and `d` are refitted
+//! by least squares over the last frames on the curve, so the drift is followed.
 
 use crate::rigid::rotate;
 
@@ -41,15 +42,15 @@ pub const MAX_UNEXPLAINED: f64 = 0.1;
 /// Proposals put each frame on the curve or a period off it, up to this many shortest
 /// periods.
 pub const PROPOSAL_REACH: f64 = 2.5;
-/// How far the best proposal's score must lead every proposal that explains some frame
-/// differently.
+/// How far the best proposal's score must lead every proposal that puts some frame half a
+/// period elsewhere.
 pub const MARGIN: f64 = 2.0;
 /// Fewest frames on the curve for a pivot.
 pub const MIN_ON_CURVE: usize = 3;
 /// Frames on the curve that the refit keeps (the newest).
 pub const WINDOW: usize = 64;
 /// After this many frames in a row that the curve does not explain (neither on it nor a
-/// period off), the pivot is dropped and sought again: the device does not turn about it.
+/// period off), the pivot is dropped for the run: the device does not turn about it.
 pub const MAX_MISSES: usize = 8;
 /// Before a pivot is found, it is sought again after every this many frames.
 pub const SEEK_EVERY: usize = 4;
@@ -63,6 +64,23 @@ pub const EXTRAPOLATE: f64 = 5.0;
 pub fn predict(u: [f64; 2], d: [f64; 2], angle: f64) -> [f64; 2] {
     let r = rotate(angle, u);
     [u[0] - r[0] + d[0], u[1] - r[1] + d[1]]
+}
+
+/// How far translation `t` at `angle` lies from the curve of pivot `u` and drift `d`.
+fn off_curve(u: [f64; 2], d: [f64; 2], angle: f64, t: [f64; 2]) -> [f64; 2] {
+    let q = predict(u, d, angle);
+    [t[0] - q[0], t[1] - q[1]]
+}
+
+/// The shift that an offset `r` from the curve at `angle` is: zero within `tol` of it, a
+/// lattice vector turned by the angle within `tol` of that ([`crate::cycle::slipped_by`]),
+/// or None.
+fn shift_of(r: [f64; 2], angle: f64, lattice: &[[f64; 2]], tol: f64) -> Option<[f64; 2]> {
+    if r[0].hypot(r[1]) < tol {
+        Some([0.0; 2])
+    } else {
+        crate::cycle::slipped_by(r, angle, lattice, tol)
+    }
 }
 
 /// The pivot (relative to the reference point) that puts translation `t` on the curve at
@@ -90,7 +108,15 @@ pub struct Pivot {
     /// The rms distance of those frames from the curve, px.
     pub rms: f64,
     /// How many frames it was fitted to.
-    pub on_curve: usize,
+    pub fitted: usize,
+}
+
+impl Pivot {
+    /// Whether a frame at `angle` may be judged against the curve ([`EXTRAPOLATE`]; the
+    /// lattice's shortest period `short` finite).
+    fn judges(&self, angle: f64, short: f64) -> bool {
+        short.is_finite() && angle.abs() <= EXTRAPOLATE * self.span.max(1e-9)
+    }
 }
 
 /// How a curve explains a frame: on it (a zero shift), a period off it (the shift, a
@@ -102,13 +128,7 @@ fn explain(
     lattice: &[[f64; 2]],
     tol: f64,
 ) -> Option<[f64; 2]> {
-    let p = predict(u, [0.0; 2], angle);
-    let r = [t[0] - p[0], t[1] - p[1]];
-    if r[0].hypot(r[1]) < tol {
-        Some([0.0; 2])
-    } else {
-        crate::cycle::slipped_by(r, angle, lattice, tol)
-    }
+    shift_of(off_curve(u, [0.0; 2], angle, t), angle, lattice, tol)
 }
 
 fn shortest(lattice: &[[f64; 2]]) -> f64 {
@@ -242,7 +262,7 @@ pub fn refit(points: &[(f64, [f64; 2])], d: Option<[f64; 2]>) -> Option<Pivot> {
         d,
         span: points.iter().map(|(a, _)| a.abs()).fold(0.0, f64::max),
         rms: (ss / points.len() as f64).sqrt(),
-        on_curve: points.len(),
+        fitted: points.len(),
     })
 }
 
@@ -251,13 +271,7 @@ pub fn refit(points: &[(f64, [f64; 2])], d: Option<[f64; 2]>) -> Option<Pivot> {
 /// [`JUDGE_SHARE`] of the shortest period; None where the curve does not explain it.
 pub fn shift_off(p: &Pivot, angle: f64, t: [f64; 2], lattice: &[[f64; 2]]) -> Option<[f64; 2]> {
     let tol = JUDGE_SHARE * shortest(lattice);
-    let q = predict(p.u, p.d, angle);
-    let r = [t[0] - q[0], t[1] - q[1]];
-    if r[0].hypot(r[1]) < tol {
-        Some([0.0; 2])
-    } else {
-        crate::cycle::slipped_by(r, angle, lattice, tol)
-    }
+    shift_of(off_curve(p.u, p.d, angle, t), angle, lattice, tol)
 }
 
 /// What the curve says of a frame.
@@ -373,13 +387,12 @@ impl PivotLine {
             }
             return PivotVerdict::NotJudged;
         };
-        if !short.is_finite() || angle.abs() > EXTRAPOLATE * p.span.max(1e-9) {
+        if !p.judges(angle, short) {
             return PivotVerdict::NotJudged;
         }
-        let q = predict(p.u, p.d, angle);
-        let r = [t[0] - q[0], t[1] - q[1]];
         let tol = JUDGE_SHARE * short;
-        if r[0].hypot(r[1]) < tol {
+        let shift = shift_of(off_curve(p.u, p.d, angle, t), angle, lattice, tol);
+        if shift == Some([0.0; 2]) {
             (self.misses, self.slips) = (0, 0);
             if self.window.len() == WINDOW {
                 self.window.remove(0);
@@ -398,7 +411,7 @@ impl PivotLine {
             }
             return PivotVerdict::On;
         }
-        if let Some(l) = crate::cycle::slipped_by(r, angle, lattice, tol) {
+        if let Some(l) = shift {
             self.misses = 0;
             self.slips += 1;
             if self.slips >= self.seek_from / 2 {
@@ -420,8 +433,9 @@ impl PivotLine {
         self.dropped = true;
     }
 
-    /// Where the curve puts a frame whose image fits poses a period apart about as well:
-    /// on the curve (`Some(None)`), a period off it (`Some(Some(back))`), or not placed.
+    /// Where the curve puts a frame that its own image, or a check against other frames,
+    /// cannot place: on the curve (`Some(None)`, within [`FIT_SHARE`]), a period off it
+    /// (`Some(Some(back))`), or not placed.
     /// The frame does not change the curve, only the count of frames in a row off it.
     pub fn place(
         &mut self,
@@ -431,11 +445,10 @@ impl PivotLine {
     ) -> Option<Option<[f64; 2]>> {
         let p = self.pivot?;
         let short = shortest(lattice);
-        if !short.is_finite() || angle.abs() > EXTRAPOLATE * p.span.max(1e-9) {
+        if !p.judges(angle, short) {
             return None;
         }
-        let q = predict(p.u, p.d, angle);
-        let r = [t[0] - q[0], t[1] - q[1]];
+        let r = off_curve(p.u, p.d, angle, t);
         // on it within the fit's own tolerance: every pose a period away lies at least
         // (1 - FIT_SHARE) of a period off
         if r[0].hypot(r[1]) < FIT_SHARE * short {

@@ -190,6 +190,19 @@ struct Run<'a> {
     auto_mask: Option<Image>,
 }
 
+/// Where [`Run::place_by_pivot`] put a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum OnPivot {
+    /// On the curve, as measured.
+    On,
+    /// A period off it, and measured again there: `ok` ([`Run::measure_on_pivot`]).
+    Measured,
+    /// A period off it, not measured again (or that failed): the translation on it.
+    Off([f64; 2]),
+    /// Not placed (no curve, or an angle it does not judge).
+    Unplaced,
+}
+
 /// The copy of the plan that measures frame `sequence`: the twin the odd ones, once it
 /// exists (see [`Run::twin`]); the fields apart, so a caller can borrow others beside it.
 fn copy_for<'p>(
@@ -549,10 +562,10 @@ impl<'a> Run<'a> {
             tracing::info!(
                 "periodic structure: the learning frames turn about a pivot at ({:.0}, {:.0}) px \
                  from the reference point ({} frames within {:.2} px rms of its curve); a pose \
-                 a period off it is `ambiguous`",
+                 a period off it is measured again on it, or `ambiguous`",
                 p.u[0],
                 p.u[1],
-                p.on_curve,
+                p.fitted,
                 p.rms
             );
         }
@@ -1230,26 +1243,37 @@ impl<'a> Run<'a> {
         true
     }
 
+    /// Periodic structure: where the curve of the pivot the frames turn about puts a frame
+    /// that its image or a check against other frames left `ambiguous`
+    /// ([`crate::pivot::PivotLine::place`]); a frame a period off it is measured again from
+    /// the pose on it ([`Run::measure_on_pivot`]) while the frames in a row off it are few
+    /// ([`crate::pivot::PivotLine::may_place`]).
+    fn place_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) -> OnPivot {
+        if !self.path_lattice() {
+            return OnPivot::Unplaced;
+        }
+        let t = [e.tx_px, e.ty_px];
+        match self.pivot.place(e.angle_deg.to_radians(), t, &self.lattice) {
+            Some(None) => OnPivot::On,
+            Some(Some(back)) if self.pivot.may_place() && self.measure_on_pivot(h, px, e, back) => {
+                OnPivot::Measured
+            }
+            Some(Some(back)) => OnPivot::Off(back),
+            None => OnPivot::Unplaced,
+        }
+    }
+
     /// Periodic structure: an `ok` frame that a check against other frames made `ambiguous`
     /// (a period from the same phase of the cycle before, from the smooth path or from the
     /// learning cycle's) is `ok` again where it lies on the curve of the pivot the frames
     /// turn about: then those frames slipped, not this one; the next frame, and this phase's
-    /// next, start from it.
+    /// next, start from it. A period off the curve, it is measured again there
+    /// ([`Run::place_by_pivot`]).
     fn overrule_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
-        if !self.path_lattice() {
+        if self.place_by_pivot(h, px, e) != OnPivot::On {
             return;
         }
         let (angle, t) = (e.angle_deg, [e.tx_px, e.ty_px]);
-        match self.pivot.place(angle.to_radians(), t, &self.lattice) {
-            Some(None) => {}
-            Some(Some(back)) => {
-                if self.pivot.may_place() {
-                    self.measure_on_pivot(h, px, e, back);
-                }
-                return;
-            }
-            None => return,
-        }
         e.status = Status::Ok;
         e.reason = ON_PIVOT;
         self.start_next_from(h.sequence, t, angle);
@@ -1259,28 +1283,17 @@ impl<'a> Run<'a> {
     }
 
     /// Periodic structure: a frame that the period check left `ambiguous` is `ok` where it
-    /// lies on the curve of the pivot the frames turn about ([`crate::pivot::PivotLine::place`]);
-    /// where that curve puts it a period off, it is measured again from the pose on the curve
-    /// ([`Run::measure_on_pivot`]), and where that fails the next frame starts from there.
+    /// lies on the curve of the pivot the frames turn about; a period off it, it is measured
+    /// again there ([`Run::place_by_pivot`]), and where that is not done or fails the next
+    /// frame starts from the pose on the curve.
     fn vouch_by_pivot(&mut self, h: &FrameHeader, px: &[u16], e: &mut FrameEstimate) {
-        if !self.path_lattice() {
-            return;
-        }
-        let angle = e.angle_deg;
-        match self
-            .pivot
-            .place(angle.to_radians(), [e.tx_px, e.ty_px], &self.lattice)
-        {
-            Some(None) => {
+        match self.place_by_pivot(h, px, e) {
+            OnPivot::On => {
                 e.status = Status::Ok;
                 e.reason = VOUCHED_BY_PIVOT;
             }
-            Some(Some(back))
-                if !(self.pivot.may_place() && self.measure_on_pivot(h, px, e, back)) =>
-            {
-                self.start_next_from(h.sequence, back, angle);
-            }
-            Some(Some(_)) | None => {}
+            OnPivot::Off(back) => self.start_next_from(h.sequence, back, e.angle_deg),
+            OnPivot::Measured | OnPivot::Unplaced => {}
         }
     }
 

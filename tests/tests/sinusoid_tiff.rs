@@ -136,19 +136,14 @@ fn a_weak_grain_plate_moving_a_hole_pitch_is_never_ok_a_pitch_off() {
     };
     cfg.scene.grain_rms = 0.005;
     cfg.scene.pivot_frac = [-2.5, 0.4];
-    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
-    println!(
-        "weak grain, one pitch of motion: {ok} of {} frames ok, {wrong} wrong",
-        rows.len()
-    );
-    assert_eq!(wrong, 0, "{wrong} frames ok but off");
     // measured: 64 of 64 ok (48 before the low-pass, the others ambiguous)
-    assert!(ok >= 56, "only {ok} frames ok");
+    assert_none_wrong(cfg, "weak grain, one pitch of motion", 56);
 }
 
-/// `cfg` rendered and measured at 16 phases ([`synth_and_run_tiff`]): its rows, with
-/// [`ok_and_wrong`]'s counts.
-fn measure_ok_and_wrong(cfg: SynthConfig) -> (Vec<RotationRow>, usize, usize) {
+/// `cfg` rendered and measured at its scenario's phases ([`synth_and_run_tiff`]; 16 for
+/// another scenario), with [`ok_and_wrong`]'s counts: no frame may be `ok` and wrong, and
+/// at least `min_ok` must be `ok` (`what` names the case in the output).
+fn assert_none_wrong(cfg: SynthConfig, what: &str, min_ok: usize) {
     let phases = match cfg.scenario {
         Scenario::Sinusoid { phases, .. } => phases,
         _ => 16,
@@ -157,7 +152,9 @@ fn measure_ok_and_wrong(cfg: SynthConfig) -> (Vec<RotationRow>, usize, usize) {
     let rows = read_rotation(&run.out);
     assert_eq!(rows.len(), run.rec.frame_count());
     let (ok, wrong) = ok_and_wrong(&rows, &read_truth(&run.rec_dir));
-    (rows, ok, wrong)
+    println!("{what}: {ok} of {} frames ok, {wrong} wrong", rows.len());
+    assert_eq!(wrong, 0, "{what}: {wrong} frames ok but off");
+    assert!(ok >= min_ok, "{what}: only {ok} frames ok");
 }
 
 /// The `ok` frames, and those of them off by more than 5 mdeg or 0.5 px; every other frame
@@ -194,15 +191,13 @@ fn ok_and_wrong(rows: &[RotationRow], truth: &[TruthRow]) -> (usize, usize) {
 /// (`estimator::pivot`), they are measured right: 64 `ok`.
 #[test]
 fn a_pitch_slip_at_every_swings_end_is_never_ok() {
-    let (rows, ok, wrong) = measure_ok_and_wrong(weak_grain_bright_substrate(3040));
-    println!(
-        "650 / 350 DN, weak grain: {ok} of {} frames ok, {wrong} wrong",
-        rows.len()
-    );
-    assert_eq!(wrong, 0, "{wrong} frames ok but off");
     // measured: 64 ok (40 with the path alone, 36 before it placed the frames the period
     // check leaves ambiguous, `cycle::Trajectory::place`)
-    assert!(ok >= 58, "only {ok} frames ok");
+    assert_none_wrong(
+        weak_grain_bright_substrate(3040),
+        "650 / 350 DN, weak grain",
+        58,
+    );
 }
 
 /// A sinusoid of a plate with a third of the generator's grain under a substrate brighter
@@ -229,15 +224,13 @@ fn weak_grain_bright_substrate(seed: u64) -> SynthConfig {
 /// (`cycle::unwrap_cycle`) leave none.
 #[test]
 fn a_learning_cycle_a_pitch_off_is_taken_back() {
-    let (rows, ok, wrong) = measure_ok_and_wrong(weak_grain_bright_substrate(3010));
-    println!(
-        "650 / 350 DN, weak grain, seed 3010: {ok} of {} frames ok, {wrong} wrong",
-        rows.len()
-    );
-    assert_eq!(wrong, 0, "{wrong} frames ok but off (20 before)");
     // measured: 64 ok since the pivot (43 before it; 48 before the path, 20 of them a
     // pitch off)
-    assert!(ok >= 58, "only {ok} frames ok");
+    assert_none_wrong(
+        weak_grain_bright_substrate(3010),
+        "650 / 350 DN, weak grain, seed 3010",
+        58,
+    );
 }
 
 /// Weak grain beside strong still content at 8 phases (a substrate at 559 DN under a plate
@@ -269,14 +262,8 @@ fn slips_at_8_phases_are_taken_back_onto_the_pivot() {
     cfg.scene.hole_pitch_um = 6.52;
     cfg.scene.hole_side_um = 2.93;
     cfg.scene.pivot_frac = [-1.86, 0.27];
-    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
-    println!(
-        "8 phases, weak grain, seed 8143: {ok} of {} frames ok, {wrong} wrong",
-        rows.len()
-    );
-    assert_eq!(wrong, 0, "{wrong} frames ok but off (16 before)");
-    // measured: 32 of 32 ok
-    assert!(ok >= 28, "only {ok} frames ok");
+    // measured: 32 of 32 ok, none wrong (16 ok but off before the pivot)
+    assert_none_wrong(cfg, "8 phases, weak grain, seed 8143", 28);
 }
 
 /// Coarse sampling and sharp optics (1 um/px, NA 0.9, a 6.5 px hole pitch, 2 deg p-p): the
@@ -301,15 +288,9 @@ fn a_slip_by_several_periods_is_caught_by_the_smooth_path() {
     cfg.scene.um_per_px = 1.0;
     cfg.scene.numerical_aperture = 0.9;
     cfg.scene.hole_pitch_um = 6.5;
-    let (rows, ok, wrong) = measure_ok_and_wrong(cfg);
-    println!(
-        "1 um/px, NA 0.9, 6.5 px pitch: {ok} of {} frames ok, {wrong} wrong",
-        rows.len()
-    );
-    assert_eq!(wrong, 0, "{wrong} frames ok but off");
     // measured: 64 ok since the pivot (`estimator::pivot`; 60 before it, the 4 phase-14
     // frames ambiguous)
-    assert!(ok >= 60, "only {ok} frames ok");
+    assert_none_wrong(cfg, "1 um/px, NA 0.9, 6.5 px pitch", 60);
 }
 
 /// A strobe whose pulse energy jitters by 3 % (rms) from frame to frame and drifts down by 8 %
